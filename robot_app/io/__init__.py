@@ -1,0 +1,1 @@
+"""File formats: each reader validates, each writer is atomic."""
