@@ -1,0 +1,122 @@
+"""Configuration of the Lyapunov DS and of its training, and the named presets."""
+
+from dataclasses import asdict, dataclass, field, fields
+
+from robot_app.errors import UserError
+
+ARCHITECTURES = ("invertible", "faithful")
+DYNAMICS = ("learned", "linear")
+SCHEDULES = ("cosine", "exponential", "constant")
+
+
+@dataclass
+class ModelConfig:
+    """Network shape of the Lyapunov DS (paper eq. 11-15) in normalised coordinates."""
+
+    dim: int = 2                      # state dimension d >= 2
+    architecture: str = "invertible"  # "faithful": the paper's g; "invertible": Lipschitz-bounded, det(dy/dx) > 0 provably
+    dynamics: str = "learned"         # "learned": eq. (13) with a network n(y); "linear": the ablation y_dot = -y
+    width: int = 64                   # hidden width of m1, m2 and n
+    depth: int = 3                    # layers (linear maps) per network; the paper uses 3
+    blocks: int = 2                   # invertible only: residual blocks x + m1_k(x) composed in stage 1
+    lipschitz: float = 0.9            # invertible only: bound on each residual branch (< 1), and on stage 2's perturbation
+    beta: float = 0.1                 # minimum energy decay: y^T y_dot <= -beta y^T y (1/s in normalised units)
+    center_n: bool = True             # use n(y) - n(0) so y_dot(0) = 0 (removes the limit cycle at the goal)
+
+    def __post_init__(self):
+        if self.dim < 2:
+            raise UserError(f"model dim must be >= 2, got {self.dim}")
+        if self.architecture not in ARCHITECTURES:
+            raise UserError(f"architecture must be one of {ARCHITECTURES}, got '{self.architecture}'")
+        if self.dynamics not in DYNAMICS:
+            raise UserError(f"dynamics must be one of {DYNAMICS}, got '{self.dynamics}'")
+        if self.width < 1 or self.depth < 2 or self.blocks < 1:
+            raise UserError(f"need width >= 1, depth >= 2, blocks >= 1; got {self.width}, {self.depth}, {self.blocks}")
+        if not 0.0 < self.lipschitz < 1.0:
+            raise UserError(f"lipschitz must be in (0, 1), got {self.lipschitz}")
+        if self.beta <= 0.0:
+            raise UserError(f"beta must be > 0, got {self.beta}")
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation of the velocity loss (paper eq. 3)."""
+
+    lr: float = 5e-3                  # AdamW learning rate at the start
+    weight_decay: float = 0.0         # AdamW decoupled weight decay
+    schedule: str = "cosine"          # learning-rate schedule over `iterations`
+    lr_decay: float = 0.99            # exponential schedule only: factor per `decay_every` iterations
+    decay_every: int = 1              # exponential schedule only
+    iterations: int = 2000            # maximum optimiser steps
+    batch_size: int = 0               # 0: full batch of the training points; else random mini-batches
+    stride: int = 4                   # train on every stride-th demo sample; validate on those offset by stride // 2
+    eval_every: int = 25              # iterations between validation checks (and log rows)
+    patience: int = 400               # early stopping: iterations without a 0.5 % validation improvement
+    min_iterations: int = 600         # never stop before this
+    seed: int = 0                     # torch and sampling seed
+    dtype: str = "float64"            # torch dtype of training
+
+    def __post_init__(self):
+        if self.lr <= 0 or self.iterations < 1:
+            raise UserError(f"need lr > 0 and iterations >= 1, got {self.lr}, {self.iterations}")
+        if self.schedule not in SCHEDULES:
+            raise UserError(f"schedule must be one of {SCHEDULES}, got '{self.schedule}'")
+        if self.stride < 1 or self.batch_size < 0 or self.eval_every < 1:
+            raise UserError("need stride >= 1, batch_size >= 0, eval_every >= 1")
+        if self.dtype not in ("float32", "float64"):
+            raise UserError(f"dtype must be float32 or float64, got '{self.dtype}'")
+
+
+@dataclass
+class Preset:
+    """A named pair of model and training configurations."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    description: str = ""
+
+
+def _paper_preset() -> Preset:
+    # Section IV: AdamW, lr 1e-5 decayed by 0.99, 2000 iterations, mini-batches of 64;
+    # the faithful g and n without the n(0) fix.
+    return Preset(
+        ModelConfig(architecture="faithful", center_n=False, blocks=1),
+        TrainConfig(lr=1e-5, schedule="exponential", lr_decay=0.99, decay_every=20, iterations=2000,
+                    batch_size=64, stride=1, patience=10**9, min_iterations=0),
+        "the paper's own setting: faithful network, AdamW lr 1e-5 x 0.99, 2000 iterations of batch 64",
+    )
+
+
+PRESETS = {
+    "tuned": lambda: Preset(description="default: invertible-by-construction g, AdamW with cosine decay, full batch"),
+    "faithful": lambda: Preset(
+        ModelConfig(architecture="faithful", center_n=False, blocks=1),
+        TrainConfig(),
+        "the paper's network exactly (no Lipschitz bounds, n(0) != 0) with the tuned optimiser",
+    ),
+    "paper": _paper_preset,
+    "linear": lambda: Preset(
+        ModelConfig(dynamics="linear"),
+        TrainConfig(),
+        "ablation y_dot = -y with the default g and optimiser",
+    ),
+}
+
+
+def get_preset(name: str) -> Preset:
+    if name not in PRESETS:
+        raise UserError(f"unknown preset '{name}'; choose from {', '.join(PRESETS)}")
+    return PRESETS[name]()
+
+
+def to_dict(cfg) -> dict:
+    return asdict(cfg)
+
+
+def from_dict(cls, d: dict):
+    """Rebuild a config dataclass from a dict, rejecting unknown keys."""
+    names = {f.name for f in fields(cls)}
+    unknown = set(d) - names
+    if unknown:
+        raise UserError(f"unknown {cls.__name__} fields: {sorted(unknown)}")
+    return cls(**d)

@@ -1,0 +1,122 @@
+"""Small MLPs that carry their input Jacobian forward (forward-mode differentiation).
+
+Every layer maps a pair ``(h, t)``: the value ``h`` (N, features) and its tangents ``t``
+(N, d, features), ``t[n, k] = dh[n] / dx_k`` with respect to the d inputs of the whole model.
+Value and Jacobian come out of one pass at about (1 + d) times the cost of the value alone,
+far cheaper than autograd Jacobians, and the pass stays differentiable for training.
+"""
+
+import math
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+# sup_z sigmoid(z) / (1 + softplus(z)), attained near z = 0.764 (checked by tests/test_nets.py).
+# Bounds how strongly stage 2 of the invertible g can perturb its own Jacobian.
+SIGMOID_OVER_ONE_PLUS_SOFTPLUS_MAX = 0.31785
+
+_SOFTPLUS_THRESHOLD = 50.0  # above this softplus(z) == z to double precision
+
+
+def with_identity(x: torch.Tensor):
+    """(N, d) values -> the pair (x, identity tangents (N, d, d))."""
+    n, d = x.shape
+    return x, torch.eye(d, dtype=x.dtype).expand(n, d, d)
+
+
+def softplus(z: torch.Tensor) -> torch.Tensor:
+    return F.softplus(z, beta=1.0, threshold=_SOFTPLUS_THRESHOLD)
+
+
+def spectral_norm(w: torch.Tensor) -> torch.Tensor:
+    """Largest singular value of a matrix (exact, differentiable)."""
+    return torch.linalg.matrix_norm(w, ord=2)
+
+
+class Dense(nn.Module):
+    """Linear layer on a value/tangent pair, optionally with a bound on its spectral norm.
+
+    With ``lipschitz=c`` the applied weight is ``V * min(1, c / ||V||_2)``, so the layer is
+    c-Lipschitz whatever the raw parameters ``V`` are.
+    """
+
+    def __init__(self, n_in: int, n_out: int, bias: bool, lipschitz: float | None = None):
+        super().__init__()
+        bound = 1.0 / math.sqrt(n_in)
+        self.weight = nn.Parameter(torch.empty(n_out, n_in).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(n_out).uniform_(-bound, bound)) if bias else None
+        self.lipschitz = lipschitz
+
+    def effective_weight(self) -> torch.Tensor:
+        if self.lipschitz is None:
+            return self.weight
+        scale = torch.clamp(self.lipschitz / spectral_norm(self.weight), max=1.0)
+        return self.weight * scale
+
+    def forward(self, pair):
+        h, t = pair
+        w_t = self.effective_weight().T
+        a = h @ w_t if self.bias is None else torch.addmm(self.bias, h, w_t)
+        return a, None if t is None else t @ w_t
+
+
+class PReLU(nn.Module):
+    """Channel-wise PReLU on a value/tangent pair; slopes clamped to [-1, 1] when bounded."""
+
+    def __init__(self, width: int, bounded: bool):
+        super().__init__()
+        self.slope = nn.Parameter(torch.full((width,), 0.25))
+        self.bounded = bounded
+
+    def effective_slope(self) -> torch.Tensor:
+        return self.slope.clamp(-1.0, 1.0) if self.bounded else self.slope
+
+    def forward(self, pair):
+        h, t = pair
+        factor = torch.where(h > 0, 1.0, self.effective_slope())
+        return h * factor, None if t is None else t * factor[:, None, :]
+
+
+class Softplus(nn.Module):
+    """Softplus on a value/tangent pair (its derivative is the logistic sigmoid)."""
+
+    def forward(self, pair):
+        h, t = pair
+        return softplus(h), None if t is None else torch.sigmoid(h)[:, None, :] * t
+
+
+class MLP(nn.Module):
+    """``depth`` dense layers with an activation between them (none after the last).
+
+    Parameters
+    ----------
+    sizes : list of int
+        Layer sizes from input to output, length depth + 1.
+    activation : {"prelu", "softplus"}
+    hidden_bias : bool
+        Bias in every layer but the last.
+    last_bias : bool
+        Bias in the last layer.
+    lipschitz : float, optional
+        Bound on the whole network's Lipschitz constant, split evenly over its layers
+        (activations are 1-Lipschitz: softplus always, PReLU with clamped slopes).
+    """
+
+    def __init__(self, sizes, activation: str, hidden_bias: bool, last_bias: bool,
+                 lipschitz: float | None = None):
+        super().__init__()
+        n_layers = len(sizes) - 1
+        per_layer = None if lipschitz is None else lipschitz ** (1.0 / n_layers)
+        layers = []
+        for i in range(n_layers):
+            last = i == n_layers - 1
+            layers.append(Dense(sizes[i], sizes[i + 1], last_bias if last else hidden_bias, per_layer))
+            if not last:
+                layers.append(PReLU(sizes[i + 1], bounded=lipschitz is not None)
+                              if activation == "prelu" else Softplus())
+        self.layers = nn.Sequential(*layers)
+
+    def forward(self, pair):
+        """(value (N, in), tangents (N, d, in) or None) -> (value (N, out), tangents or None)."""
+        return self.layers(pair)

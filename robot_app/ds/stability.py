@@ -1,0 +1,166 @@
+"""Numerical stability certificate of a learned field, cheap enough to run after every training.
+
+On a dense grid over the demo box enlarged 1.5x (about its centre):
+- V > 0 away from the goal, and V_dot = grad V . f < 0 outside a small ball around the goal;
+- for the Lyapunov DS, det(dy/dx) of one sign, its extremes, and the provable singular-value
+  bound of the invertible architecture.
+From `N_STARTS` seeded random starts in the same box: the fraction that reach `TOL_M` of the
+goal within `horizon_s`, integrated with RK4 (steps capped so no step moves more than
+`MAX_STEP_FRACTION` of the box).
+
+Violations and margins are reported, not only pass/fail; ``passed`` is the conjunction.
+"""
+
+import time
+
+import numpy as np
+
+from robot_app.ds.rollout import rk4_step
+
+BOX_FACTOR = 1.5          # grid and starts cover the demo box scaled by this about its centre
+GRID_POINTS = 40_000      # total grid points (200 x 200 in 2-D)
+GOAL_BALL_FRACTION = 0.01 # V_dot is not checked within this fraction of the box size of the goal
+N_STARTS = 1000           # random starts
+TOL_M = 1e-3              # convergence tolerance: 1 mm in physical units
+HORIZON_FACTOR = 10.0     # horizon = this times the longest demo duration
+DT_S = 0.01               # nominal RK4 step for the random starts
+MAX_STEP_FRACTION = 0.005 # no RK4 step moves more than this fraction of the box size
+
+METRES_PER_UNIT = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
+
+
+def certificate_box(trajectories):
+    """The demo bounding box scaled by `BOX_FACTOR` about its centre: (lo (d,), hi (d,))."""
+    pts = np.concatenate([tr.x for tr in trajectories])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo) * BOX_FACTOR
+    return centre - half, centre + half
+
+
+def grid_points(lo, hi, total: int = GRID_POINTS) -> np.ndarray:
+    """A regular grid of about `total` points in the box, (M, d)."""
+    d = len(lo)
+    per_axis = max(2, int(round(total ** (1.0 / d))))
+    axes = [np.linspace(lo[i], hi[i], per_axis) for i in range(d)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, d)
+
+
+def grid_checks(model, lo, hi) -> dict:
+    """V, V_dot and (Lyapunov DS) det(dy/dx) on the grid; counts of violations and margins."""
+    pts = grid_points(lo, hi)
+    size = float(np.max(hi - lo))
+    dist = np.linalg.norm(pts - model.goal, axis=1)
+    away = dist > 1e-9 * size
+    outside_ball = dist > GOAL_BALL_FRACTION * size
+    energy = model.energy(pts)
+    rate = model.energy_rate(pts)
+    out = {
+        "grid_points": int(len(pts)),
+        "goal_ball_radius": GOAL_BALL_FRACTION * size,
+        "v_nonpositive": int(np.sum(energy[away] <= 0)),
+        "v_min_away_from_goal": float(np.min(energy[away])),
+        "vdot_nonnegative": int(np.sum(rate[outside_ball] >= 0)),
+        "vdot_max_outside_ball": float(np.max(rate[outside_ball])),
+        # V_dot / V: an exponential decay rate; the learned dynamics guarantee <= -2 beta.
+        "vdot_over_v_max": float(np.max(rate[outside_ball] / energy[outside_ball])),
+    }
+    if hasattr(model, "jacobian_det"):
+        det = model.jacobian_det(pts)
+        out.update({
+            "det_min": float(np.min(det)),
+            "det_max": float(np.max(det)),
+            "det_sign_changes": int(min(np.sum(det > 0), np.sum(det < 0))),
+            "det_nonfinite": int(np.sum(~np.isfinite(det))),
+            "singular_value_bound": float(model.net.jacobian_singular_value_bound()),
+        })
+    return out
+
+
+def converge_from(model, starts, tol: float, horizon_s: float, box_size: float) -> dict:
+    """Integrate each start until it is within `tol` of the goal or `horizon_s` passes.
+
+    Returns the fraction converged, times to converge, and counts of failures by kind.
+    """
+    x = np.array(starts, dtype=float)
+    t_row = np.zeros(len(x))           # each start's own integration time
+    t_hit = np.full(len(x), np.nan)
+    active = np.arange(len(x))
+    max_step = MAX_STEP_FRACTION * box_size
+    while active.size:
+        xa = x[active]
+        speed = np.linalg.norm(model.velocity(xa), axis=1)
+        dt = np.minimum(DT_S, max_step / np.maximum(speed, 1e-12))
+        xa = rk4_step(model.velocity, xa, dt[:, None])
+        x[active] = xa
+        t_row[active] += dt
+        done = np.linalg.norm(xa - model.goal, axis=1) < tol
+        bad = ~np.all(np.isfinite(xa), axis=1)
+        t_hit[active[done]] = t_row[active[done]]
+        active = active[~done & ~bad & (t_row[active] < horizon_s)]
+    nonfinite = int(np.sum(~np.all(np.isfinite(x), axis=1)))
+    converged = np.isfinite(t_hit)
+    return {
+        "starts": int(len(x)),
+        "converged_fraction": float(np.mean(converged)),
+        "not_converged": int(np.sum(~converged)),
+        "nonfinite": nonfinite,
+        "time_to_converge_median_s": float(np.median(t_hit[converged])) if converged.any() else float("nan"),
+        "time_to_converge_max_s": float(np.max(t_hit[converged])) if converged.any() else float("nan"),
+        "max_final_distance": float(np.nanmax(np.linalg.norm(x - model.goal, axis=1))) if nonfinite < len(x) else float("nan"),
+    }
+
+
+def certify(model, trajectories, seed: int = 0) -> dict:
+    """Run the certificate on a model (any method with velocity/energy/energy_rate/goal/units).
+
+    Returns
+    -------
+    dict
+        Grid checks, random-start convergence, the stated tolerance and horizon, seconds taken
+        and ``passed`` (no V or V_dot violation, one det sign, 100 % of starts converged).
+    """
+    start = time.perf_counter()
+    lo, hi = certificate_box(trajectories)
+    tol = TOL_M / METRES_PER_UNIT.get(model.units, 1.0)
+    horizon_s = HORIZON_FACTOR * max(tr.t_s[-1] - tr.t_s[0] for tr in trajectories)
+    rng = np.random.default_rng(seed)
+    starts = rng.uniform(lo, hi, size=(N_STARTS, len(lo)))
+    grid = grid_checks(model, lo, hi)
+    conv = converge_from(model, starts, tol, horizon_s, float(np.max(hi - lo)))
+    passed = (grid["v_nonpositive"] == 0 and grid["vdot_nonnegative"] == 0
+              and grid.get("det_sign_changes", 0) == 0 and grid.get("det_nonfinite", 0) == 0
+              and conv["not_converged"] == 0)
+    return {
+        "passed": bool(passed),
+        "box_lo": lo.tolist(),
+        "box_hi": hi.tolist(),
+        "tolerance": tol,
+        "units": model.units,
+        "horizon_s": horizon_s,
+        "seed": seed,
+        **grid,
+        **conv,
+        "seconds": time.perf_counter() - start,
+    }
+
+
+def format_certificate(cert: dict) -> str:
+    """A few human-readable lines."""
+    u = cert["units"]
+    lines = [
+        f"certificate: {'PASSED' if cert['passed'] else 'FAILED'} ({cert['seconds']:.1f} s)",
+        f"  grid {cert['grid_points']} pts over 1.5x demo box: V<=0 at {cert['v_nonpositive']}, "
+        f"V_dot>=0 at {cert['vdot_nonnegative']} (outside r={cert['goal_ball_radius']:.3g} {u}); "
+        f"max V_dot/V = {cert['vdot_over_v_max']:.3g} 1/s",
+    ]
+    if "det_min" in cert:
+        lines.append(
+            f"  det(dy/dx) in [{cert['det_min']:.3g}, {cert['det_max']:.3g}], sign changes {cert['det_sign_changes']}, "
+            f"provable singular-value bound {cert['singular_value_bound']:.3g}"
+        )
+    lines.append(
+        f"  {cert['starts']} random starts: {100 * cert['converged_fraction']:.1f}% within {cert['tolerance']:.3g} {u} "
+        f"of the goal in {cert['horizon_s']:.0f} s (median {cert['time_to_converge_median_s']:.2f} s, "
+        f"max {cert['time_to_converge_max_s']:.2f} s)"
+    )
+    return "\n".join(lines)

@@ -1,0 +1,87 @@
+"""`learn` mode: demonstrations -> trained, certified model file + training log + figure."""
+
+import datetime
+from pathlib import Path
+
+import torch
+
+from robot_app import __version__
+from robot_app.ds import config as cfgmod
+from robot_app.ds.rollout import reproduce
+from robot_app.ds.stability import certify, format_certificate
+from robot_app.ds.train import train
+from robot_app.errors import UserError
+
+
+def parse_indices(text):
+    """'0,2,5' -> [0, 2, 5]; None -> None."""
+    if text is None:
+        return None
+    try:
+        return [int(s) for s in str(text).split(",") if s.strip() != ""]
+    except ValueError:
+        raise UserError(f"--demos expects comma-separated integers, got '{text}'")
+
+
+def load_demonstrations(source_folder=None, lasa_shape=None, demos=None):
+    """Trajectories, units and a provenance dict from a demo folder or a LASA shape."""
+    if (source_folder is None) == (lasa_shape is None):
+        raise UserError("give either a demo folder or --lasa SHAPE")
+    if lasa_shape is not None:
+        from robot_app.ds.lasa import UNITS, load_shape
+        trajectories = load_shape(lasa_shape, demos)
+        return trajectories, UNITS, {"source": f"lasa:{lasa_shape}", "demos": demos}
+    from robot_app.io.demos import load_trajectories
+    trajectories, meta = load_trajectories(source_folder)
+    if demos is not None:
+        bad = [i for i in demos if not 0 <= i < len(trajectories)]
+        if bad:
+            raise UserError(f"{source_folder}: has demos 0..{len(trajectories) - 1}, not {bad}")
+        trajectories = [trajectories[i] for i in demos]
+    return trajectories, "m", {"source": str(source_folder), "demos": demos, "skill_meta": meta}
+
+
+def output_paths(model_path: Path) -> dict:
+    stem = model_path.with_suffix("")
+    return {"model": model_path, "log": Path(f"{stem}.train.csv"), "figure": Path(f"{stem}.png")}
+
+
+def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tuned", seed=0,
+          iterations=None, force=False, figure=True, progress=True, print_fn=print):
+    """Train, certify and save a model; returns it.
+
+    Nothing is written if the data are bad; an existing model file is kept unless `force`.
+    """
+    out = Path(out)
+    paths = output_paths(out)
+    if out.exists() and not force:
+        raise UserError(f"{out}: exists; pass --force to overwrite it")
+    trajectories, units, provenance = load_demonstrations(source_folder, lasa_shape, demos)
+    preset = cfgmod.get_preset(preset_name)
+    preset.train.seed = seed
+    if iterations is not None:
+        preset.train.iterations = iterations
+    torch.set_num_threads(1)
+    provenance.update({"preset": preset_name, "seed": seed, "robot_app": __version__,
+                       "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")})
+    print_fn(f"training '{preset_name}' on {len(trajectories)} demo(s) from {provenance['source']}")
+    model = train(trajectories, preset, units, log_path=paths["log"], progress=progress, provenance=provenance)
+    t = model.training
+    print_fn(f"trained in {t['seconds']:.1f} s, {t['iterations']} iterations "
+             f"(best at {t['best_iteration']}), validation RMS velocity error {t['val_rms_velocity']:.3g} {units}/s")
+    model.certificate = certify(model, trajectories, seed=seed)
+    print_fn(format_certificate(model.certificate))
+    model.save(out)
+    print_fn(f"wrote {out} and {paths['log']}")
+    if figure and model.dim == 2:
+        from robot_app.ds.plots import save_model_figure
+        save_model_figure(paths["figure"], model, trajectories, reproduce(model, trajectories),
+                          f"{provenance['source']} ({preset_name})")
+        print_fn(f"wrote {paths['figure']}")
+    return model
+
+
+def main_learn(args):
+    learn(args.out, source_folder=args.demo_folder, lasa_shape=args.lasa, demos=parse_indices(args.demos),
+          preset_name=args.preset, seed=args.seed, iterations=args.iterations, force=args.force,
+          figure=not args.no_figure, progress=not args.quiet)

@@ -1,0 +1,153 @@
+"""Invariants of the Lyapunov DS architecture (paper eq. 11-15), on untrained random weights."""
+
+import numpy as np
+import pytest
+import torch
+from numpy.testing import assert_allclose, assert_array_almost_equal
+
+from robot_app.ds.config import ModelConfig
+from robot_app.ds.fastpath import NumpyField
+from robot_app.ds.model import LyapunovDS, LyapunovNet
+from robot_app.ds.nets import SIGMOID_OVER_ONE_PLUS_SOFTPLUS_MAX
+
+CONFIGS = [
+    ModelConfig(),
+    ModelConfig(architecture="faithful", center_n=False, blocks=1),
+    ModelConfig(dynamics="linear"),
+    ModelConfig(dim=3, width=16),
+]
+IDS = ["invertible", "faithful", "linear", "invertible-3d"]
+
+
+def make_net(cfg, seed=0):
+    torch.manual_seed(seed)
+    net = LyapunovNet(cfg).double()
+    # Random, larger-than-init weights so the checks are not near the identity map.
+    with torch.no_grad():
+        for p in net.parameters():
+            p.mul_(2.0).add_(0.1 * torch.randn_like(p))
+    return net
+
+
+def random_states(d, n=200, seed=1, scale=1.5):
+    return torch.tensor(np.random.default_rng(seed).uniform(-scale, scale, (n, d)))
+
+
+def autograd_jacobian(net, x):
+    return torch.func.vmap(torch.func.jacrev(lambda xi: net.transform(xi[None])[0][0]))(x)
+
+
+@pytest.mark.parametrize("cfg", CONFIGS, ids=IDS)
+def test_goal_maps_to_origin_and_energy_positive(cfg):
+    net = make_net(cfg)
+    y0, _ = net.transform(torch.zeros(1, cfg.dim, dtype=torch.float64))
+    assert_allclose(y0.detach().numpy(), 0.0, atol=1e-15)
+    v = net.energy(random_states(cfg.dim)).detach().numpy()
+    assert np.all(v > 0)
+
+
+@pytest.mark.parametrize("cfg", CONFIGS, ids=IDS)
+def test_analytic_jacobian_matches_autograd_and_finite_differences(cfg):
+    net = make_net(cfg)
+    x = random_states(cfg.dim, n=30)
+    _, jac = net.transform(x)
+    assert_allclose(jac.detach().numpy(), autograd_jacobian(net, x).detach().numpy(), atol=1e-12)
+    eps = 1e-6
+    for k in range(cfg.dim):
+        dx = torch.zeros_like(x)
+        dx[:, k] = eps
+        fd = (net.transform(x + dx)[0] - net.transform(x - dx)[0]) / (2 * eps)
+        assert_allclose(jac[:, :, k].detach().numpy(), fd.detach().numpy(), atol=1e-7)
+
+
+@pytest.mark.parametrize("cfg", CONFIGS[:2] + CONFIGS[3:], ids=IDS[:2] + IDS[3:])
+def test_energy_decays_at_least_at_rate_beta(cfg):
+    """V_dot = grad V . x_dot <= -beta y^T y, with grad V from autograd (independent of eq. 13)."""
+    net = make_net(cfg)
+    x = random_states(cfg.dim).requires_grad_(True)
+    v = net.energy(x)
+    grad = torch.autograd.grad(v.sum(), x)[0]
+    x_dot = net(x)
+    y, _ = net.transform(x)
+    v_dot = torch.sum(grad * x_dot, dim=1).detach().numpy()
+    bound = -cfg.beta * torch.sum(y * y, dim=1).detach().numpy()
+    assert np.all(v_dot <= bound + 1e-9 * np.abs(bound))
+
+
+def test_linear_ablation_gives_y_dot_minus_y():
+    cfg = ModelConfig(dynamics="linear")
+    net = make_net(cfg)
+    x = random_states(2)
+    y, jac = net.transform(x)
+    y_dot = (jac @ net(x)[:, :, None])[:, :, 0]
+    assert_allclose(y_dot.detach().numpy(), -y.detach().numpy(), atol=1e-10)
+
+
+def test_no_nan_at_and_near_the_goal():
+    for cfg in CONFIGS:
+        net = make_net(cfg)
+        x = torch.tensor([[0.0] * cfg.dim, [1e-14] * cfg.dim, [1e-8] + [0.0] * (cfg.dim - 1)], dtype=torch.float64)
+        assert torch.all(torch.isfinite(net(x)))
+    # With n(y) - n(0) the field vanishes at the goal (no spiralling limit cycle).
+    net = make_net(ModelConfig())
+    assert_allclose(net(torch.zeros(1, 2, dtype=torch.float64)).detach().numpy(), 0.0, atol=1e-15)
+
+
+def test_singular_jacobian_gives_finite_velocity():
+    """A faithful g whose residual cancels the identity along one axis at some points."""
+    cfg = ModelConfig(architecture="faithful", width=2, depth=2, center_n=False, blocks=1)
+    net = LyapunovNet(cfg).double()
+    with torch.no_grad():
+        first, act, last = net.m1[0].layers
+        first.weight.copy_(torch.eye(2))
+        act.slope.fill_(1.0)          # PReLU becomes the identity
+        last.weight.copy_(torch.tensor([[-1.0, 0.0], [0.0, 0.0]]))  # y1 = (0, x2): singular
+    x = torch.tensor([[0.5, 0.5], [0.3, -0.2]], dtype=torch.float64)
+    _, jac = net.transform(x)
+    assert_allclose(torch.linalg.det(jac).detach().numpy(), 0.0, atol=1e-12)
+    assert torch.all(torch.isfinite(net(x)))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_invertible_jacobian_has_positive_determinant_and_proven_bound(seed):
+    cfg = ModelConfig(width=32)
+    net = make_net(cfg, seed)
+    x = random_states(2, n=2000, seed=seed, scale=20.0)
+    _, jac = net.transform(x)
+    sv = torch.linalg.svdvals(jac).detach().numpy()
+    bound = net.jacobian_singular_value_bound()
+    assert bound > 0
+    assert np.all(torch.linalg.det(jac).detach().numpy() > 0)
+    assert sv.min() >= bound * (1 - 1e-12)
+
+
+def test_kappa_bounds_sigmoid_over_one_plus_softplus():
+    z = np.linspace(-40, 40, 400001)
+    ratio = 1 / (1 + np.exp(-z)) / (1 + np.logaddexp(0, z))
+    assert ratio.max() <= SIGMOID_OVER_ONE_PLUS_SOFTPLUS_MAX
+    assert ratio.max() > SIGMOID_OVER_ONE_PLUS_SOFTPLUS_MAX - 1e-4
+
+
+@pytest.mark.parametrize("cfg", CONFIGS, ids=IDS)
+def test_numpy_fast_path_matches_autograd_path(cfg):
+    net = make_net(cfg)
+    x = random_states(cfg.dim, n=64)
+    y, _ = net.transform(x)
+    reference = torch.linalg.solve(autograd_jacobian(net, x), net.y_dot(y)).detach().numpy()
+    fast = NumpyField.from_net(net)
+    assert_allclose(fast.velocity(x.numpy()), reference, rtol=1e-9, atol=1e-9)
+    assert_allclose(fast.energy(x.numpy()), net.energy(x).detach().numpy(), rtol=1e-12)
+    # One state at a time, as a controller calls it.
+    assert_allclose(fast.velocity(x.numpy()[:1]), reference[:1], rtol=1e-9, atol=1e-9)
+
+
+def test_physical_units_wrapper_scales_and_shifts():
+    net = make_net(ModelConfig())
+    goal, scale = np.array([10.0, -5.0]), np.array([40.0, 40.0])
+    model = LyapunovDS(net, goal, scale, "mm")
+    x = np.array([[30.0, 15.0], [10.0, -5.0]])
+    expected = NumpyField.from_net(net).velocity((x - goal) / scale) * scale
+    assert_array_almost_equal(model.velocity(x), expected, decimal=12)
+    assert_array_almost_equal(model.velocity(x[1:]), [[0.0, 0.0]], decimal=12)
+    moved = model.with_goal([0.0, 0.0])
+    assert_array_almost_equal(moved.velocity(x - goal), model.velocity(x), decimal=12)
