@@ -16,8 +16,10 @@ class ModelConfig:
     dim: int = 2                      # state dimension d >= 2
     architecture: str = "invertible"  # "faithful": the paper's g; "invertible": Lipschitz-bounded, det(dy/dx) > 0 provably
     dynamics: str = "learned"         # "learned": eq. (13) with a network n(y); "linear": the ablation y_dot = -y
-    width: int = 64                   # hidden width of m1, m2 and n
-    depth: int = 3                    # layers (linear maps) per network; the paper uses 3
+    width: int = 64                   # hidden width of m1 and m2 (the networks of g)
+    depth: int = 3                    # layers (linear maps) of m1 and m2; the paper uses 3
+    n_width: int = 128                # hidden width of n (cheap: it needs no Jacobian)
+    n_depth: int = 3                  # layers of n
     blocks: int = 2                   # invertible only: residual blocks x + m1_k(x) composed in stage 1
     lipschitz: float = 0.9            # invertible only: bound on each residual branch (< 1), and on stage 2's perturbation
     beta: float = 0.1                 # minimum energy decay: y^T y_dot <= -beta y^T y (1/s in normalised units)
@@ -30,8 +32,9 @@ class ModelConfig:
             raise UserError(f"architecture must be one of {ARCHITECTURES}, got '{self.architecture}'")
         if self.dynamics not in DYNAMICS:
             raise UserError(f"dynamics must be one of {DYNAMICS}, got '{self.dynamics}'")
-        if self.width < 1 or self.depth < 2 or self.blocks < 1:
-            raise UserError(f"need width >= 1, depth >= 2, blocks >= 1; got {self.width}, {self.depth}, {self.blocks}")
+        if min(self.width, self.n_width, self.blocks) < 1 or min(self.depth, self.n_depth) < 2:
+            raise UserError("need widths >= 1, depths >= 2 and blocks >= 1; got "
+                            f"{self.width}, {self.n_width}, {self.depth}, {self.n_depth}, {self.blocks}")
         if not 0.0 < self.lipschitz < 1.0:
             raise UserError(f"lipschitz must be in (0, 1), got {self.lipschitz}")
         if self.beta <= 0.0:
@@ -49,12 +52,12 @@ class TrainConfig:
     decay_every: int = 1              # exponential schedule only
     iterations: int = 2000            # maximum optimiser steps
     batch_size: int = 0               # 0: full batch of the training points; else random mini-batches
-    stride: int = 4                   # train on every stride-th demo sample; validate on those offset by stride // 2
+    stride: int = 10                  # train on every stride-th demo sample; validate on those offset by stride // 2
     eval_every: int = 25              # iterations between validation checks (and log rows)
     patience: int = 400               # early stopping: iterations without a 0.5 % validation improvement
     min_iterations: int = 600         # never stop before this
     seed: int = 0                     # torch and sampling seed
-    dtype: str = "float64"            # torch dtype of training
+    dtype: str = "float32"            # torch dtype of training (the saved model is float64)
 
     def __post_init__(self):
         if self.lr <= 0 or self.iterations < 1:

@@ -92,7 +92,8 @@ class LyapunovNet(nn.Module):
         )
         self.m2 = MLP(sizes, "softplus", hidden_bias=True, last_bias=False,
                       lipschitz=cfg.lipschitz / SIGMOID_OVER_ONE_PLUS_SOFTPLUS_MAX if invertible else None)
-        self.n = (MLP(sizes, "softplus", hidden_bias=True, last_bias=True)
+        n_sizes = [d] + [cfg.n_width] * (cfg.n_depth - 1) + [d]
+        self.n = (MLP(n_sizes, "softplus", hidden_bias=True, last_bias=True)
                   if cfg.dynamics == "learned" else None)
 
     @property

@@ -5,6 +5,7 @@ import pickle
 import zipfile
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from robot_app.errors import file_error
@@ -13,10 +14,28 @@ from robot_app.io.atomic import write_bytes_atomic
 SUPPORTED_SCHEMAS = (1,)
 
 
+def plain(obj):
+    """Convert numpy scalars and arrays inside dicts/lists to Python numbers and tensors.
+
+    ``torch.load(weights_only=True)`` accepts only tensors and plain containers of plain values.
+    """
+    if isinstance(obj, dict):
+        return {str(k): plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return torch.from_numpy(np.ascontiguousarray(obj))
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if obj is None or isinstance(obj, (bool, int, float, str, torch.Tensor)):
+        return obj
+    raise TypeError(f"cannot store {type(obj).__name__} in a model file")
+
+
 def save_model_dict(path, d: dict) -> None:
     """Serialise a model dict (tensors, numbers, strings, lists, dicts only) atomically."""
     buf = io.BytesIO()
-    torch.save(d, buf)
+    torch.save(plain(d), buf)
     write_bytes_atomic(path, buf.getvalue())
 
 

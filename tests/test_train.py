@@ -1,0 +1,127 @@
+"""Training on a small synthetic stroke, reproduction, certificate, files and bad inputs."""
+
+import numpy as np
+import pytest
+import torch
+
+from robot_app.ds import load_model
+from robot_app.ds.config import ModelConfig, Preset, TrainConfig
+from robot_app.ds.data import Trajectory
+from robot_app.ds.metrics import evaluate, summarise
+from robot_app.ds.model import LyapunovDS
+from robot_app.ds.rollout import reproduce
+from robot_app.ds.stability import certify
+from robot_app.ds.train import train
+from robot_app.errors import UserError
+
+UNITS = "mm"
+STROKE_MM = 40.0  # size of the synthetic stroke
+
+
+def synthetic_stroke(n_demos=3, k=300, duration_s=2.0, seed=0):
+    """Quarter-turn spirals into (5, -3) mm with a bell-shaped speed profile, slightly varied."""
+    rng = np.random.default_rng(seed)
+    goal = np.array([5.0, -3.0])
+    t = np.linspace(0.0, duration_s, k)
+    s = t / duration_s
+    phase = 10 * s**3 - 15 * s**4 + 6 * s**5  # minimum-jerk 0 -> 1
+    demos = []
+    for _ in range(n_demos):
+        r = STROKE_MM * (1 - phase) * (1 + 0.05 * rng.normal())
+        theta = 0.5 * np.pi * (1 - phase) + 0.05 * rng.normal()
+        x = goal + np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
+        demos.append(Trajectory(t, x, np.gradient(x, t, axis=0)))
+    return demos
+
+
+def small_preset(seed=0):
+    return Preset(ModelConfig(width=16, n_width=32),
+                  TrainConfig(iterations=400, lr=1e-2, stride=5, min_iterations=400, seed=seed))
+
+
+@pytest.fixture(scope="module")
+def trained():
+    demos = synthetic_stroke()
+    return demos, train(demos, small_preset(), UNITS, progress=False)
+
+
+def test_training_reproduces_the_stroke_and_converges(trained):
+    demos, model = trained
+    assert np.allclose(model.goal, [5.0, -3.0], atol=1e-9)
+    reproductions = reproduce(model, demos)
+    s = summarise(evaluate(model, demos, reproductions))
+    peak_speed = max(np.linalg.norm(d.x_dot, axis=1).max() for d in demos)
+    # Swept area per demo below 1 % of the stroke's square; velocity error below 10 % of peak.
+    assert s["sea"] < 0.01 * STROKE_MM**2
+    assert s["vrmse_demo"] < 0.1 * peak_speed
+    assert s["final_dist"] < 1.0
+
+
+def test_certificate_on_trained_model(trained):
+    demos, model = trained
+    cert = certify(model, demos, seed=0)
+    assert cert["vdot_nonnegative"] == 0 and cert["v_nonpositive"] == 0
+    assert cert["det_sign_changes"] == 0 and cert["det_min"] > 0
+    assert cert["converged_fraction"] == 1.0
+    assert cert["passed"]
+    # The analytic V_dot agrees with a central difference of V along the field.
+    x = np.random.default_rng(1).uniform(cert["box_lo"], cert["box_hi"], (50, 2))
+    h = 1e-4
+    f = model.velocity(x)
+    fd = (model.energy(x + h * f) - model.energy(x - h * f)) / (2 * h)
+    np.testing.assert_allclose(model.energy_rate(x), fd, rtol=1e-5, atol=1e-10)
+
+
+def test_training_is_deterministic_for_a_seed():
+    demos = synthetic_stroke(n_demos=1, k=100)
+    preset = small_preset()
+    preset.train.iterations = preset.train.min_iterations = 30
+    a = train(demos, preset, UNITS, progress=False)
+    b = train(demos, preset, UNITS, progress=False)
+    x = demos[0].x
+    assert np.array_equal(a.velocity(x), b.velocity(x))
+    preset.train.seed = 1
+    c = train(demos, preset, UNITS, progress=False)
+    assert not np.array_equal(a.velocity(x), c.velocity(x))
+
+
+def test_save_load_round_trip(trained, tmp_path):
+    demos, model = trained
+    model.certificate = {"passed": True}
+    path = tmp_path / "m.pt"
+    model.save(path)
+    raw = torch.load(path, weights_only=True)
+    assert raw["method"] == "lyapunov" and raw["units"] == UNITS
+    for loaded in (LyapunovDS.load(path), load_model(path)):
+        x = demos[0].x[::10]
+        np.testing.assert_array_equal(loaded.velocity(x), model.velocity(x))
+        assert loaded.certificate == {"passed": True}
+        assert loaded.training["iterations"] == model.training["iterations"]
+
+
+def test_bad_states_and_files_give_one_line_errors(trained, tmp_path):
+    _, model = trained
+    with pytest.raises(UserError, match=r"expects \(N, 2\)"):
+        model.velocity(np.zeros((4, 3)))
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a model at all")
+    for path, pattern in ((junk, "not a robot_app model"), (tmp_path / "missing.pt", "no such model file")):
+        with pytest.raises(UserError, match=pattern) as e:
+            load_model(path)
+        assert str(path) in str(e.value) and "\n" not in str(e.value)
+    other = tmp_path / "dict.pt"
+    torch.save({"hello": torch.zeros(2)}, other)
+    with pytest.raises(UserError, match="no 'method'"):
+        load_model(other)
+
+
+def test_bad_trajectories_are_rejected():
+    t = np.linspace(0, 1, 10)
+    with pytest.raises(UserError, match="NaN"):
+        Trajectory(t, np.full((10, 2), np.nan), np.zeros((10, 2)))
+    with pytest.raises(UserError, match="shape"):
+        Trajectory(t, np.zeros((10, 2)), np.zeros((9, 2)))
+    with pytest.raises(UserError, match="increasing"):
+        Trajectory(t[::-1], np.zeros((10, 2)), np.zeros((10, 2)))
+    with pytest.raises(UserError, match="no demonstrations"):
+        train([], small_preset(), UNITS, progress=False)
