@@ -1,0 +1,227 @@
+"""Demonstration folders ``demos/<skill>/``: ``demo_000.npz, demo_001.npz, ...`` + ``meta.json``.
+
+Each ``.npz`` holds what the robot measured, sampled at the skill's fixed rate:
+
+=================  ========  ===========================================================
+array              shape     meaning
+=================  ========  ===========================================================
+``t_s``            (K,)      sample times from 0, s (exactly k / sample_rate_hz)
+``q_rad``          (K, 7)    measured joint angles panda_joint1..7, rad
+``dq_rad_s``       (K, 7)    measured joint velocities, rad/s
+``tip_world_m``    (K, 3)    pen tip by forward kinematics of ``q_rad``, base frame, m
+``p_board_m``      (K, 2)    pen tip in board coordinates (u, v), m
+``v_board_m_s``    (K, 2)    pen tip velocity in board coordinates, m/s (``J(q) dq``)
+``w_board_m``      (K,)      pen tip height above the board plane, m
+``guide_board_m``  (K, 2)    where the guiding hand was at each sample, m
+=================  ========  ===========================================================
+
+An episode interrupted before its end is kept as ``demo_NNN_partial.npz`` (and flagged in
+``meta.json``); `load_trajectories` reads only complete ``demo_NNN.npz`` files.
+"""
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+
+from robot_app.ds.data import Trajectory
+from robot_app.errors import UserError, file_error
+from robot_app.io.atomic import write_json_atomic, write_npz_atomic
+
+SCHEMA = "robot_app.demos"
+SCHEMA_VERSION = 1
+META_NAME = "meta.json"
+DEMO_RE = re.compile(r"^demo_(\d{3,})\.npz$")
+ANY_DEMO_RE = re.compile(r"^demo_(\d{3,})(_partial)?\.npz$")
+RATE_TOL = 1e-6  # relative tolerance of the sample period against meta's rate
+# name -> trailing shape (K, *shape); the contract that learn and outside tools rely on
+REQUIRED_ARRAYS = {
+    "t_s": (),
+    "q_rad": (7,),
+    "dq_rad_s": (7,),
+    "tip_world_m": (3,),
+    "p_board_m": (2,),
+    "v_board_m_s": (2,),
+}
+OPTIONAL_ARRAYS = {"w_board_m": (), "guide_board_m": (2,)}
+ARRAY_UNITS = {
+    "t_s": "s", "q_rad": "rad", "dq_rad_s": "rad/s", "tip_world_m": "m (base frame)",
+    "p_board_m": "m (board u, v)", "v_board_m_s": "m/s (board u, v)", "w_board_m": "m (height above board)",
+    "guide_board_m": "m (board u, v)",
+}
+
+
+# ----- reading ------------------------------------------------------------------------------
+def read_meta(folder) -> dict:
+    """The validated ``meta.json`` of a skill folder."""
+    path = Path(folder) / META_NAME
+    if not path.is_file():
+        raise file_error(path, "missing: not a robot_app demo folder (record one with `python -m robot_app record`)")
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise file_error(path, f"not valid JSON ({e})")
+    if not isinstance(meta, dict) or meta.get("schema") != SCHEMA:
+        raise file_error(path, f"not a robot_app demos meta file (schema {SCHEMA!r} expected)")
+    if meta.get("schema_version") != SCHEMA_VERSION:
+        raise file_error(path, f"schema version {meta.get('schema_version')!r}, this robot_app reads {SCHEMA_VERSION}")
+    rate = meta.get("sample_rate_hz")
+    if not isinstance(rate, (int, float)) or isinstance(rate, bool) or not rate > 0:
+        raise file_error(path, f"sample_rate_hz {rate!r} is not a positive number")
+    if not isinstance(meta.get("episodes", []), list):
+        raise file_error(path, "episodes is not a list")
+    return meta
+
+
+def read_demo(path, sample_rate_hz: float = None) -> dict:
+    """Load and validate one demo ``.npz`` (no pickles); returns its arrays by name.
+
+    Parameters
+    ----------
+    path : path
+    sample_rate_hz : float, optional
+        If given, the sample times must be exactly ``k / sample_rate_hz``.
+    """
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise file_error(path, "not found")
+    except (OSError, ValueError, EOFError) as e:
+        raise file_error(path, f"not a readable .npz file ({e})")
+    missing = [k for k in REQUIRED_ARRAYS if k not in arrays]
+    if missing:
+        raise file_error(path, f"missing array(s) {', '.join(missing)}")
+    K = arrays["t_s"].shape[0] if arrays["t_s"].ndim == 1 else None
+    for name, tail in {**REQUIRED_ARRAYS, **OPTIONAL_ARRAYS}.items():
+        if name not in arrays:
+            continue
+        a = arrays[name]
+        if K is None or a.shape != (K, *tail):
+            raise file_error(path, f"array '{name}' has shape {a.shape}, expected {('K', *tail)} with K = len(t_s)")
+        if not np.issubdtype(a.dtype, np.floating):
+            raise file_error(path, f"array '{name}' has dtype {a.dtype}, expected floating point")
+        if not np.all(np.isfinite(a)):
+            raise file_error(path, f"array '{name}' contains NaN or infinite values")
+    t = arrays["t_s"]
+    if K < 2:
+        raise file_error(path, f"has {K} samples, need at least 2")
+    if np.any(np.diff(t) <= 0):
+        raise file_error(path, "t_s is not strictly increasing")
+    if sample_rate_hz is not None:
+        expected = t[0] + np.arange(K) / sample_rate_hz
+        if np.abs(t - expected).max() > RATE_TOL * max(1.0, t[-1]):
+            raise file_error(path, f"sample times are not exactly {sample_rate_hz:g} Hz as meta.json says")
+    return arrays
+
+
+def demo_files(folder, include_partial: bool = False) -> list:
+    """Demo files of a folder sorted by index (partial ones only if asked)."""
+    pattern = ANY_DEMO_RE if include_partial else DEMO_RE
+    files = [p for p in Path(folder).iterdir() if pattern.match(p.name)]
+    return sorted(files, key=lambda p: int(pattern.match(p.name).group(1)))
+
+
+def load_trajectories(folder):
+    """Every complete demo of a skill folder as board-frame trajectories, plus its metadata.
+
+    Parameters
+    ----------
+    folder : path
+        ``demos/<skill>/``.
+
+    Returns
+    -------
+    trajectories : list of Trajectory
+        ``Trajectory(t_s, x=p_board_m, x_dot=v_board_m_s)`` per demo, metres and m/s.
+    meta : dict
+        The folder's ``meta.json``.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise file_error(folder, "demo folder not found")
+    meta = read_meta(folder)
+    files = demo_files(folder)
+    if not files:
+        partial = demo_files(folder, include_partial=True)
+        hint = f" (only {len(partial)} partial episode(s))" if partial else ""
+        raise file_error(folder, f"contains no complete demo_NNN.npz{hint}")
+    trajectories = []
+    for f in files:
+        a = read_demo(f, meta["sample_rate_hz"])
+        try:
+            trajectories.append(Trajectory(a["t_s"], a["p_board_m"], a["v_board_m_s"]))
+        except UserError as e:
+            raise file_error(f, str(e))
+    return trajectories, meta
+
+
+# ----- writing ------------------------------------------------------------------------------
+class DemoWriter:
+    """Appends episodes to a skill folder; never overwrites a demo unless `force` is given.
+
+    Parameters
+    ----------
+    folder : path
+        ``demos/<skill>/``; created if missing, extended if it holds demos already.
+    meta : dict
+        Session metadata (schema, robot, rates, calibration, ...) without ``episodes``.
+    force : bool
+        Delete the folder's existing demos and meta.json before the first new episode.
+    """
+
+    def __init__(self, folder, meta: dict, force: bool = False):
+        self.folder = Path(folder)
+        self.meta_path = self.folder / META_NAME
+        self._force_pending = force
+        self.existing = []
+        if self.folder.exists() and not self.folder.is_dir():
+            raise file_error(self.folder, "exists and is not a folder")
+        if not force and self.folder.is_dir() and (self.meta_path.exists() or demo_files(self.folder, True)):
+            old = read_meta(self.folder)
+            if old["sample_rate_hz"] != meta["sample_rate_hz"]:
+                raise file_error(self.meta_path, f"skill recorded at {old['sample_rate_hz']:g} Hz, this session at "
+                                                 f"{meta['sample_rate_hz']:g} Hz: use another --skill or --force")
+            self.existing = list(old.get("episodes", []))
+            meta = {**meta, "created_utc": old.get("created_utc", meta.get("created_utc"))}
+        self.meta = {**meta, "episodes": self.existing}
+
+    def _next_index(self) -> int:
+        used = [int(ANY_DEMO_RE.match(p.name).group(1)) for p in demo_files(self.folder, True)] if self.folder.is_dir() else []
+        used += [int(ANY_DEMO_RE.match(e["file"]).group(1)) for e in self.meta["episodes"] if ANY_DEMO_RE.match(e.get("file", ""))]
+        return max(used, default=-1) + 1
+
+    def _clear_for_force(self) -> None:
+        if self._force_pending and self.folder.is_dir():
+            for f in demo_files(self.folder, include_partial=True):
+                f.unlink()
+            if self.meta_path.exists():
+                self.meta_path.unlink()
+        self._force_pending = False
+
+    def write_episode(self, arrays: dict, info: dict, partial: bool = False) -> Path:
+        """Write one episode's arrays and add its entry to meta.json (both atomically).
+
+        Parameters
+        ----------
+        arrays : dict of ndarray
+            At least `REQUIRED_ARRAYS`, sampled at the session's rate.
+        info : dict
+            Episode metadata (source, seed, ...), stored in ``meta.json``'s episode list.
+        partial : bool
+            The episode was interrupted: named ``demo_NNN_partial.npz``.
+        """
+        self._clear_for_force()
+        index = self._next_index()
+        name = f"demo_{index:03d}{'_partial' if partial else ''}.npz"
+        path = self.folder / name
+        write_npz_atomic(path, **{k: np.asarray(v, dtype=float) for k, v in arrays.items()})
+        t = np.asarray(arrays["t_s"])
+        entry = {"file": name, **info, "samples": int(len(t)),
+                 "duration_s": float(t[-1] - t[0]) if len(t) else 0.0, "partial": bool(partial)}
+        self.meta["episodes"].append(entry)
+        self.meta["updated_utc"] = info.get("created_utc", self.meta.get("created_utc"))
+        write_json_atomic(self.meta_path, self.meta)
+        return path

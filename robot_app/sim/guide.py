@@ -1,0 +1,196 @@
+"""Guide strokes: where the virtual hand drags the pen, as a time-parametrised board path.
+
+Sources: LASA handwriting (scaled and placed onto the board), a user's CSV file, and optional
+seeded tremor / speed variation. Pure numpy + scipy; the hand itself is `Scene.move_hand`.
+"""
+
+import csv
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.interpolate import PchipInterpolator
+
+from robot_app.ds import lasa
+from robot_app.errors import UserError, file_error
+
+DEFAULT_LASA_SCALE_M_PER_MM = 0.004  # 1 LASA mm -> 4 mm on the board (a 50 mm shape -> 0.2 m)
+DEFAULT_SPEED_M_S = 0.1  # peak speed of an untimed CSV stroke, m/s
+UNTIMED_SAMPLE_S = 0.005  # resampling period of untimed strokes, s
+TREMOR_MM = 0.3  # tremor amplitude at --noise 1, mm on the board
+TREMOR_HZ = (5.0, 9.0)  # physiological tremor band, Hz
+SPEED_VARIATION = 0.15  # relative speed variation at --noise 1
+
+
+@dataclass(frozen=True)
+class Guide:
+    """A stroke the hand follows: board positions at strictly increasing times from 0.
+
+    Attributes
+    ----------
+    source : str
+        Where it came from, e.g. ``"lasa:GShape:0"`` or ``"path:stroke.csv"``.
+    t_s : ndarray (G,)
+        Times, s, starting at 0.
+    p_board_m : ndarray (G, 2)
+        Board positions (u, v), m.
+    """
+
+    source: str
+    t_s: np.ndarray
+    p_board_m: np.ndarray
+    _interp: PchipInterpolator = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        t = np.asarray(self.t_s, dtype=float)
+        x = np.asarray(self.p_board_m, dtype=float)
+        if x.ndim != 2 or x.shape[1] != 2 or t.shape != (len(x),) or len(x) < 2:
+            raise UserError(f"guide {self.source}: need (G,) times and (G, 2) positions, got {t.shape} and {x.shape}")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(x))):
+            raise UserError(f"guide {self.source}: contains NaN or infinite values")
+        if np.any(np.diff(t) <= 0):
+            raise UserError(f"guide {self.source}: times are not strictly increasing")
+        t = t - t[0]
+        object.__setattr__(self, "t_s", t)
+        object.__setattr__(self, "p_board_m", x)
+        object.__setattr__(self, "_interp", PchipInterpolator(t, x, axis=0))
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_s[-1])
+
+    def position(self, t_s) -> np.ndarray:
+        """Board position(s) (..., 2) at time(s) `t_s`, held at the ends (C1 cubic, no overshoot)."""
+        return self._interp(np.clip(t_s, 0.0, self.duration_s))
+
+    def velocity(self, t_s) -> np.ndarray:
+        """Board velocity (..., 2), m/s, at time(s) `t_s` (zero outside the stroke)."""
+        t = np.asarray(t_s, dtype=float)
+        v = self._interp.derivative()(np.clip(t, 0.0, self.duration_s))
+        inside = (t >= 0.0) & (t <= self.duration_s)
+        return v * inside[..., None]
+
+
+# ----- sources ------------------------------------------------------------------------------
+def parse_source(text: str):
+    """Split a ``--source`` value into ``(kind, arg)``: lasa, path, keyboard or mouse."""
+    if text in ("keyboard", "mouse"):
+        return text, None
+    if text.startswith("lasa:"):
+        return "lasa", text[len("lasa:"):]
+    if text.lower().endswith(".csv"):
+        return "path", text
+    raise UserError(f"--source {text!r}: expected lasa:<Shape>[:<i>], a .csv path, keyboard or mouse")
+
+
+def lasa_guides(spec: str, scale_m_per_mm=DEFAULT_LASA_SCALE_M_PER_MM, center_board_m=(0.0, 0.0)) -> list:
+    """Guides of a LASA shape, ``"GShape"`` (all demos) or ``"GShape:3"`` (one demo).
+
+    All demos of the shape share one placement: the bounding box of the whole shape is
+    centred at `center_board_m` and LASA millimetres are scaled by `scale_m_per_mm`; LASA's
+    own timing is kept. The board u axis is LASA's x, v its y.
+    """
+    name, _, index = spec.partition(":")
+    if index and not index.isdigit():
+        raise UserError(f"--source lasa:{spec}: demo index {index!r} is not a number")
+    demos_all = lasa.load_shape(name)
+    chosen = list(range(len(demos_all))) if not index else [int(index)]
+    lasa.load_shape(name, chosen)  # validates the index
+    X = np.concatenate([d.x for d in demos_all])
+    mid_mm = (X.min(axis=0) + X.max(axis=0)) / 2.0
+    guides = []
+    for i in chosen:
+        d = demos_all[i]
+        p_board = (d.x - mid_mm) * scale_m_per_mm + np.asarray(center_board_m, dtype=float)
+        guides.append(Guide(f"lasa:{name}:{i}", d.t_s, p_board))
+    return guides
+
+
+def _read_csv_rows(path: Path):
+    try:
+        with open(path, newline="") as f:
+            rows = [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
+    except OSError as e:
+        raise file_error(path, f"cannot read ({e.strerror})")
+    except (UnicodeDecodeError, csv.Error) as e:
+        raise file_error(path, f"not a CSV text file ({e})")
+    if not rows:
+        raise file_error(path, "is empty")
+    header = None
+    try:
+        [float(x) for x in rows[0]]
+    except ValueError:
+        header, rows = [h.strip() for h in rows[0]], rows[1:]
+    return header, rows
+
+
+def csv_guide(path, speed_m_s=DEFAULT_SPEED_M_S) -> Guide:
+    """A user's stroke from a CSV file: columns ``t_s,u_m,v_m`` or ``u_m,v_m`` (header optional).
+
+    Untimed strokes get a minimum-jerk speed profile along their arc length with peak
+    speed `speed_m_s`.
+    """
+    path = Path(path)
+    header, rows = _read_csv_rows(path)
+    ncol = len(header) if header else len(rows[0]) if rows else 0
+    if header and [h.lower() for h in header] not in (["t_s", "u_m", "v_m"], ["u_m", "v_m"], ["t", "u", "v"], ["u", "v"]):
+        raise file_error(path, f"header {','.join(header)} is not t_s,u_m,v_m or u_m,v_m")
+    if ncol not in (2, 3):
+        raise file_error(path, f"has {ncol} columns, expected t_s,u_m,v_m or u_m,v_m")
+    try:
+        data = np.array([[float(x) for x in r] for r in rows], dtype=float)
+    except ValueError as e:
+        raise file_error(path, f"non-numeric value ({e})")
+    if data.ndim != 2 or data.shape[1] != ncol:
+        raise file_error(path, f"rows do not all have {ncol} columns")
+    if len(data) < 2:
+        raise file_error(path, f"has {len(data)} data rows, need at least 2")
+    if not np.all(np.isfinite(data)):
+        raise file_error(path, "contains NaN or infinite values")
+    source = f"path:{path.name}"
+    if ncol == 3:
+        if np.any(np.diff(data[:, 0]) <= 0):
+            raise file_error(path, "column t_s is not strictly increasing")
+        return Guide(source, data[:, 0], data[:, 1:])
+    return _timed_by_min_jerk(source, data, speed_m_s, path)
+
+
+def _timed_by_min_jerk(source, p_board_m, speed_m_s, path) -> Guide:
+    seg = np.linalg.norm(np.diff(p_board_m, axis=0), axis=1)
+    keep = np.concatenate([[True], seg > 0])
+    p, seg = p_board_m[keep], seg[seg > 0]
+    if len(p) < 2:
+        raise file_error(path, "all points coincide: the stroke has zero length")
+    if not speed_m_s > 0:
+        raise UserError(f"--speed must be positive, got {speed_m_s}")
+    s_knots = np.concatenate([[0.0], np.cumsum(seg)])
+    length = s_knots[-1]
+    duration = 1.875 * length / speed_m_s  # min-jerk peak speed is 1.875 L / T
+    t = np.arange(0.0, duration + UNTIMED_SAMPLE_S / 2, UNTIMED_SAMPLE_S)
+    tau = t / t[-1]
+    s = length * (10 * tau**3 - 15 * tau**4 + 6 * tau**5)
+    xy = np.column_stack([np.interp(s, s_knots, p[:, 0]), np.interp(s, s_knots, p[:, 1])])
+    return Guide(source, t, xy)
+
+
+def add_noise(guide: Guide, level: float, rng: np.random.Generator) -> Guide:
+    """Hand tremor (5-9 Hz, `TREMOR_MM` at level 1) and a smooth speed variation, seeded.
+
+    Both vanish at the stroke's ends, so the start and goal points are kept.
+    """
+    if level <= 0:
+        return guide
+    T = guide.duration_s
+    t = np.linspace(0.0, T, max(len(guide.t_s), int(T * 200) + 1))
+    envelope = np.sin(np.pi * t / T) ** 2
+    # speed variation: warp w(t) = t + a T sin(2 pi k t / T) / (2 pi k), monotone since |a| < 1
+    k = rng.integers(1, 4)
+    a = np.clip(level * SPEED_VARIATION * rng.uniform(-1, 1), -0.9, 0.9)
+    warped = t + a * T * np.sin(2 * np.pi * k * t / T) / (2 * np.pi * k)
+    p = guide.position(warped)
+    for axis in range(2):
+        for _ in range(3):
+            f = rng.uniform(*TREMOR_HZ)
+            amp = level * TREMOR_MM * 1e-3 / np.sqrt(3) * rng.uniform(0.5, 1.5)
+            p[:, axis] += envelope * amp * np.sin(2 * np.pi * f * t + rng.uniform(0, 2 * np.pi))
+    return Guide(f"{guide.source}+noise{level:g}", t, p)
