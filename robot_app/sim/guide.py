@@ -147,20 +147,25 @@ def csv_guide(path, speed_m_s=DEFAULT_SPEED_M_S) -> Guide:
         raise file_error(path, f"has {len(data)} data rows, need at least 2")
     if not np.all(np.isfinite(data)):
         raise file_error(path, "contains NaN or infinite values")
-    source = f"path:{path.name}"
+    source = str(path)
     if ncol == 3:
         if np.any(np.diff(data[:, 0]) <= 0):
             raise file_error(path, "column t_s is not strictly increasing")
         return Guide(source, data[:, 0], data[:, 1:])
-    return _timed_by_min_jerk(source, data, speed_m_s, path)
+    return min_jerk_guide(source, data, speed_m_s)
 
 
-def _timed_by_min_jerk(source, p_board_m, speed_m_s, path) -> Guide:
+def min_jerk_guide(source: str, p_board_m, speed_m_s=DEFAULT_SPEED_M_S) -> Guide:
+    """Time an untimed polyline (N, 2) with a minimum-jerk profile along its arc length.
+
+    The stroke starts and ends at rest; its peak speed is `speed_m_s`.
+    """
+    p_board_m = np.asarray(p_board_m, dtype=float)
     seg = np.linalg.norm(np.diff(p_board_m, axis=0), axis=1)
     keep = np.concatenate([[True], seg > 0])
     p, seg = p_board_m[keep], seg[seg > 0]
     if len(p) < 2:
-        raise file_error(path, "all points coincide: the stroke has zero length")
+        raise UserError(f"{source}: all points coincide, the stroke has zero length")
     if not speed_m_s > 0:
         raise UserError(f"--speed must be positive, got {speed_m_s}")
     s_knots = np.concatenate([[0.0], np.cumsum(seg)])

@@ -32,6 +32,7 @@ with quiet_c_output():
 from robot_app.errors import UserError
 from robot_app.geometry import BoardFrame, upright_board_transform
 from robot_app.io.atomic import write_bytes_atomic
+from robot_app.sim_defaults import BOARD_CENTER_M, BOARD_SIZE_M, BOARD_TILT_DEG
 from robot_app.robot.kinematics import (
     ARM_JOINTS,
     FINGER_JOINTS,
@@ -42,9 +43,6 @@ from robot_app.robot.kinematics import (
     panda_urdf_path,
 )
 
-DEFAULT_BOARD_CENTER_M = (0.6, 0.0, 0.75)  # board centre in the base frame, m
-DEFAULT_BOARD_TILT_DEG = 20.0  # tilted back from vertical
-DEFAULT_BOARD_SIZE_M = (0.5, 0.4)  # width (u) x height (v), m
 PEN_TIP_RADIUS_M = 0.002  # radius of the pen's ball tip, m
 PEN_RADIUS_M = 0.007  # visual radius of the pen body, m
 PEN_LENGTH_M = 0.14  # visual length of the pen body ending at the tip, m
@@ -58,7 +56,7 @@ Q_START_RAD = (0.0, -0.3, 0.0, -2.0, 0.0, 1.9, 0.785)
 
 def default_board() -> BoardFrame:
     """The default whiteboard: 0.5 x 0.4 m, centre 0.75 m high, tilted back 20 degrees."""
-    return BoardFrame(upright_board_transform(DEFAULT_BOARD_CENTER_M, DEFAULT_BOARD_TILT_DEG), DEFAULT_BOARD_SIZE_M)
+    return BoardFrame(upright_board_transform(BOARD_CENTER_M, BOARD_TILT_DEG), BOARD_SIZE_M)
 
 
 @dataclass

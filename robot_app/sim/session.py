@@ -1,0 +1,203 @@
+"""The `calibrate` and `record` modes: validate everything first, then simulate and write.
+
+Bad input (unknown shape, malformed CSV, a stroke off the board or out of reach, a missing
+calibration) is reported before anything is written. Episodes are written atomically as
+they finish; Ctrl-C (or SIGTERM) keeps the finished ones and saves the samples of the one
+in progress as ``demo_NNN_partial.npz``.
+"""
+
+import contextlib
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from robot_app.errors import UserError
+from robot_app.geometry import BoardFrame
+from robot_app.io import calibration as calio
+from robot_app.io import demos as demoio
+from robot_app.io.calibration import utc_now
+from robot_app.robot.kinematics import ARM_JOINTS, TIP_FRAME, URDF_RELATIVE, PandaKinematics, urdf_sha256
+from robot_app.sim import guide as guides
+from robot_app.sim.calibrate import calibrate_board
+from robot_app.sim.recorder import EpisodeBuffer, RecordConfig, check_guide, record_episode
+from robot_app.sim.scene import ARM_FRICTION_NM_S, Scene, SceneConfig, default_board
+
+VELOCITY_SOURCE = ("J(q) @ dq: Pinocchio LOCAL_WORLD_ALIGNED pen_tip Jacobian times the measured joint "
+                   "velocities, rotated into the calibrated board frame")
+
+
+# ----- calibrate ----------------------------------------------------------------------------
+def run_calibrate(out_path, sim_board: BoardFrame, guess_board: BoardFrame, n_points: int = 5,
+                  force: bool = False, gui: bool = False, progress: bool = True) -> calio.Calibration:
+    """Touch the simulated board, fit it and write the calibration file.
+
+    Parameters
+    ----------
+    out_path : path
+        Calibration file to write (refuses to replace one without `force`).
+    sim_board : BoardFrame
+        Where the board really is in the simulated cell.
+    guess_board : BoardFrame
+        The nominal pose the robot starts its search from.
+    """
+    out_path = Path(out_path)
+    if out_path.exists() and not force:
+        raise UserError(f"{out_path}: exists; pass --force to measure and replace it")
+    kin = PandaKinematics()
+    with Scene(SceneConfig(board=sim_board, gui=gui)) as scene, \
+            tqdm(total=n_points, desc="calibrate", unit="touch", disable=not progress, file=sys.stderr) as bar:
+        cal = calibrate_board(scene, kin, guess_board, n_points, on_point=bar.update)
+    calio.save_calibration(out_path, cal)
+    return cal
+
+
+def load_calibration_for_sim(path):
+    """The calibration and a scene config of the cell it was measured in."""
+    cal = calio.load_calibration(path)
+    config = SceneConfig(board=cal.sim_board or default_board(), pen_offset_m=cal.pen_offset_m)
+    return cal, config
+
+
+# ----- record -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RecordRequest:
+    """Everything the record mode was asked for."""
+
+    source: str  # lasa:<Shape>[:i], a .csv path, keyboard or mouse
+    skill: str = None  # folder name under demos_root (default: derived from the source)
+    demos_root: Path = Path("demos")
+    calibration_path: Path = calio.DEFAULT_PATH
+    rate_hz: float = 100.0
+    scale_m_per_mm: float = guides.DEFAULT_LASA_SCALE_M_PER_MM
+    center_board_m: tuple = (0.0, 0.0)
+    speed_m_s: float = guides.DEFAULT_SPEED_M_S
+    noise: float = 0.0
+    seed: int = 0
+    force: bool = False
+    gui: bool = False
+    progress: bool = True
+
+
+def default_skill_name(source: str) -> str:
+    """``lasa:GShape:2 -> GShape``, ``strokes/s1.csv -> s1``, ``keyboard -> keyboard``."""
+    kind, arg = guides.parse_source(source)
+    if kind == "lasa":
+        return arg.split(":")[0]
+    if kind == "path":
+        return Path(arg).stem
+    return kind
+
+
+def build_guides(req: RecordRequest) -> list:
+    """The guide strokes of a non-interactive source, noise applied (seeded per episode)."""
+    kind, arg = guides.parse_source(req.source)
+    if kind == "lasa":
+        base = guides.lasa_guides(arg, req.scale_m_per_mm, req.center_board_m)
+    elif kind == "path":
+        base = [guides.csv_guide(arg, req.speed_m_s)]
+    else:
+        raise UserError(f"--source {kind} is interactive and needs --gui")
+    if req.noise < 0:
+        raise UserError(f"--noise {req.noise:g} must be >= 0")
+    return [guides.add_noise(g, req.noise, np.random.default_rng([req.seed, i])) for i, g in enumerate(base)]
+
+
+def session_meta(req: RecordRequest, skill: str, cal: calio.Calibration, config: RecordConfig, kin) -> dict:
+    """meta.json of a skill folder (without the episode list)."""
+    return {
+        "schema": demoio.SCHEMA,
+        "schema_version": demoio.SCHEMA_VERSION,
+        "skill": skill,
+        "created_utc": utc_now(),
+        "robot": {"name": "Franka Emika Panda (simulated, PyBullet)", "urdf": f"pybullet_data/{URDF_RELATIVE}",
+                  "urdf_sha256": urdf_sha256(kin.urdf_path), "arm_joints": list(ARM_JOINTS),
+                  "tool": {"frame": TIP_FRAME, "offset_from_panda_hand_m": kin.pen_offset_m,
+                           "tip_radius_m": cal.pen_tip_radius_m}, "base_frame": "panda_link0"},
+        "frame": "board: u right, v up (facing the board), origin at the board centre, metres",
+        "arrays": demoio.ARRAY_UNITS,
+        "sample_rate_hz": config.rate_hz,
+        "sim_rate_hz": config.sim_hz,
+        "velocity_source": VELOCITY_SOURCE,
+        "recorder": {"mode": "kinesthetic-style: compliant arm (gravity-compensated torque control, motors off), "
+                             "virtual hand = fixed constraint dragging the pen along the guide; pen-board "
+                             "collisions filtered, tip held on the calibrated plane by the hand",
+                     "hand_max_force_n": config.hand_max_force_n, "arm_friction_nm_s_rad": ARM_FRICTION_NM_S,
+                     "settle_s": config.settle_s},
+        "calibration": {"path": str(req.calibration_path), "sha256": calio.file_sha256(req.calibration_path),
+                        "created_utc": cal.created_utc, "T_base_board": cal.board.T_world_board.tolist(),
+                        "size_m": cal.board.size_m.tolist()},
+        "guide": {"source": req.source, "scale_m_per_mm": req.scale_m_per_mm,
+                  "center_board_m": list(req.center_board_m), "speed_m_s": req.speed_m_s, "noise": req.noise,
+                  "seed": req.seed},
+    }
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt():
+    """Turn SIGTERM into KeyboardInterrupt so a killed recording still saves what it has."""
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        old = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def episode_info(source: str, req: RecordRequest, cal_sha: str) -> dict:
+    return {"source": source, "seed": req.seed, "noise": req.noise, "created_utc": utc_now(),
+            "calibration_sha256": cal_sha}
+
+
+def save_buffer(writer, buffer: EpisodeBuffer, info: dict, partial: bool):
+    """Write an episode if it has at least two samples; returns the path or None."""
+    if len(buffer) < 2:
+        return None
+    return writer.write_episode(buffer.arrays(), info, partial=partial)
+
+
+def run_record(req: RecordRequest) -> dict:
+    """Record a skill from `req.source`; returns a summary dict (folder, files, timing)."""
+    cal, scene_config = load_calibration_for_sim(req.calibration_path)
+    config = RecordConfig(rate_hz=req.rate_hz, sim_hz=scene_config.sim_hz)
+    skill = req.skill or default_skill_name(req.source)
+    if not skill or "/" in skill or skill.startswith("."):
+        raise UserError(f"--skill {skill!r}: expected a plain folder name")
+    folder = Path(req.demos_root) / skill
+    kind, _ = guides.parse_source(req.source)
+    kin = PandaKinematics(pen_offset_m=cal.pen_offset_m)
+    if kind in ("keyboard", "mouse"):
+        from robot_app.sim.teleop import run_teleop_session
+
+        return run_teleop_session(req, kind, skill, folder, cal, scene_config, config, kin)
+    all_guides = build_guides(req)
+    q_starts = [check_guide(kin, cal.board, g) for g in all_guides]
+    writer = demoio.DemoWriter(folder, session_meta(req, skill, cal, config, kin), force=req.force)
+    cal_sha = calio.file_sha256(req.calibration_path)
+    total = sum(int(np.floor((g.duration_s + config.settle_s) * config.rate_hz + 1e-9)) + 1 for g in all_guides)
+    written, wall0 = [], time.perf_counter()
+    with sigterm_as_interrupt(), Scene(scene_config) as scene, \
+            tqdm(total=total, desc=f"record {skill}", unit="sample", disable=not req.progress, file=sys.stderr) as bar:
+        for g, q0 in zip(all_guides, q_starts):
+            buffer = EpisodeBuffer()
+            try:
+                record_episode(scene, kin, cal.board, g, config, q0, buffer, on_sample=bar.update)
+            except KeyboardInterrupt:
+                path = save_buffer(writer, buffer, episode_info(g.source, req, cal_sha), partial=True)
+                if path is not None:
+                    print(f"interrupted: kept {len(written)} finished episode(s); partial episode saved as {path}",
+                          file=sys.stderr)
+                raise
+            written.append(save_buffer(writer, buffer, episode_info(g.source, req, cal_sha), partial=False))
+    return {"folder": folder, "files": written, "wall_s": time.perf_counter() - wall0,
+            "sim_s": sum(g.duration_s + config.settle_s for g in all_guides)}

@@ -1,0 +1,5 @@
+"""Defaults of the simulated cell that the CLI shows without importing the simulator."""
+
+BOARD_CENTER_M = (0.6, 0.0, 0.75)  # board centre in the base frame, m
+BOARD_TILT_DEG = 20.0  # tilted back from vertical, degrees
+BOARD_SIZE_M = (0.5, 0.4)  # width (u) x height (v), m
