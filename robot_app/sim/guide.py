@@ -137,12 +137,13 @@ def csv_guide(path, speed_m_s=DEFAULT_SPEED_M_S) -> Guide:
         raise file_error(path, f"header {','.join(header)} is not t_s,u_m,v_m or u_m,v_m")
     if ncol not in (2, 3):
         raise file_error(path, f"has {ncol} columns, expected t_s,u_m,v_m or u_m,v_m")
+    for i, r in enumerate(rows):
+        if len(r) != ncol:
+            raise file_error(path, f"rows do not all have {ncol} columns (data row {i + 1} has {len(r)})")
     try:
-        data = np.array([[float(x) for x in r] for r in rows], dtype=float)
+        data = np.array([[float(x) for x in r] for r in rows], dtype=float).reshape(len(rows), ncol)
     except ValueError as e:
         raise file_error(path, f"non-numeric value ({e})")
-    if data.ndim != 2 or data.shape[1] != ncol:
-        raise file_error(path, f"rows do not all have {ncol} columns")
     if len(data) < 2:
         raise file_error(path, f"has {len(data)} data rows, need at least 2")
     if not np.all(np.isfinite(data)):
