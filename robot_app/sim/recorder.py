@@ -63,10 +63,13 @@ class EpisodeBuffer:
         return {k: np.array(v, dtype=float).reshape((len(v),) + shapes.get(k, ())) for k, v in self.rows.items()}
 
 
-def check_guide(kin, board, guide, q_rest=None) -> np.ndarray:
+def check_guide(kin, board, guide) -> np.ndarray:
     """Check that a guide lies on the board and is reachable; return the start posture (7,).
 
-    Raises a one-line `UserError` naming the guide and the first offending point.
+    IK (pen perpendicular to the board) is solved at `REACH_CHECK_POINTS` points along the
+    guide, each from the previous solution; each must converge with every joint at least
+    `REACH_MIN_MARGIN_RAD` from its limit. Raises a one-line `UserError` naming the guide
+    and the first offending point.
     """
     inside = board.contains(guide.p_board_m)
     if not np.all(inside):
@@ -75,19 +78,16 @@ def check_guide(kin, board, guide, q_rest=None) -> np.ndarray:
         raise UserError(f"guide {guide.source} leaves the board: (u, v) = ({u:.3f}, {v:.3f}) m is outside the "
                         f"{w:.2f} x {h:.2f} m board centred at 0 (use --scale/--center)")
     axis = -board.normal_world
-    start = None
-    q = None
+    q_path = []
     for t in np.linspace(0.0, guide.duration_s, REACH_CHECK_POINTS):
         p_board = guide.position(t)
-        kwargs = {} if q_rest is None else {"q_rest": q_rest}
-        r = solve_tip_ik(kin, board.board_to_world(p_board), axis, q_init=q, **kwargs)
+        r = solve_tip_ik(kin, board.board_to_world(p_board), axis, q_init=q_path[-1] if q_path else None)
         if not r.converged or r.min_margin_rad < REACH_MIN_MARGIN_RAD:
             raise UserError(f"guide {guide.source} is not reachable with the pen perpendicular to the board at "
                             f"(u, v) = ({p_board[0]:.3f}, {p_board[1]:.3f}) m (tip error {r.pos_err_m * 1e3:.1f} mm, "
                             f"joint margin {r.min_margin_rad:.2f} rad)")
-        q = r.q_rad
-        start = q if start is None else start
-    return start
+        q_path.append(r.q_rad)
+    return q_path[0]
 
 
 def record_episode(scene, kin, board, guide, config: RecordConfig, q_start, buffer: EpisodeBuffer,

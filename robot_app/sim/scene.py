@@ -190,8 +190,19 @@ class Scene:
         center = board.origin_world - board.normal_world * cfg.board_thickness_m / 2
         col = c.createCollisionShape(p.GEOM_BOX, halfExtents=half)
         vis = c.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=[0.97, 0.97, 0.95, 1.0])
-        return c.createMultiBody(0.0, col, vis, basePosition=center.tolist(),
+        body = c.createMultiBody(0.0, col, vis, basePosition=center.tolist(),
                                  baseOrientation=quat_from_matrix(board.R_world_board))
+        self._add_board_stand(center - board.R_world_board[:, 2] * cfg.board_thickness_m)
+        return body
+
+    def _add_board_stand(self, back_world) -> None:
+        """A visual-only post from the floor to the back of the board (no collision, no physics)."""
+        height = float(back_world[2])
+        if height <= 0.05:
+            return
+        vis = self.client.createVisualShape(p.GEOM_BOX, halfExtents=[0.02, 0.02, height / 2],
+                                            rgbaColor=[0.35, 0.35, 0.38, 1.0])
+        self.client.createMultiBody(0.0, -1, vis, basePosition=[float(back_world[0]), float(back_world[1]), height / 2])
 
     def close(self) -> None:
         """Disconnect from the physics server."""

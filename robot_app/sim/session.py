@@ -10,7 +10,7 @@ import contextlib
 import signal
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -182,6 +182,7 @@ def run_record(req: RecordRequest) -> dict:
         return run_teleop_session(req, kind, skill, folder, cal, scene_config, config, kin)
     all_guides = build_guides(req)
     q_starts = [check_guide(kin, cal.board, g) for g in all_guides]
+    scene_config = replace(scene_config, gui=req.gui)
     writer = demoio.DemoWriter(folder, session_meta(req, skill, cal, config, kin), force=req.force)
     cal_sha = calio.file_sha256(req.calibration_path)
     total = sum(int(np.floor((g.duration_s + config.settle_s) * config.rate_hz + 1e-9)) + 1 for g in all_guides)
