@@ -12,7 +12,6 @@ followed (noise included). Off-plane is the recorded tip height above the calibr
 and against the simulator's true board.
 """
 
-import json
 import sys
 import time
 from pathlib import Path
