@@ -188,3 +188,63 @@ def _benchmark(sub):
     suites = p.add_subparsers(dest="suite", required=True, metavar="SUITE")
     for name, module in BENCHMARK_SUITES.items():
         importlib.import_module(module).add_parser(suites)
+
+
+# --- execute and demo (issue 4) ---------------------------------------------------------------
+
+def _push(text):
+    """argparse type: ``T_S,DU_M,DV_M`` or ``T_S,DU_M,DV_M,START``."""
+    from robot_app.sim.execute import Push
+
+    parts = text.split(",")
+    try:
+        values = [float(x) for x in parts]
+    except ValueError:
+        values = []
+    if len(values) not in (3, 4) or (len(values) == 4 and not values[3].is_integer()):
+        raise argparse.ArgumentTypeError(f"expected T_S,DU_M,DV_M[,START] (e.g. 1.5,0.03,0), got {text!r}")
+    return Push(values[0], values[1], values[2], int(values[3]) if len(values) == 4 else None)
+
+
+@subcommand
+def _execute(sub):
+    p = sub.add_parser("execute", help="drive the pen on the board with a learned field; log, summary, video")
+    p.add_argument("model", help="a model file, e.g. models/GShape.pt")
+    p.add_argument("--start", type=_floats(2), action="append", default=[], metavar="U,V",
+                   help="start point on the board, m (repeatable)")
+    p.add_argument("--from-demos", action="store_true", help="start from the first point of every demonstration")
+    p.add_argument("--random", type=int, default=0, metavar="N", help="add N seeded random start points")
+    p.add_argument("--seed", type=int, default=0, help="seed of --random (default: 0)")
+    p.add_argument("--goal", type=_floats(2), metavar="U,V", help="move the attractor to this board point, m")
+    p.add_argument("--scale", type=float,
+                   help="board metres per model unit (default: 1 for board skills, 0.004 for LASA mm models)")
+    p.add_argument("--push", type=_push, action="append", default=[], metavar="T,DU,DV[,I]",
+                   help="T s into the field phase, a hand pushes the pen by (DU, DV) m on the board; on every "
+                        "start or on start I only (0-based; repeatable)")
+    p.add_argument("--speed-scale", type=float, default=1.0, help="multiply the field's speed (default: 1)")
+    p.add_argument("--max-speed", type=float, metavar="M_S", help="cap the commanded pen speed, m/s")
+    p.add_argument("--time-limit", type=float, default=30.0, help="longest field phase per start, s (default: 30)")
+    p.add_argument("--calibration", default="calibration/board.json", help="board calibration (default: %(default)s)")
+    p.add_argument("--runs-dir", default="runs", help="root of the run folders (default: %(default)s)")
+    p.add_argument("--name", help="run folder name (default: the model's name, numbered if taken)")
+    p.add_argument("--no-video", action="store_true", help="skip the review video")
+    p.add_argument("--video-per-start", action="store_true", help="one video file per start")
+    p.add_argument("--workers", type=int, help="render processes (default: CPU count, at most 4)")
+    p.add_argument("--force", action="store_true",
+                   help="run a model without a passed stability certificate; replace an existing --name folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+    def run(args):
+        from pathlib import Path
+
+        from robot_app.execute import ExecuteRequest, run_execute
+
+        run_execute(ExecuteRequest(
+            model_path=Path(args.model), starts=tuple(args.start), from_demos=args.from_demos, random=args.random,
+            seed=args.seed, goal=args.goal, scale=args.scale, pushes=tuple(args.push),
+            calibration_path=Path(args.calibration), runs_root=Path(args.runs_dir), name=args.name,
+            force=args.force, speed_scale=args.speed_scale, max_speed_m_s=args.max_speed,
+            time_limit_s=args.time_limit, video=not args.no_video, video_per_start=args.video_per_start,
+            workers=args.workers, progress=not args.quiet))
+
+    p.set_defaults(run=run)

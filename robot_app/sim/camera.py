@@ -74,3 +74,56 @@ class Camera:
         px = np.column_stack([(ndc[:, 0] + 1) / 2 * self.config.width, (1 - ndc[:, 1]) / 2 * self.config.height])
         depth = -(h @ self._V.T)[:, 2]
         return px, depth
+
+
+def visible(px, depth_m, depth_buffer_m, tol_m: float) -> np.ndarray:
+    """Which projected points (N,) are in the image and not behind the depth buffer (H, W).
+
+    A point counts as visible if its view depth is at most the buffer's depth at its pixel
+    plus `tol_m` (points on a rendered surface, like ink on the board, have equal depths).
+    """
+    H, W = depth_buffer_m.shape
+    px = np.asarray(px, dtype=float)
+    ix, iy = np.floor(px[:, 0]).astype(int), np.floor(px[:, 1]).astype(int)
+    inside = (ix >= 0) & (ix < W) & (iy >= 0) & (iy < H) & (np.asarray(depth_m) > 0)
+    out = np.zeros(len(px), dtype=bool)
+    out[inside] = depth_m[inside] <= depth_buffer_m[iy[inside], ix[inside]] + tol_m
+    return out
+
+
+class RobotLayerCamera:
+    """Renders only the robot each frame over a background rendered once: ~3x faster frames.
+
+    The static bodies (floor, board, stand) are rendered once with the robot moved out of
+    view, then removed from the client; each frame renders the robot alone and composites it
+    over the background by depth, as a z-buffer does, so the result equals a full render
+    (checked in the tests). The scene must not be used for physics afterwards.
+
+    Parameters
+    ----------
+    scene : Scene
+        A scene owned by the renderer (its static bodies are removed).
+    config : CameraConfig, optional
+    """
+
+    def __init__(self, scene, config: CameraConfig = None):
+        self.scene = scene
+        self.camera = Camera(scene.client, config)
+        c = scene.client
+        static = [c.getBodyUniqueId(i) for i in range(c.getNumBodies()) if c.getBodyUniqueId(i) != scene.robot]
+        pose = c.getBasePositionAndOrientation(scene.robot)
+        c.resetBasePositionAndOrientation(scene.robot, [0.0, 0.0, -1e3], [0.0, 0.0, 0.0, 1.0])
+        self.background_rgb, self.background_depth_m = self.camera.render()
+        c.resetBasePositionAndOrientation(scene.robot, *pose)
+        for body in static:
+            c.removeBody(body)
+
+    def render(self, q_rad):
+        """The full scene with the arm at `q_rad` (7,): ``rgb (H, W, 3) uint8, depth_m (H, W)``."""
+        self.scene.set_joint_state(q_rad)
+        rgb, depth = self.camera.render()
+        robot = depth < self.background_depth_m
+        out_rgb, out_depth = self.background_rgb.copy(), self.background_depth_m.copy()
+        out_rgb[robot] = rgb[robot]
+        out_depth[robot] = depth[robot]
+        return out_rgb, out_depth

@@ -1,0 +1,423 @@
+"""`execute` mode: a learned field drives the simulated pen on the board; log, summary, video.
+
+Order of work: read and check the model (2-D, known units, certificate passed unless
+``force``), the calibration and every start (on the board, reachable, the field's own path
+too) before the arm moves; then simulate all starts (`robot_app.sim.execute`), write
+``runs/<name>/log.npz`` and ``summary.json``, then render the review video from the log
+(`robot_app.sim.review`).
+
+Placement of a model on the board (`robot_app.robot.field.Placement`): a board skill (units
+m) runs in board coordinates as recorded (scale 1, goal where it was demonstrated); a LASA
+model (units mm) is scaled by the recorder's 0.004 board m per mm and its goal put where the
+recorder's default placement (``record --source lasa:<Shape>``: the shape's bounding box
+centred on the board) puts it, so a LASA model and a model learned from the same shape
+recorded through the robot land on the same strokes. Other models without LASA provenance
+centre their certificate box (1.5x the demo box) on the board. ``--scale`` and ``--goal``
+override both.
+"""
+
+import io
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from robot_app.errors import UserError
+from robot_app.io.atomic import write_bytes_atomic, write_json_atomic
+
+RUN_SCHEMA = "robot_app.run"
+RUN_SCHEMA_VERSION = 1
+LASA_SCALE_M_PER_MM = 0.004  # the recorder's default (`record --scale`)
+RANDOM_MARGIN_M = 0.02  # random starts keep this far inside the board, m
+RANDOM_MIN_GOAL_DIST_M = 0.05  # ... and at least this far from the goal, m
+RANDOM_CANDIDATES = 8  # candidates drawn per requested random start
+PATH_SPACING_M = 2e-5  # resolution of the path-deviation measure, m
+VIDEO_FPS = 30
+
+
+@dataclass(frozen=True)
+class ExecuteRequest:
+    """Everything the execute mode was asked for."""
+
+    model_path: Path
+    starts: tuple = ()  # explicit start points (u, v), board m
+    from_demos: bool = False  # add the first point of every demonstration
+    random: int = 0  # add this many seeded random start points
+    seed: int = 0
+    goal: tuple = None  # board point (u, v) of the attractor (default: see the module doc)
+    scale: float = None  # board metres per model unit (default: 1 for m, 0.004 per mm)
+    pushes: tuple = ()  # Push objects
+    calibration_path: Path = Path("calibration/board.json")
+    runs_root: Path = Path("runs")
+    name: str = None  # run folder name (default: the model's file stem, numbered if taken)
+    force: bool = False  # run an uncertified model; replace an existing --name folder
+    speed_scale: float = 1.0
+    max_speed_m_s: float = None
+    time_limit_s: float = 30.0
+    video: bool = True
+    video_per_start: bool = False
+    workers: int = None
+    progress: bool = True
+
+
+# ----- model and placement --------------------------------------------------------------------
+def load_board_model(path, force: bool):
+    """Open a model file and check it can run on the board (2-D, units, certificate)."""
+    from robot_app.ds import load_model
+
+    return check_model(load_model(path), path, force)
+
+
+def check_model(model, path, force: bool):
+    """Refuse a model that cannot run on the board, or whose certificate is missing or failed (unless `force`)."""
+    from robot_app.robot.field import check_board_model
+
+    check_board_model(model, path)
+    cert = getattr(model, "certificate", None)
+    if not force and (not isinstance(cert, dict) or not cert.get("passed", False)):
+        state = "has no stability certificate" if not isinstance(cert, dict) else "failed its stability certificate"
+        raise UserError(f"{path}: model {state}; retrain it or pass --force to run it anyway")
+    return model
+
+
+def model_demos(model) -> list:
+    """The model's demonstrations in model units (list of (K, 2)), from its provenance; [] if not found."""
+    prov = getattr(model, "provenance", {}) or {}
+    source = str(prov.get("source", ""))
+    demos = prov.get("demos")
+    if source.startswith("lasa:"):
+        from robot_app.ds.lasa import load_shape
+
+        try:
+            return [tr.x for tr in load_shape(source[len("lasa:"):], demos)]
+        except UserError:
+            return []
+    if source and Path(source).is_dir():
+        from robot_app.io.demos import load_trajectories
+
+        try:
+            trajectories, _ = load_trajectories(source)
+        except UserError:
+            return []
+        chosen = range(len(trajectories)) if demos is None else [i for i in demos if 0 <= i < len(trajectories)]
+        return [trajectories[i].x for i in chosen]
+    return []
+
+
+def default_placement(model, scale=None, goal=None):
+    """Where the model sits on the board (see the module docstring)."""
+    from robot_app.robot.field import Placement
+
+    goal_model = np.asarray(model.goal, dtype=float)
+    if model.units == "m":
+        s = 1.0 if scale is None else float(scale)
+        return Placement(s, goal_model, goal_model if goal is None else goal)
+    from robot_app.ds.stability import METRES_PER_UNIT
+
+    s = LASA_SCALE_M_PER_MM * METRES_PER_UNIT[model.units] / 1e-3 if scale is None else float(scale)
+    if goal is not None:
+        return Placement(s, goal_model, goal)
+    prov = getattr(model, "provenance", {}) or {}
+    centre = None
+    if str(prov.get("source", "")).startswith("lasa:"):
+        from robot_app.ds.lasa import load_shape
+
+        try:  # the recorder centres the bounding box of all the shape's demos
+            X = np.concatenate([tr.x for tr in load_shape(prov["source"][len("lasa:"):])])
+            centre = (X.min(axis=0) + X.max(axis=0)) / 2
+        except UserError:
+            centre = None
+    cert = getattr(model, "certificate", None) or {}
+    if centre is None and "box_lo" in cert:
+        centre = (np.asarray(cert["box_lo"], dtype=float) + np.asarray(cert["box_hi"], dtype=float)) / 2
+    goal_board = np.zeros(2) if centre is None else s * (goal_model - centre)
+    return Placement(s, goal_model, goal_board)
+
+
+# ----- start points ---------------------------------------------------------------------------
+def random_starts(n, rng, kin, board, field, model, config) -> list:
+    """`n` seeded random starts on the board, in the model's region, reachable, with on-board paths."""
+    from robot_app.sim.execute import plan
+
+    half = board.size_m / 2 - RANDOM_MARGIN_M
+    lo, hi = -half, half
+    cert = getattr(model, "certificate", None) or {}
+    if "box_lo" in cert:
+        corners = field.placement.to_board(np.array([cert["box_lo"], cert["box_hi"]], dtype=float))
+        lo, hi = np.maximum(lo, corners.min(axis=0)), np.minimum(hi, corners.max(axis=0))
+    chosen = []
+    for _ in range(RANDOM_CANDIDATES):
+        for cand in rng.uniform(lo, hi, size=(n, 2)):
+            if len(chosen) == n:
+                return chosen
+            if np.linalg.norm(cand - field.goal_board_m) < RANDOM_MIN_GOAL_DIST_M:
+                continue
+            try:
+                plan(kin, board, field, cand[None], config)
+            except UserError:
+                continue
+            chosen.append(cand)
+    if len(chosen) < n:
+        raise UserError(f"--random {n}: found only {len(chosen)} reachable start(s) with on-board paths in "
+                        f"u {lo[0]:.3f}..{hi[0]:.3f}, v {lo[1]:.3f}..{hi[1]:.3f} m")
+    return chosen
+
+
+def gather_starts(req, kin, board, field, model, demos_board, config) -> tuple:
+    """Start points (S, 2) and a label per start ("start", "demo 3", "random")."""
+    starts = [np.asarray(s, dtype=float) for s in req.starts]
+    labels = ["given"] * len(starts)
+    if req.from_demos:
+        if not demos_board:
+            src = (getattr(model, "provenance", {}) or {}).get("source", "?")
+            raise UserError(f"{req.model_path}: --from-demos: the model's demonstrations ({src}) were not found")
+        starts += [d[0] for d in demos_board]
+        labels += [f"demo {i}" for i in range(len(demos_board))]
+    if req.random:
+        if req.random < 0:
+            raise UserError(f"--random {req.random} must be >= 0")
+        rnd = random_starts(req.random, np.random.default_rng(req.seed), kin, board, field, model, config)
+        starts += rnd
+        labels += ["random"] * len(rnd)
+    if not starts:
+        raise UserError("no start points: give --start U,V (repeatable), --from-demos or --random N")
+    return np.array(starts), labels
+
+
+# ----- run folder ------------------------------------------------------------------------------
+def run_folder(root: Path, name, model_path: Path, force: bool) -> Path:
+    """``runs/<name>/``; an explicit name must be new (or `force`), a default one gets a number."""
+    root = Path(root)
+    if name is not None:
+        if not name or "/" in name or name.startswith("."):
+            raise UserError(f"--name {name!r}: expected a plain folder name")
+        folder = root / name
+        if folder.exists() and not force:
+            raise UserError(f"{folder}: exists; pass --force to replace it or choose another --name")
+        return folder
+    stem = Path(model_path).stem
+    folder, k = root / stem, 2
+    while folder.exists():
+        folder, k = root / f"{stem}_{k}", k + 1
+    return folder
+
+
+def write_npz_compressed_atomic(path, **arrays) -> None:
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **{k: np.asarray(v) for k, v in arrays.items()})
+    write_bytes_atomic(path, buf.getvalue())
+
+
+# ----- metrics --------------------------------------------------------------------------------
+def _timing(a, sel) -> dict:
+    us = lambda k: a[k][sel] * 1e6  # noqa: E731
+    if not sel.any():
+        return {}
+    return {"ticks": int(sel.sum()), "median_us": float(np.median(us("step_s"))),
+            "p95_us": float(np.percentile(us("step_s"), 95)), "max_us": float(np.max(us("step_s"))),
+            "field_median_us": float(np.median(us("field_s"))),
+            "kinematics_median_us": float(np.median(us("kinematics_s"))),
+            "dls_median_us": float(np.median(us("solve_s")))}
+
+
+def start_metrics(a, i, outcome, rollout, field, kin, config) -> dict:
+    """Per-start figures of a run from its log arrays (see `summary.json`)."""
+    from robot_app.robot.paths import path_distance, path_deviation, rollout_to_goal
+    from robot_app.sim.execute import FIELD, PUSH, ROLLOUT_DT_S
+
+    mine = a["start"] == i
+    fld, push = mine & (a["phase"] == FIELD), mine & (a["phase"] == PUSH)
+    idx = np.flatnonzero(fld)
+    p = a["p_board_m"]
+    # field-phase segments between pushes: before the first, then from each release
+    breaks = [int(k) for k in np.flatnonzero(np.diff(idx) > 1) + 1]
+    segments = np.split(idx, breaks)
+    dev = []
+    for s, seg in enumerate(segments):
+        if len(seg) < 2:
+            continue
+        if s == 0:
+            ref = rollout
+        else:
+            ref = rollout_to_goal(field.velocity, p[seg[0]][None], field.goal_board_m, ROLLOUT_DT_S,
+                                  config.time_limit_s, config.goal_tol_m)[0]
+        last = s == len(segments) - 1
+        dev.append(path_deviation(p[seg], ref, PATH_SPACING_M) if last else
+                   float(path_distance(p[seg], ref, PATH_SPACING_M).max()))
+    ratio = np.abs(a["dq_rad_s"]) / kin.dq_max_rad_s
+    out = {
+        "converged": bool(outcome["converged"]),
+        "final_error_mm": outcome["final_error_m"] * 1e3,
+        "time_to_converge_s": outcome["time_to_converge_s"],
+        "max_deviation_from_rollout_mm": max(dev) * 1e3 if dev else None,
+        "rollout_duration_s": (len(rollout) - 1) * ROLLOUT_DT_S,
+        "max_off_plane_mm": float(np.abs(a["w_board_m"][fld]).max() * 1e3) if fld.any() else None,
+        "peak_joint_speed_ratio": float(ratio[fld].max()) if fld.any() else None,
+        "peak_joint_speed_ratio_whole_start": float(ratio[mine].max()),
+        "min_joint_margin_rad": float(kin.joint_margin_rad(a["q_rad"][mine]).min()),
+        "control_step": _timing(a, fld),
+        "pushes": [{"t_s": ps.t_s, "du_m": ps.du_m, "dv_m": ps.dv_m,
+                    "displacement_mm": float(np.linalg.norm(p[np.flatnonzero(push)[-1]] - p[k]) * 1e3)
+                    if push.any() else None} for k, ps in outcome["pushes"]],
+    }
+    if push.any():
+        out["max_off_plane_during_push_mm"] = float(np.abs(a["w_board_m"][push]).max() * 1e3)
+    return out
+
+
+# ----- video ----------------------------------------------------------------------------------
+def build_video(folder, a, starts, labels, field, demos_board, board, scene_config, model_label, per_start,
+                workers, progress) -> dict:
+    """Render the review video(s) of a run from its log arrays."""
+    from robot_app.sim.execute import FIELD, PHASE_NAMES
+    from robot_app.sim.review import (DEMO_SPACING_M, VideoJob, decimate, field_inset, frame_ticks, ink_strokes,
+                                      render_videos, review_camera)
+
+    touching = (np.abs(a["w_board_m"]) <= 5e-4)
+    ink_w, ink_b, ink_t, ink_brk = ink_strokes(a["tip_world_m"], a["p_board_m"], touching)
+    if per_start:
+        groups = [np.flatnonzero(a["start"] == i) for i in range(len(starts))]
+        ticks = [frame_ticks(a["t_s"], VIDEO_FPS, a["t_s"][g[0]], a["t_s"][g[-1]]) for g in groups]
+        paths = [folder / f"video_start{i:02d}.mp4" for i in range(len(starts))]
+    else:
+        ticks, paths = [frame_ticks(a["t_s"], VIDEO_FPS)], [folder / "video.mp4"]
+    tick = np.concatenate(ticks)
+    goal = field.goal_board_m
+    field_t0 = {}
+    for i in range(len(starts)):
+        f = np.flatnonzero((a["start"] == i) & (a["phase"] == FIELD))
+        field_t0[i] = a["t_s"][f[0]] if len(f) else np.inf
+    captions = []
+    for k in tick:
+        i, ph = int(a["start"][k]), int(a["phase"][k])
+        s = starts[i]
+        t_field = a["t_s"][k] - field_t0[i]
+        when = f"field t = {t_field:5.2f} s" if t_field >= 0 else f"run t = {a['t_s'][k]:5.2f} s"
+        captions.append((f"{model_label} | start {i + 1}/{len(starts)} ({labels[i]}) at "
+                         f"({s[0]:+.3f}, {s[1]:+.3f}) m",
+                         f"{when} | distance to goal {np.linalg.norm(a['p_board_m'][k] - goal) * 1e3:6.1f} mm | "
+                         f"{PHASE_NAMES[ph]}"))
+    inset, extent = field_inset(field, board.size_m, demos_board)
+    job = VideoJob(scene_config=replace(scene_config, gui=False), camera=review_camera(scene_config.board), q_rad=a["q_rad"][tick],
+                   tick=tick, captions=captions, ink_world_m=ink_w, ink_tick=ink_t, ink_break=ink_brk,
+                   ink_board_m=ink_b, pen_board_m=a["p_board_m"][tick],
+                   demos_world_m=[board.board_to_world(decimate(d, DEMO_SPACING_M)) for d in demos_board], inset_rgb=inset,
+                   inset_extent=extent)
+    bounds = np.cumsum([0] + [len(t) for t in ticks])
+    outputs = [(pth, int(bounds[j]), int(bounds[j + 1])) for j, pth in enumerate(paths)]
+    stats = render_videos(job, outputs, VIDEO_FPS, workers=workers, progress=progress)
+    stats.update({"files": [str(pth) for pth in paths], "fps": VIDEO_FPS, "width": job.camera.width,
+                  "height": job.camera.height, "wall_over_duration": stats["wall_s"] / stats["video_s"]})
+    return stats
+
+
+# ----- the mode -------------------------------------------------------------------------------
+def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
+    """Execute a model from every start; returns the summary dict (also written to summary.json).
+
+    `model` may be given as an object (``velocity``, ``goal``, ``units``, ``certificate``,
+    ``provenance``) instead of being read from ``req.model_path`` (which then only names it).
+    """
+    import torch
+    from tqdm import tqdm
+
+    from robot_app.io.calibration import file_sha256
+    from robot_app.robot.field import BoardField
+    from robot_app.robot.kinematics import PandaKinematics
+    from robot_app.sim.execute import ExecuteConfig, Executor, plan
+    from robot_app.sim.scene import Scene
+    from robot_app.sim.session import load_calibration_for_sim
+
+    torch.set_num_threads(1)
+    model = load_board_model(req.model_path, req.force) if model is None else check_model(model, req.model_path, req.force)
+    cal, scene_config = load_calibration_for_sim(req.calibration_path)
+    placement = default_placement(model, req.scale, req.goal)
+    field = BoardField(model, placement, req.speed_scale, req.max_speed_m_s)
+    config = ExecuteConfig(time_limit_s=req.time_limit_s)
+    for ps in req.pushes:
+        if ps.t_s < 0:
+            raise UserError(f"--push {ps.t_s:g},...: the time must be >= 0 s")
+    kin = PandaKinematics(pen_offset_m=cal.pen_offset_m)
+    demos_board = [placement.to_board(d) for d in model_demos(model)]
+    starts, labels = gather_starts(req, kin, cal.board, field, model, demos_board, config)
+    for ps in req.pushes:
+        if ps.start is not None and not 0 <= ps.start < len(starts):
+            raise UserError(f"--push ...,{ps.start}: there are starts 0..{len(starts) - 1}")
+    folder = run_folder(req.runs_root, req.name, req.model_path, req.force)
+    q_hover, rollouts = plan(kin, cal.board, field, starts, config)
+
+    wall0 = time.perf_counter()
+    with Scene(scene_config) as scene, tqdm(total=len(starts), desc="execute", unit="start",
+                                            disable=not req.progress, file=sys.stderr) as bar:
+        def start_done(t_s):
+            bar.set_postfix_str(f"simulated {t_s:.1f} s")
+            bar.update()
+
+        ex = Executor(scene, kin, cal.board, field, config, on_start_done=start_done)
+        outcomes = ex.run(starts, q_hover, req.pushes)
+        sim_s = scene.time_s
+    loop_wall = time.perf_counter() - wall0
+    a = ex.log.arrays()
+    from robot_app.sim.execute import FIELD
+
+    per_start = [{"index": i, "label": labels[i], "start_board_m": starts[i].tolist(),
+                  **start_metrics(a, i, outcomes[i], rollouts[i], field, kin, config)} for i in range(len(starts))]
+    summary = {
+        "schema": RUN_SCHEMA, "schema_version": RUN_SCHEMA_VERSION,
+        "model": {"path": str(req.model_path), "units": model.units, "goal_model": np.asarray(model.goal).tolist(),
+                  "provenance_source": (getattr(model, "provenance", {}) or {}).get("source"),
+                  "certificate_passed": bool((getattr(model, "certificate", None) or {}).get("passed", False))},
+        "placement": {"scale_m_per_unit": placement.scale_m_per_unit, "goal_board_m": placement.goal_board_m.tolist()},
+        "field_options": {"speed_scale": field.speed_scale, "max_speed_m_s": field.max_speed_m_s},
+        "calibration": {"path": str(req.calibration_path), "sha256": file_sha256(req.calibration_path),
+                        "T_base_board": cal.board.T_world_board.tolist()},
+        "config": {"time_limit_s": config.time_limit_s, "goal_tol_mm": config.goal_tol_m * 1e3,
+                   "speed_tol_mm_s": config.speed_tol_m_s * 1e3, "control_hz": scene_config.sim_hz,
+                   "control": {k: getattr(config.control, k) for k in config.control.__dataclass_fields__}},
+        "pushes": [vars(ps) for ps in req.pushes],
+        "all_converged": all(s["converged"] for s in per_start),
+        "max_final_error_mm": max(s["final_error_mm"] for s in per_start),
+        "max_deviation_from_rollout_mm": max((s["max_deviation_from_rollout_mm"] or 0.0) for s in per_start),
+        "max_off_plane_mm": max((s["max_off_plane_mm"] or 0.0) for s in per_start),
+        "control_step": _timing(a, a["phase"] == FIELD),
+        "simulated_s": sim_s, "control_loop_wall_s": loop_wall,
+        "starts": per_start,
+    }
+    folder.mkdir(parents=True, exist_ok=True)
+    write_npz_compressed_atomic(folder / "log.npz", **a, starts_board_m=starts, goal_board_m=field.goal_board_m,
+                                **{f"rollout_{i:02d}_board_m": r for i, r in enumerate(rollouts)})
+    write_json_atomic(folder / "summary.json", summary)
+    if req.video:
+        summary["video"] = build_video(folder, a, starts, labels, field, demos_board, cal.board, scene_config,
+                                       Path(req.model_path).name, req.video_per_start, req.workers, req.progress)
+        write_json_atomic(folder / "summary.json", summary)
+    summary["folder"] = str(folder)
+    print_fn(format_summary(summary))
+    return summary
+
+
+def format_summary(s: dict) -> str:
+    """A few lines for the terminal."""
+    lines = [f"{'start':>5} {'label':>8} {'u,v (m)':>16} {'conv':>5} {'final mm':>8} {'t conv s':>8} "
+             f"{'dev mm':>7} {'off-plane mm':>12} {'joint spd':>9}"]
+    for st in s["starts"]:
+        t = st["time_to_converge_s"]
+        dev = st["max_deviation_from_rollout_mm"]
+        lines.append(f"{st['index']:>5} {st['label']:>8} {st['start_board_m'][0]:+.3f},{st['start_board_m'][1]:+.3f} "
+                     f"{'yes' if st['converged'] else 'NO':>5} {st['final_error_mm']:8.3f} "
+                     f"{(f'{t:.2f}' if t is not None else '-'):>8} {(f'{dev:.3f}' if dev is not None else '-'):>7} "
+                     f"{(st['max_off_plane_mm'] or 0):12.4f} {(st['peak_joint_speed_ratio'] or 0):9.2f}")
+    cs = s["control_step"]
+    lines.append(f"control step median {cs.get('median_us', float('nan')):.0f} us (field "
+                 f"{cs.get('field_median_us', float('nan')):.0f}, FK+J {cs.get('kinematics_median_us', float('nan')):.0f}, "
+                 f"DLS {cs.get('dls_median_us', float('nan')):.0f}); simulated {s['simulated_s']:.1f} s in "
+                 f"{s['control_loop_wall_s']:.1f} s wall")
+    folder = Path(s["folder"])
+    lines.append(f"wrote {folder / 'log.npz'}, {folder / 'summary.json'}")
+    if "video" in s:
+        v = s["video"]
+        lines.append(f"wrote {', '.join(v['files'])} ({v['frames']} frames, {v['video_s']:.1f} s of video in "
+                     f"{v['wall_s']:.1f} s wall, {v['workers']} render processes)")
+    return "\n".join(lines)

@@ -1,0 +1,131 @@
+"""Video files: H.264 (yuv420p, faststart) MP4 through PyAV, written atomically, and a reader.
+
+Browsers play H.264 in yuv420p with the ``moov`` atom at the front (``faststart``); OpenCV's
+wheels cannot write H.264, so frames go through PyAV's libx264 encoder.
+"""
+
+import os
+import tempfile
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+from robot_app.errors import file_error
+
+CODEC = "libx264"
+PIX_FMT = "yuv420p"
+CRF = "23"  # x264 constant rate factor: visually clean for rendered scenes at ~1 Mbit/s
+PRESET = "veryfast"  # x264 speed/size trade-off; the renderer, not the encoder, is the bottleneck
+
+
+class H264Writer:
+    """Write RGB frames (H, W, 3) uint8 into an MP4; the file appears only when closed cleanly.
+
+    Parameters
+    ----------
+    path : path
+        ``.mp4`` to write (replaced atomically on `close`).
+    width, height : int
+        Frame size, px (even numbers, as yuv420p needs).
+    fps : int
+        Frames per second.
+
+    Examples
+    --------
+    >>> with H264Writer("out.mp4", 640, 480, 30) as w:  # doctest: +SKIP
+    ...     w.write(frame)
+    """
+
+    def __init__(self, path, width: int, height: int, fps: int = 30):
+        import av
+
+        if width % 2 or height % 2:
+            raise ValueError(f"yuv420p needs an even frame size, got {width}x{height}")
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, self._tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".mp4", dir=self.path.parent)
+        os.close(fd)
+        self._container = av.open(self._tmp, mode="w", format="mp4", container_options={"movflags": "+faststart"})
+        self._stream = self._container.add_stream(CODEC, rate=Fraction(int(fps), 1))
+        self._stream.width, self._stream.height, self._stream.pix_fmt = width, height, PIX_FMT
+        self._stream.options = {"crf": CRF, "preset": PRESET}
+        self.frames = 0
+        self._av = av
+
+    def write(self, rgb: np.ndarray) -> None:
+        """Append one frame (H, W, 3) uint8."""
+        frame = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
+        for packet in self._stream.encode(frame):
+            self._container.mux(packet)
+        self.frames += 1
+
+    def close(self) -> None:
+        """Flush the encoder and move the finished file into place."""
+        for packet in self._stream.encode():
+            self._container.mux(packet)
+        self._container.close()
+        os.replace(self._tmp, self.path)
+
+    def abort(self) -> None:
+        """Drop the partial file."""
+        try:
+            self._container.close()
+        finally:
+            if os.path.exists(self._tmp):
+                os.unlink(self._tmp)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+def probe(path) -> dict:
+    """Codec name, pixel format, size, frame rate and decoded frame count of a video file."""
+    import av
+
+    path = Path(path)
+    try:
+        with av.open(str(path)) as container:
+            stream = container.streams.video[0]
+            info = {"codec": stream.codec_context.name, "pix_fmt": stream.codec_context.pix_fmt,
+                    "width": stream.codec_context.width, "height": stream.codec_context.height,
+                    "fps": float(stream.average_rate) if stream.average_rate else float("nan")}
+            info["frames"] = sum(1 for _ in container.decode(stream))
+    except (av.error.FFmpegError, IndexError) as e:
+        raise file_error(path, f"not a readable video ({e})")
+    return info
+
+
+def read_frames(path, indices=None) -> list:
+    """Decoded RGB frames (H, W, 3) uint8 of a video; all, or those at the given indices."""
+    import av
+
+    wanted = None if indices is None else set(int(i) for i in indices)
+    out = []
+    with av.open(str(path)) as container:
+        for i, frame in enumerate(container.decode(video=0)):
+            if wanted is None or i in wanted:
+                out.append(frame.to_ndarray(format="rgb24"))
+    return out
+
+
+def moov_before_mdat(path) -> bool:
+    """Whether the MP4's index (``moov``) precedes its media data (``mdat``): faststart."""
+    data = Path(path).read_bytes()
+    pos, order = 0, []
+    while pos + 8 <= len(data):
+        size = int.from_bytes(data[pos:pos + 4], "big")
+        kind = data[pos + 4:pos + 8].decode("latin-1")
+        if size == 1:
+            size = int.from_bytes(data[pos + 8:pos + 16], "big")
+        order.append(kind)
+        if size < 8:
+            break
+        pos += size
+    return "moov" in order and "mdat" in order and order.index("moov") < order.index("mdat")

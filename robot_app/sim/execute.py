@@ -1,0 +1,299 @@
+"""Executing a board field on the simulated arm: approach, field phase, pushes, the 1 kHz log.
+
+For each start the pen lifts off the board (`hover_m`), moves above the start, touches down,
+settles, then the field runs (`PlaneController.field_step` every physics step, sent with
+VELOCITY_CONTROL; its velocity ramped in over `ramp_s` because the arm starts from rest) until the tip is within `goal_tol_m` of the goal and slower than
+`speed_tol_m_s`, or `time_limit_s`. A push is a person's hand: the arm goes compliant
+(gravity-compensated, motors off), a virtual hand (`Scene.grab_pen`) drags the pen by
+``(du, dv)`` on the board over `push_duration_s`, lets go, and the field takes over again.
+
+Everything that can be checked is checked before the arm moves: each start lies on the board
+and is reachable with the pen perpendicular (IK with joint margins), and the field's own path
+from it stays on the board and within reach.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from robot_app.errors import UserError
+from robot_app.robot.control import ControlConfig, PlaneController
+from robot_app.robot.ik import solve_tip_ik
+from robot_app.robot.paths import min_jerk, min_jerk_duration, rollout_to_goal
+
+# phases of the log
+APPROACH, FIELD, PUSH, REST = 0, 1, 2, 3
+PHASE_NAMES = {APPROACH: "approach", FIELD: "field", PUSH: "push", REST: "rest"}
+REACH_MIN_MARGIN_RAD = 0.1  # joint margin required at checked points, rad
+PATH_CHECK_POINTS = 15  # points of the field's own path checked by IK before moving
+ROLLOUT_DT_S = 0.005  # RK4 step of the field's own rollout, s
+
+
+@dataclass(frozen=True)
+class ExecuteConfig:
+    """How starts are approached and when a start is done."""
+
+    time_limit_s: float = 30.0  # longest field phase per start, s
+    goal_tol_m: float = 1e-3  # converged: within this distance of the goal ...
+    speed_tol_m_s: float = 5e-3  # ... and commanded slower than this, m/s
+    hover_m: float = 0.02  # approach moves travel this high above the board, m
+    approach_speed_m_s: float = 0.25  # peak tip speed of approach moves, m/s
+    settle_s: float = 0.1  # hold at the start before the field runs, s
+    ramp_s: float = 0.1  # the field's velocity is ramped in (smoothstep) over this time from rest, s
+    rest_s: float = 0.5  # rest at the end of the run, s
+    push_duration_s: float = 0.3  # a push moves the hand over this time, s
+    push_force_n: float = 200.0  # strength of the pushing hand, N
+    control: ControlConfig = field(default_factory=ControlConfig)
+
+    def __post_init__(self):
+        for name in ("time_limit_s", "goal_tol_m", "speed_tol_m_s", "hover_m", "approach_speed_m_s",
+                     "push_duration_s", "push_force_n"):
+            if not getattr(self, name) > 0:
+                raise UserError(f"{name.replace('_', '-')} must be positive, got {getattr(self, name)}")
+        if self.settle_s < 0 or self.rest_s < 0 or self.ramp_s < 0:
+            raise UserError("settle, ramp and rest times must be >= 0")
+
+
+@dataclass(frozen=True)
+class Push:
+    """A push: at `t_s` into the field phase, move the hand by (du, dv) m on the board.
+
+    `start` is the index of the start it applies to, or None for every start.
+    """
+
+    t_s: float
+    du_m: float
+    dv_m: float
+    start: int = None
+
+    def applies_to(self, i: int) -> bool:
+        return self.start is None or self.start == i
+
+
+def smoothstep(x: float) -> float:
+    """0 for x <= 0, 1 for x >= 1, ``3x^2 - 2x^3`` between (zero slope at both ends)."""
+    x = min(max(x, 0.0), 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+# ----- checks before moving ---------------------------------------------------------------
+def _ik(kin, board, p_board, height_m, q_init=None):
+    return solve_tip_ik(kin, board.board_to_world(np.array([p_board[0], p_board[1], height_m])),
+                        -board.normal_world, q_init=q_init)
+
+
+def _reach_error(label, p_board, r) -> UserError:
+    return UserError(f"{label} (u, v) = ({p_board[0]:.3f}, {p_board[1]:.3f}) m is not reachable with the pen "
+                     f"perpendicular to the board (tip error {r.pos_err_m * 1e3:.1f} mm, joint margin "
+                     f"{r.min_margin_rad:.2f} rad, need {REACH_MIN_MARGIN_RAD} rad)")
+
+
+def check_point(kin, board, p_board, label: str, height_m: float = 0.0, q_init=None) -> np.ndarray:
+    """Joint angles (7,) with the pen tip at board point (2,) `height_m` above the board, or a UserError."""
+    if not board.contains(p_board):
+        w, h = board.size_m
+        raise UserError(f"{label} (u, v) = ({p_board[0]:.3f}, {p_board[1]:.3f}) m is outside the {w:.2f} x {h:.2f} m "
+                        f"board (u in +-{w / 2:.2f}, v in +-{h / 2:.2f})")
+    r = _ik(kin, board, p_board, height_m, q_init)
+    if not r.converged or r.min_margin_rad < REACH_MIN_MARGIN_RAD:
+        raise _reach_error(label, p_board, r)
+    return r.q_rad
+
+
+def check_path(kin, board, path_board, label: str, q_init) -> None:
+    """The field's own path (K, 2) must stay on the board and within reach (IK at sample points)."""
+    inside = board.contains(path_board)
+    if not np.all(inside):
+        u, v = path_board[np.argmin(inside)]
+        raise UserError(f"the field's path from {label} leaves the board at (u, v) = ({u:.3f}, {v:.3f}) m; "
+                        f"choose another start, --goal or --scale")
+    q = q_init
+    for k in np.linspace(0, len(path_board) - 1, PATH_CHECK_POINTS).round().astype(int):
+        q = check_point(kin, board, path_board[k], f"the field's path from {label} at", q_init=q)
+
+
+def plan(kin, board, field, starts, config: ExecuteConfig):
+    """Check every start and the field's path from it; returns the hover postures and the rollouts.
+
+    Returns
+    -------
+    q_hover : list of ndarray (7,)
+        Joint angles with the pen `hover_m` above each start.
+    rollouts : list of ndarray (K_s, 2)
+        The field's own RK4 path from each start (board m), cut where it reaches the goal tolerance.
+    """
+    goal = field.goal_board_m
+    check_point(kin, board, goal, "the goal")
+    q_hover, q_touch = [], []
+    for i, s in enumerate(starts):
+        q_touch.append(check_point(kin, board, s, f"start {i}"))
+        q_hover.append(check_point(kin, board, s, f"the point above start {i}", config.hover_m, q_touch[-1]))
+    rollouts = rollout_to_goal(field.velocity, starts, goal, ROLLOUT_DT_S, config.time_limit_s, config.goal_tol_m)
+    for i, path in enumerate(rollouts):
+        check_path(kin, board, path, f"start {i}", q_touch[i])
+    return q_hover, rollouts
+
+
+# ----- the log ------------------------------------------------------------------------------
+class RunLog:
+    """Per-tick records of a run, appended as the arm moves."""
+
+    FIELDS = ("t_s", "start", "phase", "q_rad", "dq_rad_s", "dq_cmd_rad_s", "tip_world_m", "p_board_m", "w_board_m",
+              "p_cmd_board_m", "v_cmd_board_m_s", "v_field_board_m_s", "step_s", "field_s", "kinematics_s",
+              "solve_s", "sigma_min")
+
+    def __init__(self):
+        self.rows = {k: [] for k in self.FIELDS}
+
+    def __len__(self) -> int:
+        return len(self.rows["t_s"])
+
+    def add(self, t_s, start, phase, q, dq, step=None, dq_cmd=None, tip_world=None, uvw=None, p_cmd=None,
+            v_cmd=None, v_field=None) -> None:
+        r = self.rows
+        nan2, nan7 = (np.nan, np.nan), np.full(7, np.nan)
+        if step is not None:
+            dq_cmd, tip_world, uvw = step.dq_cmd_rad_s, step.tip_world_m, step.uvw_board_m
+            v_cmd = step.v_cmd_board_m_s
+        r["t_s"].append(t_s)
+        r["start"].append(start)
+        r["phase"].append(phase)
+        r["q_rad"].append(q)
+        r["dq_rad_s"].append(dq)
+        r["dq_cmd_rad_s"].append(nan7 if dq_cmd is None else dq_cmd)
+        r["tip_world_m"].append(tip_world)
+        r["p_board_m"].append(uvw[:2])
+        r["w_board_m"].append(uvw[2])
+        r["p_cmd_board_m"].append(nan2 if p_cmd is None else p_cmd)
+        r["v_cmd_board_m_s"].append(nan2 if v_cmd is None else v_cmd)
+        r["v_field_board_m_s"].append(nan2 if v_field is None else v_field)
+        r["step_s"].append(np.nan if step is None else step.total_s)
+        r["field_s"].append(np.nan if step is None else step.field_s)
+        r["kinematics_s"].append(np.nan if step is None else step.kinematics_s)
+        r["solve_s"].append(np.nan if step is None else step.solve_s)
+        r["sigma_min"].append(np.nan if step is None else step.sigma_min)
+
+    def arrays(self) -> dict:
+        ints = {"start", "phase"}
+        return {k: np.array(v, dtype=np.int32 if k in ints else float) for k, v in self.rows.items()}
+
+
+# ----- running -------------------------------------------------------------------------------
+class Executor:
+    """Runs starts one after another on a scene, logging every tick.
+
+    Parameters
+    ----------
+    scene : Scene
+    kin : PandaKinematics
+    board : BoardFrame
+        The calibrated board.
+    field : BoardField
+    config : ExecuteConfig
+    on_start_done : callable, optional
+        Called with the simulated time when a start's field phase ends (progress).
+    """
+
+    def __init__(self, scene, kin, board, field, config: ExecuteConfig, on_start_done=None):
+        self.scene, self.kin, self.board, self.field, self.config = scene, kin, board, field, config
+        self.ctrl = PlaneController(kin, board, config.control)
+        self.log = RunLog()
+        self.on_start_done = on_start_done
+        self.results = []
+
+    # one tick of each kind -------------------------------------------------------------------
+    def _tick(self, start, phase, step, p_cmd=None, v_field=None):
+        q, dq = self._q, self._dq
+        self.log.add(self.scene.time_s, start, phase, q, dq, step=step, p_cmd=p_cmd, v_field=v_field)
+        self.scene.set_joint_velocities(step.dq_cmd_rad_s)
+        self.scene.step()
+        self._read()
+
+    def _read(self):
+        self._q, self._dq = self.scene.joint_state()
+
+    def _track(self, start, phase, path, duration_s):
+        """Follow ``path(t) -> (p_world, v_world)`` for `duration_s`."""
+        n = int(round(duration_s / self.scene.dt_s))
+        for k in range(n):
+            p_ref, v_ref = path((k + 1) * self.scene.dt_s)
+            step = self.ctrl.track_step(self._q, p_ref, v_ref)
+            self._tick(start, phase, step, p_cmd=self.board.world_to_board(p_ref))
+
+    def _move(self, start, p_to_world, peak_speed, min_s=0.05):
+        p_from = self.kin.tip_position(self._q)
+        T = min_jerk_duration(float(np.linalg.norm(p_to_world - p_from)), peak_speed, min_s)
+        self._track(start, APPROACH, lambda t: min_jerk(p_from, p_to_world, T, t), T)
+
+    def approach(self, i, start_board):
+        """Lift off the board, move above `start_board`, touch down and settle."""
+        cfg = self.config
+        p_tip = self.kin.tip_position(self._q)
+        uvw = self.board.world_to_board_uvw(p_tip)
+        if uvw[2] < cfg.hover_m - 1e-4:
+            self._move(i, self.board.board_to_world([uvw[0], uvw[1], cfg.hover_m]), cfg.approach_speed_m_s)
+        above = self.board.board_to_world([start_board[0], start_board[1], cfg.hover_m])
+        self._move(i, above, cfg.approach_speed_m_s)
+        touch = self.board.board_to_world(start_board)
+        self._move(i, touch, cfg.approach_speed_m_s)
+        self._track(i, APPROACH, lambda t: (touch, np.zeros(3)), cfg.settle_s)
+
+    def push(self, i, push: Push):
+        """A person's hand displaces the pen by (du, dv) on the board; the arm is compliant meanwhile."""
+        cfg, scene = self.config, self.scene
+        scene.set_compliant(True)
+        scene.grab_pen(cfg.push_force_n)
+        p0 = self.kin.tip_position(self._q)
+        delta = self.board.velocity_board_to_world([push.du_m, push.dv_m])
+        n = int(round(cfg.push_duration_s / scene.dt_s))
+        for k in range(n):
+            target, _ = min_jerk(p0, p0 + delta, cfg.push_duration_s, (k + 1) * scene.dt_s)
+            T = self.kin.tip_pose(self._q)
+            self.log.add(scene.time_s, i, PUSH, self._q, self._dq, tip_world=T[:3, 3],
+                         uvw=self.board.world_to_board_uvw(T[:3, 3]), p_cmd=self.board.world_to_board(target))
+            scene.move_hand(target)
+            scene.step()
+            self._read()
+        scene.release_pen()
+
+    def run_field(self, i, pushes):
+        """The field phase of start `i`; returns its outcome."""
+        cfg, scene, goal = self.config, self.scene, self.field.goal_board_m
+        t0 = scene.time_s
+        pending = sorted((p for p in pushes if p.applies_to(i)), key=lambda p: p.t_s)
+        pushed_at, t_rest = [], 0.0  # t_rest: when the arm last started from rest
+        while True:
+            t = scene.time_s - t0
+            if pending and t >= pending[0].t_s - 1e-9:
+                pushed_at.append((len(self.log), pending[0]))
+                self.push(i, pending.pop(0))
+                t_rest = scene.time_s - t0
+                continue
+            step = self.ctrl.field_step(self._q, self.field, smoothstep((t - t_rest) / cfg.ramp_s) if cfg.ramp_s else 1.0)
+            dist = float(np.linalg.norm(step.uvw_board_m[:2] - goal))
+            speed = float(np.linalg.norm(step.v_field_board_m_s))
+            if not pending and dist <= cfg.goal_tol_m and speed <= cfg.speed_tol_m_s:
+                return {"converged": True, "time_to_converge_s": t, "final_error_m": dist, "pushes": pushed_at}
+            if t >= cfg.time_limit_s:
+                return {"converged": False, "time_to_converge_s": None, "final_error_m": dist, "pushes": pushed_at}
+            self._tick(i, FIELD, step, p_cmd=step.uvw_board_m[:2] + step.v_cmd_board_m_s * scene.dt_s,
+                       v_field=step.v_field_board_m_s)
+
+    def rest(self, i):
+        """Hold the pen where it is for `rest_s`."""
+        p = self.kin.tip_position(self._q)
+        self._track(i, REST, lambda t: (p, np.zeros(3)), self.config.rest_s)
+
+    def run(self, starts, q_hover, pushes=()) -> list:
+        """Execute every start; returns one outcome dict per start (the log is `self.log`)."""
+        self.scene.reset(q_hover[0])
+        self.scene.set_pen_board_collision(False)
+        self._read()
+        self.ctrl.hold_orientation(self.kin.tip_pose(self._q)[:3, :3])
+        for i, s in enumerate(starts):
+            self.approach(i, np.asarray(s, dtype=float))
+            self.results.append(self.run_field(i, pushes))
+            if self.on_start_done is not None:
+                self.on_start_done(self.scene.time_s)
+        self.rest(len(starts) - 1)
+        return self.results

@@ -1,0 +1,171 @@
+"""Execution on the board: an analytic converging field drives the simulated pen.
+
+The field ``v = -A (p - g)`` (a spiral sink, A = rate [[1, -w], [w, 1]]) has the closed-form
+solution ``p(t) = g + expm(-A t) (p0 - g)``, an independent reference for the executed path.
+"""
+
+import json
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from scipy.linalg import expm
+from sim_fixtures import write_default_calibration
+
+from robot_app.execute import ExecuteRequest, run_execute
+from robot_app.geometry import BoardFrame, upright_board_transform
+from robot_app.io.calibration import load_calibration, save_calibration
+from robot_app.robot.paths import path_distance
+from robot_app.sim.execute import FIELD, PUSH, ExecuteConfig, Push
+
+RATE_1_S = 1.5
+TURN = 0.5
+TRANSIENT_S = ExecuteConfig().ramp_s + 0.05  # the field is ramped in from rest: compare in time after this
+
+
+class SpiralField:
+    """A converging analytic field in board metres with the model interface execute uses."""
+
+    units = "m"
+    certificate = {"passed": True, "note": "analytic: globally exponentially stable"}
+    provenance = {"source": "analytic spiral sink"}
+
+    def __init__(self, goal=(0.0, 0.0)):
+        self.goal = np.asarray(goal, dtype=float)
+        self.A = RATE_1_S * np.array([[1.0, -TURN], [TURN, 1.0]])
+
+    def velocity(self, x):
+        return -(np.asarray(x, dtype=float) - self.goal) @ self.A.T
+
+    def solution(self, p0, t_s):
+        """Closed form p(t) (len(t), 2) from p0 (2,) about this field's goal."""
+        return np.array([self.goal + expm(-self.A * t) @ (np.asarray(p0) - self.goal) for t in t_s])
+
+
+@pytest.fixture(scope="module")
+def calibration(tmp_path_factory):
+    return write_default_calibration(tmp_path_factory.mktemp("cal") / "board.json")
+
+
+def _run(tmp_path, cal, starts, model=None, **kw):
+    req = ExecuteRequest(model_path=tmp_path / "spiral.pt", starts=tuple(starts), calibration_path=cal,
+                         runs_root=tmp_path / "runs", name="run", video=kw.pop("video", False), progress=False,
+                         time_limit_s=kw.pop("time_limit_s", 10.0), **kw)
+    summary = run_execute(req, model=model or SpiralField(), print_fn=lambda *_: None)
+    with np.load(tmp_path / "runs" / "run" / "log.npz", allow_pickle=False) as z:
+        log = {k: z[k] for k in z.files}
+    return summary, log
+
+
+def _field_ticks(log, i):
+    return np.flatnonzero((log["start"] == i) & (log["phase"] == FIELD))
+
+
+def test_four_starts_converge_on_the_plane_along_the_closed_form_path(tmp_path, calibration):
+    starts = [(0.12, 0.08), (-0.15, 0.10), (-0.10, -0.12), (0.16, -0.09)]
+    summary, log = _run(tmp_path, calibration, starts)
+    assert summary["all_converged"]
+    assert (tmp_path / "runs" / "run" / "summary.json").is_file()
+    for i, s in enumerate(summary["starts"]):
+        assert s["converged"] and s["final_error_mm"] <= 1.0
+        assert s["max_off_plane_mm"] < 0.1
+        assert s["max_deviation_from_rollout_mm"] < 1.0
+        assert s["peak_joint_speed_ratio"] <= 0.9 + 1e-6
+        # the executed path against the closed-form solution of the ODE from the same point:
+        # as a path, and in time once the ramp-in from rest is over
+        idx = _field_ticks(log, i)
+        p = log["p_board_m"][idx]
+        t = log["t_s"][idx] - log["t_s"][idx[0]]
+        exact = SpiralField().solution(p[0], np.linspace(0.0, t[-1], 4000))
+        assert path_distance(p, exact).max() < 5e-4
+        k = int(np.searchsorted(t, TRANSIENT_S))
+        assert np.linalg.norm(p[k:] - SpiralField().solution(p[k], t[k:] - t[k]), axis=1).max() < 5e-4
+    # what the log says about the plane agrees with FK of the logged joint angles
+    from sim_fixtures import kinematics
+
+    board = load_calibration(calibration).board
+    k = _field_ticks(log, 0)[::500]
+    uvw = board.world_to_board_uvw(kinematics().tip_positions(log["q_rad"][k]))
+    assert_allclose(uvw[:, :2], log["p_board_m"][k], atol=1e-9)
+    assert_allclose(uvw[:, 2], log["w_board_m"][k], atol=1e-9)
+
+
+def test_retargeted_goal_on_a_moved_tilted_board(tmp_path):
+    moved = BoardFrame(upright_board_transform([0.55, 0.05, 0.70], 32.0, 6.0), (0.5, 0.4))
+    cal = write_default_calibration(tmp_path / "default.json")
+    c = load_calibration(cal)
+    from dataclasses import replace
+
+    save_calibration(tmp_path / "moved.json", replace(c, board=moved, sim_board=moved,
+                                                      points_base_m=moved.board_to_world(c.points_base_m[:, :2] * 0)))
+    goal = (0.06, -0.04)
+    summary, log = _run(tmp_path, tmp_path / "moved.json", [(-0.12, 0.1), (0.15, 0.08)], goal=goal)
+    assert summary["placement"]["goal_board_m"] == list(goal)
+    for i, s in enumerate(summary["starts"]):
+        assert s["converged"] and s["max_off_plane_mm"] < 0.1
+        last = _field_ticks(log, i)[-1]
+        # the pen ends at the retargeted goal on the moved board, in the world
+        assert np.linalg.norm(log["tip_world_m"][last] - moved.board_to_world(goal)) < 1.5e-3
+        assert abs(moved.world_to_board_uvw(log["tip_world_m"][last])[2]) < 1e-4
+
+
+def test_push_recovery(tmp_path, calibration):
+    summary, log = _run(tmp_path, calibration, [(0.12, 0.08)], pushes=(Push(0.4, 0.0, -0.05),))
+    s = summary["starts"][0]
+    assert s["converged"] and s["final_error_mm"] <= 1.0
+    assert s["pushes"][0]["displacement_mm"] > 40.0  # the hand really moved the pen
+    pushed = np.flatnonzero(log["phase"] == PUSH)
+    assert len(pushed) > 0
+    after = _field_ticks(log, 0)
+    after = after[after > pushed[-1]]
+    assert len(after) > 100 and np.linalg.norm(log["p_board_m"][after[-1]]) < 1.1e-3
+    assert s["max_off_plane_mm"] < 0.1
+    # after the push the field's own path from the release point is followed
+    assert s["max_deviation_from_rollout_mm"] < 1.0
+
+
+def test_video_decodes_and_its_ink_sits_where_the_tip_went(tmp_path, calibration):
+    import cv2
+
+    from robot_app.io.video import moov_before_mdat, probe, read_frames
+    from robot_app.sim.camera import Camera
+    from robot_app.sim.review import CAPTION_HEIGHT_PX, INK_CONTACT_M, INSET_ORIGIN_PX, INSET_WIDTH_PX, review_camera
+    from robot_app.sim.scene import Scene
+
+    summary, log = _run(tmp_path, calibration, [(0.15, 0.12)], video=True, workers=2, time_limit_s=2.5)
+    video = tmp_path / "runs" / "run" / "video.mp4"
+    info = probe(video)
+    expected = int(np.floor(log["t_s"][-1] * 30 + 1e-9)) + 1
+    assert info["codec"] == "h264" and info["pix_fmt"] == "yuv420p" and (info["width"], info["height"]) == (640, 480)
+    assert info["frames"] == expected == summary["video"]["frames"]
+    assert moov_before_mdat(video)
+    frame = read_frames(video, [expected - 1])[0].astype(int)
+    # ink pixels: dark red, outside the inset and the caption
+    r, g, b = frame[..., 0], frame[..., 1], frame[..., 2]
+    ink = (r > 110) & (g < 70) & (b < 80)
+    x0, y0 = INSET_ORIGIN_PX
+    ink[: y0 + 200, : x0 + INSET_WIDTH_PX + 2] = False
+    ink[480 - CAPTION_HEIGHT_PX:] = False
+    assert ink.sum() > 200
+    # where the tip touched the board, projected with the same camera
+    board = load_calibration(calibration).board
+    touching = np.abs(log["w_board_m"]) <= INK_CONTACT_M
+    with Scene() as scene:
+        cam = Camera(scene.client, review_camera(board))
+        scene.set_joint_state(log["q_rad"][-1])
+        _, depth = cam.render()
+        px, d = cam.project(log["tip_world_m"][touching][::5])
+    # every ink pixel lies on the projected path
+    path_mask = np.zeros((480, 640), np.uint8)
+    cv2.polylines(path_mask, [np.round(px).astype(np.int32)], False, 1, 1)
+    dist = cv2.distanceTransform((1 - path_mask).astype(np.uint8), cv2.DIST_L2, 3)
+    assert np.percentile(dist[ink], 99) <= 2.5
+    # and the visible part of the path is inked
+    from robot_app.sim.camera import visible
+
+    vis = visible(px, d, depth, 3e-3)
+    assert vis.mean() > 0.3
+    ink_dist = cv2.distanceTransform((~ink).astype(np.uint8), cv2.DIST_L2, 3)
+    near = ink_dist[np.clip(px[vis, 1].astype(int), 0, 479), np.clip(px[vis, 0].astype(int), 0, 639)] <= 2.0
+    assert near.mean() > 0.9
+    assert json.loads((tmp_path / "runs" / "run" / "summary.json").read_text())["video"]["files"] == [str(video)]
