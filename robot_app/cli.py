@@ -223,7 +223,7 @@ def _execute(sub):
                         "start or on start I only (0-based; repeatable)")
     p.add_argument("--speed-scale", type=float, default=1.0, help="multiply the field's speed (default: 1)")
     p.add_argument("--max-speed", type=float, metavar="M_S", help="cap the commanded pen speed, m/s")
-    p.add_argument("--time-limit", type=float, default=30.0, help="longest field phase per start, s (default: 30)")
+    p.add_argument("--time-limit", type=float, default=60.0, help="longest field phase per start, s (default: 60)")
     p.add_argument("--calibration", default="calibration/board.json", help="board calibration (default: %(default)s)")
     p.add_argument("--runs-dir", default="runs", help="root of the run folders (default: %(default)s)")
     p.add_argument("--name", help="run folder name (default: the model's name, numbered if taken)")

@@ -55,7 +55,7 @@ class ExecuteRequest:
     force: bool = False  # run an uncertified model; replace an existing --name folder
     speed_scale: float = 1.0
     max_speed_m_s: float = None
-    time_limit_s: float = 30.0
+    time_limit_s: float = 60.0
     video: bool = True
     video_per_start: bool = False
     workers: int = None

@@ -2,7 +2,8 @@
 
 For each start the pen lifts off the board (`hover_m`), moves above the start, touches down,
 settles, then the field runs (`PlaneController.field_step` every physics step, sent with
-VELOCITY_CONTROL; its velocity ramped in over `ramp_s` because the arm starts from rest) until the tip is within `goal_tol_m` of the goal and slower than
+VELOCITY_CONTROL through a `JointVelocityServo`; the field's velocity is ramped in over
+`ramp_s` because the arm starts from rest) until the tip is within `goal_tol_m` of the goal and slower than
 `speed_tol_m_s`, or `time_limit_s`. A push is a person's hand: the arm goes compliant
 (gravity-compensated, motors off), a virtual hand (`Scene.grab_pen`) drags the pen by
 ``(du, dv)`` on the board over `push_duration_s`, lets go, and the field takes over again.
@@ -33,7 +34,7 @@ ROLLOUT_DT_S = 0.005  # RK4 step of the field's own rollout, s
 class ExecuteConfig:
     """How starts are approached and when a start is done."""
 
-    time_limit_s: float = 30.0  # longest field phase per start, s
+    time_limit_s: float = 60.0  # longest field phase per start, s
     goal_tol_m: float = 1e-3  # converged: within this distance of the goal ...
     speed_tol_m_s: float = 5e-3  # ... and commanded slower than this, m/s
     hover_m: float = 0.02  # approach moves travel this high above the board, m
@@ -43,6 +44,7 @@ class ExecuteConfig:
     rest_s: float = 0.5  # rest at the end of the run, s
     push_duration_s: float = 0.3  # a push moves the hand over this time, s
     push_force_n: float = 200.0  # strength of the pushing hand, N
+    servo_gain_1_s: float = 50.0  # joint-velocity servo: feedback on the integrated command, 1/s
     control: ControlConfig = field(default_factory=ControlConfig)
 
     def __post_init__(self):
@@ -179,6 +181,31 @@ class RunLog:
 
 
 # ----- running -------------------------------------------------------------------------------
+class JointVelocityServo:
+    """The arm's low-level joint-velocity loop: what is sent to PyBullet's velocity motors.
+
+    PyBullet's VELOCITY_CONTROL is a soft constraint: under gravity load a joint runs slower
+    than its target by up to ~3e-4 rad/s (measured on joint 4), so tiny commands near the
+    goal are not executed and the pen stalls a few mm short of the attractor. Like a real
+    arm's joint controller, the servo integrates the commanded velocities into a reference
+    ``q_ref`` and sends ``dq_cmd + k (q_ref - q)``, removing that bias; `reset` re-anchors
+    ``q_ref`` at the measured joints (start, after a push).
+    """
+
+    def __init__(self, gain_1_s: float, dq_max_rad_s, dt_s: float):
+        self.gain, self.dq_max, self.dt = float(gain_1_s), np.asarray(dq_max_rad_s), float(dt_s)
+        self.q_ref = None
+
+    def reset(self, q_rad) -> None:
+        self.q_ref = np.array(q_rad, dtype=float)
+
+    def command(self, dq_cmd, q_rad) -> np.ndarray:
+        """Target velocities (7,) for this step; advances the reference by ``dq_cmd dt``."""
+        out = np.clip(dq_cmd + self.gain * (self.q_ref - q_rad), -self.dq_max, self.dq_max)
+        self.q_ref = self.q_ref + dq_cmd * self.dt
+        return out
+
+
 class Executor:
     """Runs starts one after another on a scene, logging every tick.
 
@@ -197,6 +224,7 @@ class Executor:
     def __init__(self, scene, kin, board, field, config: ExecuteConfig, on_start_done=None):
         self.scene, self.kin, self.board, self.field, self.config = scene, kin, board, field, config
         self.ctrl = PlaneController(kin, board, config.control)
+        self.servo = JointVelocityServo(config.servo_gain_1_s, kin.dq_max_rad_s, scene.dt_s)
         self.log = RunLog()
         self.on_start_done = on_start_done
         self.results = []
@@ -205,7 +233,7 @@ class Executor:
     def _tick(self, start, phase, step, p_cmd=None, v_field=None):
         q, dq = self._q, self._dq
         self.log.add(self.scene.time_s, start, phase, q, dq, step=step, p_cmd=p_cmd, v_field=v_field)
-        self.scene.set_joint_velocities(step.dq_cmd_rad_s)
+        self.scene.set_joint_velocities(self.servo.command(step.dq_cmd_rad_s, q))
         self.scene.step()
         self._read()
 
@@ -255,6 +283,7 @@ class Executor:
             scene.step()
             self._read()
         scene.release_pen()
+        self.servo.reset(self._q)
 
     def run_field(self, i, pushes):
         """The field phase of start `i`; returns its outcome."""
@@ -289,6 +318,7 @@ class Executor:
         self.scene.reset(q_hover[0])
         self.scene.set_pen_board_collision(False)
         self._read()
+        self.servo.reset(self._q)
         self.ctrl.hold_orientation(self.kin.tip_pose(self._q)[:3, :3])
         for i, s in enumerate(starts):
             self.approach(i, np.asarray(s, dtype=float))
