@@ -177,7 +177,8 @@ def _show(sub):
     p.set_defaults(run=run)
 
 
-BENCHMARK_SUITES = {"lasa": "robot_app.benchmarks.lasa", "record": "robot_app.benchmarks.record"}
+BENCHMARK_SUITES = {"lasa": "robot_app.benchmarks.lasa", "record": "robot_app.benchmarks.record",
+                    "execute": "robot_app.benchmarks.execute"}
 
 
 @subcommand
@@ -246,5 +247,25 @@ def _execute(sub):
             force=args.force, speed_scale=args.speed_scale, max_speed_m_s=args.max_speed,
             time_limit_s=args.time_limit, video=not args.no_video, video_per_start=args.video_per_start,
             workers=args.workers, progress=not args.quiet))
+
+    p.set_defaults(run=run)
+
+
+@subcommand
+def _demo(sub):
+    p = sub.add_parser("demo", help="the main job end to end: calibrate, record a LASA shape, learn, execute, video")
+    p.add_argument("--shape", default="GShape", help="LASA shape to record and learn (default: GShape; e.g. Sshape)")
+    p.add_argument("--paper", action="store_true",
+                   help="the paper's robot experiment instead: LASA Multi_Models_1 from 4 random starts")
+    p.add_argument("--seed", type=int, default=0, help="seed of training and of the new start points")
+    p.add_argument("--workers", type=int, help="render processes (default: CPU count, at most 4)")
+    p.add_argument("--force", action="store_true", help="re-measure, re-record and re-train instead of reusing")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+    def run(args):
+        from robot_app.demo import DemoRequest, run_demo
+
+        run_demo(DemoRequest(shape=args.shape, paper=args.paper, seed=args.seed, force=args.force,
+                             workers=args.workers, progress=not args.quiet))
 
     p.set_defaults(run=run)

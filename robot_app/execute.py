@@ -43,6 +43,7 @@ class ExecuteRequest:
 
     model_path: Path
     starts: tuple = ()  # explicit start points (u, v), board m
+    start_labels: tuple = None  # optional names of the explicit starts (default "given")
     from_demos: bool = False  # add the first point of every demonstration
     random: int = 0  # add this many seeded random start points
     seed: int = 0
@@ -168,7 +169,9 @@ def random_starts(n, rng, kin, board, field, model, config) -> list:
 def gather_starts(req, kin, board, field, model, demos_board, config) -> tuple:
     """Start points (S, 2) and a label per start ("start", "demo 3", "random")."""
     starts = [np.asarray(s, dtype=float) for s in req.starts]
-    labels = ["given"] * len(starts)
+    labels = list(req.start_labels) if req.start_labels else ["given"] * len(starts)
+    if len(labels) != len(starts):
+        raise UserError(f"{len(labels)} start labels for {len(starts)} starts")
     if req.from_demos:
         if not demos_board:
             src = (getattr(model, "provenance", {}) or {}).get("source", "?")
@@ -197,10 +200,14 @@ def run_folder(root: Path, name, model_path: Path, force: bool) -> Path:
         if folder.exists() and not force:
             raise UserError(f"{folder}: exists; pass --force to replace it or choose another --name")
         return folder
-    stem = Path(model_path).stem
-    folder, k = root / stem, 2
+    return free_run_folder(root, Path(model_path).stem)
+
+
+def free_run_folder(root, stem: str) -> Path:
+    """``root/stem``, or ``root/stem_2``, ``root/stem_3``, ... whichever does not exist yet."""
+    folder, k = Path(root) / stem, 2
     while folder.exists():
-        folder, k = root / f"{stem}_{k}", k + 1
+        folder, k = Path(root) / f"{stem}_{k}", k + 1
     return folder
 
 

@@ -96,10 +96,11 @@ class ControlStep:
 def orientation_error(R, R_des) -> np.ndarray:
     """Rotation error (3,) taking R (3, 3) to R_des, world frame: ``1/2 sum_i r_i x r_des_i``.
 
-    Equals ``sin(angle) * axis`` of ``R_des R^T``, so it is exact in direction and to first
-    order in size.
+    That is ``vee(M - M^T) / 2`` with ``M = R_des R^T``: ``sin(angle) * axis`` of the error
+    rotation, exact in direction and to first order in size.
     """
-    return 0.5 * (cross3(R[:, 0], R_des[:, 0]) + cross3(R[:, 1], R_des[:, 1]) + cross3(R[:, 2], R_des[:, 2]))
+    M = R_des @ R.T
+    return 0.5 * np.array([M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]])
 
 
 def damping_sq(sigma_min: float, sigma_damp: float, damping_max: float) -> float:
@@ -119,7 +120,7 @@ def dls_with_exact_nullspace(J, twist, dq_posture, sigma_damp: float, damping_ma
     U, s, Vt = np.linalg.svd(J)
     lam_sq = damping_sq(s[-1], sigma_damp, damping_max)
     dq_task = Vt[: len(s)].T @ ((s / (s * s + lam_sq)) * (U.T @ twist))
-    V_null = Vt[int(np.sum(s > RANK_TOL)):]
+    V_null = Vt[len(s) if s[-1] > RANK_TOL else int(np.sum(s > RANK_TOL)):]
     return dq_task + V_null.T @ (V_null @ dq_posture), float(s[-1])
 
 
