@@ -47,7 +47,7 @@ def output_paths(model_path: Path) -> dict:
 
 
 def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tuned", seed=0,
-          iterations=None, force=False, figure=True, progress=True, print_fn=print):
+          iterations=None, overrides=(), force=False, figure=True, progress=True, print_fn=print):
     """Train, certify and save a model; returns it.
 
     Nothing is written if the data are bad; an existing model file is kept unless `force`.
@@ -57,12 +57,12 @@ def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tun
     if out.exists() and not force:
         raise UserError(f"{out}: exists; pass --force to overwrite it")
     trajectories, units, provenance = load_demonstrations(source_folder, lasa_shape, demos)
-    preset = cfgmod.get_preset(preset_name)
+    preset = cfgmod.get_preset(preset_name, overrides)
     preset.train.seed = seed
     if iterations is not None:
         preset.train.iterations = iterations
     torch.set_num_threads(1)
-    provenance.update({"preset": preset_name, "seed": seed, "robot_app": __version__,
+    provenance.update({"preset": preset_name, "overrides": list(overrides), "seed": seed, "robot_app": __version__,
                        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")})
     print_fn(f"training '{preset_name}' on {len(trajectories)} demo(s) from {provenance['source']}")
     model = train(trajectories, preset, units, log_path=paths["log"], progress=progress, provenance=provenance)
@@ -83,5 +83,5 @@ def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tun
 
 def main_learn(args):
     learn(args.out, source_folder=args.demo_folder, lasa_shape=args.lasa, demos=parse_indices(args.demos),
-          preset_name=args.preset, seed=args.seed, iterations=args.iterations, force=args.force,
+          preset_name=args.preset, seed=args.seed, iterations=args.iterations, overrides=args.set, force=args.force,
           figure=not args.no_figure, progress=not args.quiet)

@@ -1,3 +1,4 @@
+import robot_app  # noqa: F401  (sets single-threaded BLAS before numpy and torch load)
 import torch
 
 # Small nets run far faster on one thread, and results are then deterministic.

@@ -11,7 +11,7 @@ from robot_app.ds.model import LyapunovDS, LyapunovNet
 from robot_app.ds.nets import SIGMOID_OVER_ONE_PLUS_SOFTPLUS_MAX
 
 CONFIGS = [
-    ModelConfig(),
+    ModelConfig(beta_goal=3.0, goal_radius=0.3),
     ModelConfig(architecture="faithful", center_n=False, blocks=1),
     ModelConfig(dynamics="linear"),
     ModelConfig(dim=3, width=16),
@@ -20,9 +20,9 @@ IDS = ["invertible", "faithful", "linear", "invertible-3d"]
 
 
 def make_net(cfg, seed=0):
+    """A net with random, larger-than-init weights, so the checks are not near the identity map."""
     torch.manual_seed(seed)
     net = LyapunovNet(cfg).double()
-    # Random, larger-than-init weights so the checks are not near the identity map.
     with torch.no_grad():
         for p in net.parameters():
             p.mul_(2.0).add_(0.1 * torch.randn_like(p))
@@ -62,7 +62,7 @@ def test_analytic_jacobian_matches_autograd_and_finite_differences(cfg):
 
 @pytest.mark.parametrize("cfg", CONFIGS[:2] + CONFIGS[3:], ids=IDS[:2] + IDS[3:])
 def test_energy_decays_at_least_at_rate_beta(cfg):
-    """V_dot = grad V . x_dot <= -beta y^T y, with grad V from autograd (independent of eq. 13)."""
+    """V_dot = grad V . x_dot <= -beta(x) y^T y, with grad V from autograd (independent of eq. 13)."""
     net = make_net(cfg)
     x = random_states(cfg.dim).requires_grad_(True)
     v = net.energy(x)
@@ -70,7 +70,7 @@ def test_energy_decays_at_least_at_rate_beta(cfg):
     x_dot = net(x)
     y, _ = net.transform(x)
     v_dot = torch.sum(grad * x_dot, dim=1).detach().numpy()
-    bound = -cfg.beta * torch.sum(y * y, dim=1).detach().numpy()
+    bound = -(net.decay_rate(x) * torch.sum(y * y, dim=1)).detach().numpy()
     assert np.all(v_dot <= bound + 1e-9 * np.abs(bound))
 
 
@@ -106,6 +106,9 @@ def test_singular_jacobian_gives_finite_velocity():
     _, jac = net.transform(x)
     assert_allclose(torch.linalg.det(jac).detach().numpy(), 0.0, atol=1e-12)
     assert torch.all(torch.isfinite(net(x)))
+    fast = NumpyField.from_net(net).velocity(x.numpy())
+    assert np.all(np.isfinite(fast))
+    assert_allclose(fast, net(x).detach().numpy(), rtol=1e-9)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -133,7 +136,7 @@ def test_numpy_fast_path_matches_autograd_path(cfg):
     net = make_net(cfg)
     x = random_states(cfg.dim, n=64)
     y, _ = net.transform(x)
-    reference = torch.linalg.solve(autograd_jacobian(net, x), net.y_dot(y)).detach().numpy()
+    reference = torch.linalg.solve(autograd_jacobian(net, x), net.y_dot(y, net.decay_rate(x))).detach().numpy()
     fast = NumpyField.from_net(net)
     assert_allclose(fast.velocity(x.numpy()), reference, rtol=1e-9, atol=1e-9)
     assert_allclose(fast.energy(x.numpy()), net.energy(x).detach().numpy(), rtol=1e-12)

@@ -13,25 +13,9 @@ from robot_app.ds.rollout import reproduce
 from robot_app.ds.stability import certify
 from robot_app.ds.train import train
 from robot_app.errors import UserError
+from strokes import STROKE_MM, synthetic_stroke
 
 UNITS = "mm"
-STROKE_MM = 40.0  # size of the synthetic stroke
-
-
-def synthetic_stroke(n_demos=3, k=300, duration_s=2.0, seed=0):
-    """Quarter-turn spirals into (5, -3) mm with a bell-shaped speed profile, slightly varied."""
-    rng = np.random.default_rng(seed)
-    goal = np.array([5.0, -3.0])
-    t = np.linspace(0.0, duration_s, k)
-    s = t / duration_s
-    phase = 10 * s**3 - 15 * s**4 + 6 * s**5  # minimum-jerk 0 -> 1
-    demos = []
-    for _ in range(n_demos):
-        r = STROKE_MM * (1 - phase) * (1 + 0.05 * rng.normal())
-        theta = 0.5 * np.pi * (1 - phase) + 0.05 * rng.normal()
-        x = goal + np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
-        demos.append(Trajectory(t, x, np.gradient(x, t, axis=0)))
-    return demos
 
 
 def small_preset(seed=0):
@@ -119,7 +103,7 @@ def test_bad_trajectories_are_rejected():
     t = np.linspace(0, 1, 10)
     with pytest.raises(UserError, match="NaN"):
         Trajectory(t, np.full((10, 2), np.nan), np.zeros((10, 2)))
-    with pytest.raises(UserError, match="shape"):
+    with pytest.raises(UserError, match="disagree"):
         Trajectory(t, np.zeros((10, 2)), np.zeros((9, 2)))
     with pytest.raises(UserError, match="increasing"):
         Trajectory(t[::-1], np.zeros((10, 2)), np.zeros((10, 2)))

@@ -31,6 +31,8 @@ def add_parser(suites):
     p.add_argument("--jobs", type=int, default=2, help="parallel worker processes (one torch thread each)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=str(OUT_DIR), help="results folder (default: results/lasa)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="override a setting of the Lyapunov presets, e.g. --set model.beta=0.2 (repeatable)")
     p.set_defaults(run=main)
 
 
@@ -46,9 +48,9 @@ def run_job(job):
     from robot_app.ds.train import train
 
     torch.set_num_threads(1)
-    method, shape, seed, model_path = job
+    method, shape, seed, model_path, overrides = job
     trajectories = load_shape(shape)
-    preset = cfgmod.get_preset(method)
+    preset = cfgmod.get_preset(method, overrides)
     preset.train.seed = seed
     wall = time.perf_counter()
     model = train(trajectories, preset, UNITS, progress=False,
@@ -70,13 +72,15 @@ def main(args):
     if unknown:
         raise UserError(f"unknown LASA shapes {unknown}")
     methods = args.methods.split(",")
-    from robot_app.ds.config import PRESETS
+    from robot_app.ds.config import PRESETS, get_preset
     bad = [m for m in methods if m not in PRESETS]
     if bad:
         raise UserError(f"unknown methods {bad}; choose from {', '.join(PRESETS)}")
     out = Path(args.out)
     (out / "models").mkdir(parents=True, exist_ok=True)
-    jobs = [(m, s, args.seed, str(out / "models" / f"{m}_{s}.pt")) for m in methods for s in shapes]
+    for m in methods:  # validate overrides before starting any work
+        get_preset(m, args.set)
+    jobs = [(m, s, args.seed, str(out / "models" / f"{m}_{s}.pt"), args.set) for m in methods for s in shapes]
     results = _run_all(jobs, args.jobs)
     _write_outputs(out, results, methods, shapes)
     return 0

@@ -20,9 +20,13 @@ class ModelConfig:
     depth: int = 3                    # layers (linear maps) of m1 and m2; the paper uses 3
     n_width: int = 128                # hidden width of n (cheap: it needs no Jacobian)
     n_depth: int = 3                  # layers of n
+    n_activation: str = "softplus"    # activation of n: "softplus" (the paper) or "tanh"
+    n_init_gain: float = 1.0          # scale of n's first-layer initialisation: larger lets smooth units resolve sharp turns
     blocks: int = 2                   # invertible only: residual blocks x + m1_k(x) composed in stage 1
     lipschitz: float = 0.9            # invertible only: bound on each residual branch (< 1), and on stage 2's perturbation
-    beta: float = 0.1                 # minimum energy decay: y^T y_dot <= -beta y^T y (1/s in normalised units)
+    beta: float = 0.1                 # minimum energy decay: y^T y_dot <= -beta y^T y (1/s)
+    beta_goal: float = 0.0            # extra decay rate near the goal, fading as exp(-|x|^2 / (2 goal_radius^2))
+    goal_radius: float = 0.05         # normalised units (the data span [-1, 1])
     center_n: bool = True             # use n(y) - n(0) so y_dot(0) = 0 (removes the limit cycle at the goal)
 
     def __post_init__(self):
@@ -35,10 +39,15 @@ class ModelConfig:
         if min(self.width, self.n_width, self.blocks) < 1 or min(self.depth, self.n_depth) < 2:
             raise UserError("need widths >= 1, depths >= 2 and blocks >= 1; got "
                             f"{self.width}, {self.n_width}, {self.depth}, {self.n_depth}, {self.blocks}")
+        if self.n_activation not in ("softplus", "tanh"):
+            raise UserError(f"n_activation must be softplus or tanh, got '{self.n_activation}'")
+        if self.n_init_gain <= 0:
+            raise UserError(f"n_init_gain must be > 0, got {self.n_init_gain}")
         if not 0.0 < self.lipschitz < 1.0:
             raise UserError(f"lipschitz must be in (0, 1), got {self.lipschitz}")
-        if self.beta <= 0.0:
-            raise UserError(f"beta must be > 0, got {self.beta}")
+        if self.beta <= 0.0 or self.beta_goal < 0.0 or self.goal_radius <= 0.0:
+            raise UserError(f"need beta > 0, beta_goal >= 0, goal_radius > 0; got "
+                            f"{self.beta}, {self.beta_goal}, {self.goal_radius}")
 
 
 @dataclass
@@ -56,6 +65,8 @@ class TrainConfig:
     eval_every: int = 25              # iterations between validation checks (and log rows)
     patience: int = 400               # early stopping: iterations without a 0.5 % validation improvement
     min_iterations: int = 600         # never stop before this
+    relative_weight: float = 0.0      # extra weight on slow samples: w = 1 + a * vbar^2 / (|v|^2 + (floor vbar)^2)
+    speed_floor: float = 0.1          # the floor above, as a fraction of the mean demo speed vbar
     seed: int = 0                     # torch and sampling seed
     dtype: str = "float32"            # torch dtype of training (the saved model is float64)
 
@@ -106,10 +117,39 @@ PRESETS = {
 }
 
 
-def get_preset(name: str) -> Preset:
+def get_preset(name: str, overrides=()) -> Preset:
+    """A fresh preset by name, with ``"model.beta=0.2"`` / ``"train.lr=1e-3"`` style overrides."""
     if name not in PRESETS:
         raise UserError(f"unknown preset '{name}'; choose from {', '.join(PRESETS)}")
-    return PRESETS[name]()
+    preset = PRESETS[name]()
+    for text in overrides:
+        apply_override(preset, text)
+    return preset
+
+
+def apply_override(preset: Preset, text: str) -> None:
+    """Set one field from ``section.field=value`` (section: model or train), re-validating."""
+    key, sep, value = text.partition("=")
+    section, _, name = key.strip().partition(".")
+    if not sep or section not in ("model", "train"):
+        raise UserError(f"override '{text}' must look like model.beta=0.2 or train.lr=1e-3")
+    cfg = getattr(preset, section)
+    names = [f.name for f in fields(cfg)]
+    if name not in names:
+        raise UserError(f"unknown {section} setting '{name}'; known: {', '.join(names)}")
+    kind = {int: int, float: float, str: str, bool: _parse_bool}[type(getattr(cfg, name))]
+    try:
+        setattr(preset, section, from_dict(type(cfg), {**asdict(cfg), name: kind(value.strip())}))
+    except ValueError:
+        raise UserError(f"override '{text}': '{value}' is not a valid {kind.__name__}")
+
+
+def _parse_bool(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes"):
+        return True
+    if text.lower() in ("0", "false", "no"):
+        return False
+    raise ValueError(text)
 
 
 def to_dict(cfg) -> dict:

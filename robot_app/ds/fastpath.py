@@ -1,15 +1,15 @@
 """NumPy evaluation of a trained `LyapunovNet` with its analytic Jacobian.
 
-The same mathematics as `robot_app.ds.model` (value/tangent pairs, see `robot_app.ds.nets`)
-on frozen float64 weights, without torch's per-call overhead: this is what a 1 kHz controller
-and the rollouts call. `tests/test_fastpath.py` checks it against torch autograd.
+The same mathematics as `robot_app.ds.model` on frozen float64 weights, with value and
+tangents stacked in one array (N, 1 + d, features) so each layer is one matrix product, without torch's per-call overhead: this is what a 1 kHz controller
+and the rollouts call. `tests/test_model.py` checks it against torch autograd.
 """
 
 import numpy as np
 from scipy.special import expit
 
 from robot_app.ds.model import LAMBDA_MAX, SIGMA_DAMP, YY_TINY
-from robot_app.ds.nets import Dense, PReLU, Softplus
+from robot_app.ds.nets import Dense, PReLU, Softplus, Tanh
 
 
 def _softplus(z):
@@ -28,43 +28,87 @@ def _freeze(mlp) -> list:
             frozen.append(("prelu", layer.effective_slope().detach().double().numpy()))
         elif isinstance(layer, Softplus):
             frozen.append(("softplus",))
+        elif isinstance(layer, Tanh):
+            frozen.append(("tanh",))
         else:
             raise TypeError(f"unsupported layer {type(layer).__name__}")
     return frozen
 
 
-def _run(layers, h, t):
-    """Apply frozen layers to a value h (N, in) and tangents t (N, d, in) or None."""
+def _dense(h, w, b):
+    """Stack h (N, 1 + d, in) @ w (in, out) as one matrix product; the bias goes to the value row."""
+    out = (h.reshape(-1, h.shape[-1]) @ w).reshape(h.shape[0], h.shape[1], w.shape[1])
+    if b is not None:
+        out[:, 0] += b
+    return out
+
+
+def run_stack(layers, h):
+    """Apply frozen layers to a stack h (N, 1 + d, in): row 0 the value, rows 1.. its tangents."""
+    for layer in layers:
+        kind = layer[0]
+        if kind == "dense":
+            h = _dense(h, layer[1], layer[2])
+        elif kind == "prelu":  # positively homogeneous: value and tangents share the factor
+            h = h * np.where(h[:, :1] > 0, 1.0, layer[1])
+        else:
+            z = h[:, 0]
+            out = np.empty_like(h)
+            if kind == "softplus":
+                out[:, 0] = _softplus(z)
+                out[:, 1:] = expit(z)[:, None, :] * h[:, 1:]
+            else:
+                out[:, 0] = np.tanh(z)
+                out[:, 1:] = (1 - out[:, :1] ** 2) * h[:, 1:]
+            h = out
+    return h
+
+
+def run_value(layers, h):
+    """Apply frozen layers to values only, h (N, in)."""
     for layer in layers:
         kind = layer[0]
         if kind == "dense":
             h = h @ layer[1]
             if layer[2] is not None:
-                h += layer[2]
-            if t is not None:
-                t = t @ layer[1]
+                h = h + layer[2]
         elif kind == "prelu":
-            factor = np.where(h > 0, 1.0, layer[1])
-            h = h * factor
-            if t is not None:
-                t = t * factor[:, None, :]
-        else:
-            if t is not None:
-                t = expit(h)[:, None, :] * t
+            h = h * np.where(h > 0, 1.0, layer[1])
+        elif kind == "softplus":
             h = _softplus(h)
-    return h, t
+        else:
+            h = np.tanh(h)
+    return h
 
 
-def _squash(y, dy):
-    r = np.sqrt(np.sum(y * y, axis=1, keepdims=True))
-    r_safe = np.where(r > 0, r, 1.0)
+def _squash(h):
+    """s = y / (1 + |y|) on a stack (N, 1 + d, d)."""
+    y, dy = h[:, 0], h[:, 1:]
+    r = np.sqrt(np.sum(y * y, axis=1))[:, None]
+    out = np.empty_like(h)
+    out[:, 0] = y / (1 + r)
     radial = dy @ y[:, :, None]
-    ds = dy / (1 + r[:, :, None]) - radial * (y / (r_safe * (1 + r) ** 2))[:, None, :]
-    return y / (1 + r), ds
+    out[:, 1:] = dy / (1 + r[:, :, None]) - radial * (y / (np.where(r > 0, r, 1.0) * (1 + r) ** 2))[:, None, :]
+    return out
 
 
 def solve_damped(jac, rhs):
-    """NumPy twin of `robot_app.ds.model.solve_damped`: jac (N, d, d), rhs (N, d) -> (N, d)."""
+    """NumPy twin of `robot_app.ds.model.solve_damped`: jac (N, d, d), rhs (N, d) -> (N, d).
+
+    In 2-D the undamped rows use the closed-form inverse (what a 1 kHz caller needs).
+    """
+    if jac.shape[1] == 2:
+        a, b, c, d = jac[:, 0, 0], jac[:, 0, 1], jac[:, 1, 0], jac[:, 1, 1]
+        det = a * d - b * c
+        frob = a * a + b * b + c * c + d * d
+        sigma_min_sq = 0.5 * (frob - np.sqrt(np.maximum(frob * frob - 4 * det * det, 0.0)))
+        if np.all(sigma_min_sq >= SIGMA_DAMP**2):
+            r0, r1 = rhs[:, 0], rhs[:, 1]
+            return np.stack([d * r0 - b * r1, a * r1 - c * r0], axis=1) / det[:, None]
+    return _solve_damped_general(jac, rhs)
+
+
+def _solve_damped_general(jac, rhs):
     jt = np.swapaxes(jac, 1, 2)
     jtj = jt @ jac
     sigma_min_sq = np.linalg.eigvalsh(jtj)[:, :1, None]
@@ -80,14 +124,15 @@ def solve_damped(jac, rhs):
 class NumpyField:
     """Frozen weights of a `LyapunovNet`; every method takes normalised states (N, d)."""
 
-    def __init__(self, m1, m2, n, invertible: bool, center_n: bool, beta: float):
+    def __init__(self, m1, m2, n, invertible: bool, center_n: bool, beta: float, beta_goal: float,
+                 goal_radius: float):
         self.m1, self.m2, self.n = m1, m2, n
         self.invertible = invertible
-        self.beta = beta
+        self.beta, self.beta_goal, self.goal_radius = beta, beta_goal, goal_radius
         self.n0 = None
         if n is not None and center_n:
             dim = m1[0][0][1].shape[0]
-            self.n0 = _run(n, np.zeros((1, dim)), None)[0]
+            self.n0 = run_value(n, np.zeros((1, dim)))
 
     @classmethod
     def from_net(cls, net) -> "NumpyField":
@@ -95,30 +140,37 @@ class NumpyField:
         return cls(
             [_freeze(b) for b in net.m1], _freeze(net.m2),
             None if net.n is None else _freeze(net.n),
-            net.invertible, cfg.center_n, cfg.beta,
+            net.invertible, cfg.center_n, cfg.beta, cfg.beta_goal, cfg.goal_radius,
         )
 
     def transform(self, x):
         """y (N, d) and dy/dx (N, d, d)."""
         n, d = x.shape
-        y1, dy1 = x, np.broadcast_to(np.eye(d), (n, d, d))
+        h = np.empty((n, 1 + d, d))
+        h[:, 0] = x
+        h[:, 1:] = np.eye(d)
         for block in self.m1:
-            h, dh = _run(block, y1, dy1)
-            y1, dy1 = y1 + h, dy1 + dh
-        z, dz = _run(self.m2, *(_squash(y1, dy1) if self.invertible else (y1, dy1)))
-        m2 = _softplus(z)
-        y = (1 + m2) * y1
-        dy = (1 + m2)[:, None, :] * dy1 + y1[:, None, :] * (expit(z)[:, None, :] * dz)
+            h = h + run_stack(block, h)
+        z = run_stack(self.m2, _squash(h) if self.invertible else h)
+        scale = 1 + _softplus(z[:, :1])             # (N, 1, d): 1 + m2
+        dm2 = expit(z[:, :1]) * z[:, 1:]            # (N, d, d): tangents of m2
+        y = scale[:, 0] * h[:, 0]
+        dy = scale * h[:, 1:] + h[:, :1] * dm2      # dy[n, k, i] = dy_i / dx_k
         return y, np.swapaxes(dy, 1, 2)
 
-    def y_dot(self, y):
+    def decay_rate(self, x):
+        if self.beta_goal == 0.0:
+            return self.beta
+        return self.beta + self.beta_goal * np.exp(-np.sum(x * x, axis=1) / (2 * self.goal_radius**2))
+
+    def y_dot(self, y, rate):
         if self.n is None:
             return -y
-        nv = _run(self.n, y, None)[0]
+        nv = run_value(self.n, y)
         if self.n0 is not None:
             nv = nv - self.n0
         yy = np.sum(y * y, axis=1)
-        excess = np.maximum(np.sum(y * nv, axis=1) + self.beta * yy, 0.0)
+        excess = np.maximum(np.sum(y * nv, axis=1) + rate * yy, 0.0)
         ok = yy > YY_TINY
         ratio = np.where(ok, excess / np.where(ok, yy, 1.0), 0.0)
         return nv - y * ratio[:, None]
@@ -126,7 +178,7 @@ class NumpyField:
     def velocity(self, x):
         """x_dot (N, d) at x (N, d), normalised units."""
         y, jac = self.transform(x)
-        return solve_damped(jac, self.y_dot(y))
+        return solve_damped(jac, self.y_dot(y, self.decay_rate(x)))
 
     def energy(self, x):
         y, _ = self.transform(x)

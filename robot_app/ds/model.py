@@ -22,6 +22,7 @@ function theorem g is a diffeomorphism of R^d with ``g(x) = 0`` only at the goal
 
 Dynamics (eq. 13): ``y_dot = n(y) - y ReLU(y^T n(y) + beta y^T y) / y^T y`` gives
 ``V_dot = y^T y_dot <= -beta y^T y``; with ``center_n`` n is replaced by ``n(y) - n(0)``.
+``beta`` may grow near the goal (``beta_goal``), a floor on the final approach rate.
 The ablation ``dynamics="linear"`` uses ``y_dot = -y``.
 """
 
@@ -93,8 +94,13 @@ class LyapunovNet(nn.Module):
         self.m2 = MLP(sizes, "softplus", hidden_bias=True, last_bias=False,
                       lipschitz=cfg.lipschitz / SIGMOID_OVER_ONE_PLUS_SOFTPLUS_MAX if invertible else None)
         n_sizes = [d] + [cfg.n_width] * (cfg.n_depth - 1) + [d]
-        self.n = (MLP(n_sizes, "softplus", hidden_bias=True, last_bias=True)
-                  if cfg.dynamics == "learned" else None)
+        self.n = None
+        if cfg.dynamics == "learned":
+            self.n = MLP(n_sizes, cfg.n_activation, hidden_bias=True, last_bias=True)
+            with torch.no_grad():
+                first = self.n.layers[0]
+                first.weight.mul_(cfg.n_init_gain)
+                first.bias.mul_(cfg.n_init_gain)
 
     @property
     def invertible(self) -> bool:
@@ -112,21 +118,26 @@ class LyapunovNet(nn.Module):
         dy = (1 + m2)[:, None, :] * dy1 + y1[:, None, :] * (torch.sigmoid(z)[:, None, :] * dz)
         return y, dy.transpose(1, 2)
 
-    def y_dot(self, y: torch.Tensor) -> torch.Tensor:
-        """Eq. (13) (or -y for the linear ablation)."""
+    def decay_rate(self, x: torch.Tensor) -> torch.Tensor:
+        """beta(x) (N,): beta, plus beta_goal fading with the distance from the goal."""
+        c = self.cfg
+        return c.beta + c.beta_goal * torch.exp(-torch.sum(x * x, dim=1) / (2 * c.goal_radius**2))
+
+    def y_dot(self, y: torch.Tensor, rate: torch.Tensor) -> torch.Tensor:
+        """Eq. (13) with the decay rate `rate` (N,) (or -y for the linear ablation)."""
         if self.n is None:
             return -y
         n = self.n((y, None))[0]
         if self.cfg.center_n:
             n = n - self.n((torch.zeros_like(y[:1]), None))[0]
         yy = torch.sum(y * y, dim=1)
-        excess = torch.relu(torch.sum(y * n, dim=1) + self.cfg.beta * yy)
+        excess = torch.relu(torch.sum(y * n, dim=1) + rate * yy)
         return n - y * safe_ratio(excess, yy)[:, None]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x_dot = (dy/dx)^-1 y_dot(g(x)), (N, d) -> (N, d)."""
         y, jac = self.transform(x)
-        return solve_damped(jac, self.y_dot(y))
+        return solve_damped(jac, self.y_dot(y, self.decay_rate(x)))
 
     def energy(self, x: torch.Tensor) -> torch.Tensor:
         y, _ = self.transform(x)

@@ -86,6 +86,18 @@ class Softplus(nn.Module):
         return softplus(h), None if t is None else torch.sigmoid(h)[:, None, :] * t
 
 
+class Tanh(nn.Module):
+    """tanh on a value/tangent pair."""
+
+    def forward(self, pair):
+        h, t = pair
+        v = torch.tanh(h)
+        return v, None if t is None else (1 - v * v)[:, None, :] * t
+
+
+ACTIVATIONS = {"softplus": Softplus, "tanh": Tanh}
+
+
 class MLP(nn.Module):
     """``depth`` dense layers with an activation between them (none after the last).
 
@@ -93,14 +105,14 @@ class MLP(nn.Module):
     ----------
     sizes : list of int
         Layer sizes from input to output, length depth + 1.
-    activation : {"prelu", "softplus"}
+    activation : {"prelu", "softplus", "tanh"}
     hidden_bias : bool
         Bias in every layer but the last.
     last_bias : bool
         Bias in the last layer.
     lipschitz : float, optional
         Bound on the whole network's Lipschitz constant, split evenly over its layers
-        (activations are 1-Lipschitz: softplus always, PReLU with clamped slopes).
+        (activations are 1-Lipschitz: softplus and tanh always, PReLU with clamped slopes).
     """
 
     def __init__(self, sizes, activation: str, hidden_bias: bool, last_bias: bool,
@@ -114,7 +126,7 @@ class MLP(nn.Module):
             layers.append(Dense(sizes[i], sizes[i + 1], last_bias if last else hidden_bias, per_layer))
             if not last:
                 layers.append(PReLU(sizes[i + 1], bounded=lipschitz is not None)
-                              if activation == "prelu" else Softplus())
+                              if activation == "prelu" else ACTIVATIONS[activation]())
         self.layers = nn.Sequential(*layers)
 
     def forward(self, pair):

@@ -3,9 +3,9 @@
 import numpy as np
 
 
-def rk4_step(field, x, dt):
-    """One RK4 step of ``x_dot = field(x)``; x (N, d), dt scalar or (N, 1)."""
-    k1 = field(x)
+def rk4_step(field, x, dt, k1=None):
+    """One RK4 step of ``x_dot = field(x)``; x (N, d), dt scalar or (N, 1); k1 = field(x) if known."""
+    k1 = field(x) if k1 is None else k1
     k2 = field(x + 0.5 * dt * k1)
     k3 = field(x + 0.5 * dt * k2)
     k4 = field(x + dt * k3)

@@ -23,8 +23,8 @@ GOAL_BALL_FRACTION = 0.01 # V_dot is not checked within this fraction of the box
 N_STARTS = 1000           # random starts
 TOL_M = 1e-3              # convergence tolerance: 1 mm in physical units
 HORIZON_FACTOR = 10.0     # horizon = this times the longest demo duration
-DT_S = 0.01               # nominal RK4 step for the random starts
-MAX_STEP_FRACTION = 0.005 # no RK4 step moves more than this fraction of the box size
+DT_S = 0.05               # nominal RK4 step for the random starts
+MAX_STEP_FRACTION = 0.01  # no RK4 step moves more than this fraction of the box size
 
 METRES_PER_UNIT = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
 
@@ -88,9 +88,9 @@ def converge_from(model, starts, tol: float, horizon_s: float, box_size: float) 
     max_step = MAX_STEP_FRACTION * box_size
     while active.size:
         xa = x[active]
-        speed = np.linalg.norm(model.velocity(xa), axis=1)
-        dt = np.minimum(DT_S, max_step / np.maximum(speed, 1e-12))
-        xa = rk4_step(model.velocity, xa, dt[:, None])
+        k1 = model.velocity(xa)
+        dt = np.minimum(DT_S, max_step / np.maximum(np.linalg.norm(k1, axis=1), 1e-12))
+        xa = rk4_step(model.velocity, xa, dt[:, None], k1)
         x[active] = xa
         t_row[active] += dt
         done = np.linalg.norm(xa - model.goal, axis=1) < tol

@@ -14,7 +14,8 @@ from robot_app.ds import config as cfgmod
 from robot_app.ds.data import check_same_dim, common_goal
 from robot_app.ds.model import LyapunovDS, LyapunovNet
 
-MIN_IMPROVEMENT = 0.005  # early stopping: relative validation improvement that resets patience
+MIN_IMPROVEMENT = 0.005    # early stopping: relative validation improvement that resets patience
+VALIDATION_POINTS = 1000   # with stride 1, validate on this many of the training points
 
 
 @dataclass
@@ -49,7 +50,11 @@ def split_points(trajectories, norm: Normalisation, stride: int):
         return np.concatenate(xs), np.concatenate(vs)
 
     x_tr, v_tr = take(0)
-    x_va, v_va = take(stride // 2) if stride > 1 else (x_tr, v_tr)
+    if stride > 1:
+        x_va, v_va = take(stride // 2)
+    else:  # all points train; validate on a fixed spread-out subset of them
+        keep = np.linspace(0, len(x_tr) - 1, min(len(x_tr), VALIDATION_POINTS)).astype(int)
+        x_va, v_va = x_tr[keep], v_tr[keep]
     return x_tr, v_tr, x_va, v_va
 
 
@@ -62,8 +67,21 @@ def learning_rate(tc: cfgmod.TrainConfig, it: int) -> float:
     return tc.lr
 
 
-def _velocity_loss(net, x, v) -> torch.Tensor:
-    return torch.mean(torch.sum((net(x) - v) ** 2, dim=1))
+def sample_weights(v: np.ndarray, tc: cfgmod.TrainConfig) -> np.ndarray:
+    """Per-sample loss weights (M,), mean 1: slow samples count more when ``relative_weight > 0``.
+
+    Timing drift of a reproduction grows with the *relative* speed error, which the plain
+    velocity MSE (paper eq. 3) neglects where the demos are slow (their starts and ends).
+    """
+    speed_sq = np.sum(v * v, axis=1)
+    vbar_sq = np.mean(speed_sq)
+    w = 1.0 + tc.relative_weight * vbar_sq / (speed_sq + tc.speed_floor**2 * vbar_sq)
+    return w / np.mean(w)
+
+
+def _velocity_loss(net, x, v, w=None) -> torch.Tensor:
+    err = torch.sum((net(x) - v) ** 2, dim=1)
+    return torch.mean(err if w is None else w * err)
 
 
 def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progress: bool = True,
@@ -92,7 +110,9 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
     tc = preset.train
     dtype = getattr(torch, tc.dtype)
     norm = fit_normalisation(trajectories)
-    x_tr, v_tr, x_va, v_va = (torch.tensor(a, dtype=dtype) for a in split_points(trajectories, norm, tc.stride))
+    x_tr, v_tr, x_va, v_va = split_points(trajectories, norm, tc.stride)
+    w_tr = torch.tensor(sample_weights(v_tr, tc), dtype=dtype)
+    x_tr, v_tr, x_va, v_va = (torch.tensor(a, dtype=dtype) for a in (x_tr, v_tr, x_va, v_va))
 
     torch.manual_seed(tc.seed)
     gen = torch.Generator().manual_seed(tc.seed)
@@ -109,11 +129,11 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
             group["lr"] = learning_rate(tc, it)
         if tc.batch_size:
             idx = torch.randint(0, len(x_tr), (tc.batch_size,), generator=gen)
-            xb, vb = x_tr[idx], v_tr[idx]
+            xb, vb, wb = x_tr[idx], v_tr[idx], w_tr[idx]
         else:
-            xb, vb = x_tr, v_tr
+            xb, vb, wb = x_tr, v_tr, w_tr
         opt.zero_grad(set_to_none=True)
-        loss = _velocity_loss(net, xb, vb)
+        loss = _velocity_loss(net, xb, vb, wb)
         loss.backward()
         opt.step()
         if (it + 1) % tc.eval_every == 0 or it + 1 == tc.iterations:

@@ -1,0 +1,26 @@
+"""Synthetic demonstration strokes for tests (no simulator, no LASA)."""
+
+import numpy as np
+
+from robot_app.ds.data import Trajectory
+
+STROKE_MM = 40.0  # size of the synthetic stroke
+
+
+def synthetic_stroke(n_demos=3, k=300, duration_s=2.0, seed=0, goal=(5.0, -3.0), size=STROKE_MM):
+    """Quarter-turn spirals into `goal` with a minimum-jerk speed profile, slightly varied.
+
+    Returns a list of Trajectory with positions (k, 2) in the units of `size` and `goal`.
+    """
+    rng = np.random.default_rng(seed)
+    goal = np.asarray(goal, dtype=float)
+    t = np.linspace(0.0, duration_s, k)
+    s = t / duration_s
+    phase = 10 * s**3 - 15 * s**4 + 6 * s**5  # 0 -> 1
+    demos = []
+    for _ in range(n_demos):
+        r = size * (1 - phase) * (1 + 0.05 * rng.normal())
+        theta = 0.5 * np.pi * (1 - phase) + 0.05 * rng.normal()
+        x = goal + np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
+        demos.append(Trajectory(t, x, np.gradient(x, t, axis=0)))
+    return demos
