@@ -103,7 +103,7 @@ def run_demo(req: DemoRequest, say=print) -> dict:
     name = free_run_folder(req.runs_root, f"demo_{req.shape}").name
     base = ExecuteRequest(model_path=model, from_demos=True, random=NEW_STARTS, seed=req.seed,
                           calibration_path=req.calibration_path, runs_root=req.runs_root, name=name,
-                          workers=req.workers, progress=req.progress)
+                          workers=req.workers, progress=req.progress, skip_infeasible=True)
     starts, labels = _planned_starts(base)
     push = push_towards_centre(starts[-1], index=len(starts) - 1)
     say(f"execute: {len(starts)} starts ({len(starts) - NEW_STARTS} demo starts, {NEW_STARTS} new), push of "

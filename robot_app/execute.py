@@ -57,6 +57,7 @@ class ExecuteRequest:
     speed_scale: float = 1.0
     max_speed_m_s: float = None
     time_limit_s: float = 60.0
+    skip_infeasible: bool = False  # drop starts that fail the checks (reported) instead of stopping
     video: bool = True
     video_per_start: bool = False
     workers: int = None
@@ -155,11 +156,8 @@ def random_starts(n, rng, kin, board, field, model, config) -> list:
                 return chosen
             if np.linalg.norm(cand - field.goal_board_m) < RANDOM_MIN_GOAL_DIST_M:
                 continue
-            try:
-                plan(kin, board, field, cand[None], config)
-            except UserError:
-                continue
-            chosen.append(cand)
+            if plan(kin, board, field, cand[None], config, skip_infeasible=True)[0]:
+                chosen.append(cand)
     if len(chosen) < n:
         raise UserError(f"--random {n}: found only {len(chosen)} reachable start(s) with on-board paths in "
                         f"u {lo[0]:.3f}..{hi[0]:.3f}, v {lo[1]:.3f}..{hi[1]:.3f} m")
@@ -353,7 +351,15 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
         if ps.start is not None and not 0 <= ps.start < len(starts):
             raise UserError(f"--push ...,{ps.start}: there are starts 0..{len(starts) - 1}")
     folder = run_folder(req.runs_root, req.name, req.model_path, req.force)
-    q_hover, rollouts = plan(kin, cal.board, field, starts, config)
+    s_req = starts
+    kept, q_hover, rollouts, skipped = plan(kin, cal.board, field, starts, config, req.skip_infeasible)
+    for i, why in skipped:
+        print_fn(f"skipping start {i} ({labels[i]}): {why}")
+    if not kept:
+        raise UserError("no feasible start points left (all skipped)")
+    starts, labels = starts[kept], [labels[i] for i in kept]
+    pushes = [replace(ps, start=kept.index(ps.start)) if ps.start is not None else ps
+              for ps in req.pushes if ps.start is None or ps.start in kept]
 
     wall0 = time.perf_counter()
     with Scene(scene_config) as scene, tqdm(total=len(starts), desc="execute", unit="start",
@@ -363,7 +369,7 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
             bar.update()
 
         ex = Executor(scene, kin, cal.board, field, config, on_start_done=start_done)
-        outcomes = ex.run(starts, q_hover, req.pushes)
+        outcomes = ex.run(starts, q_hover, pushes)
         sim_s = scene.time_s
     loop_wall = time.perf_counter() - wall0
     a = ex.log.arrays()
@@ -383,7 +389,9 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
         "config": {"time_limit_s": config.time_limit_s, "goal_tol_mm": config.goal_tol_m * 1e3,
                    "speed_tol_mm_s": config.speed_tol_m_s * 1e3, "control_hz": scene_config.sim_hz,
                    "control": {k: getattr(config.control, k) for k in config.control.__dataclass_fields__}},
-        "pushes": [vars(ps) for ps in req.pushes],
+        "pushes": [vars(ps) for ps in pushes],
+        "skipped_starts": [{"index_requested": i, "start_board_m": np.asarray(s_req[i]).tolist(), "reason": why}
+                           for i, why in skipped],
         "all_converged": all(s["converged"] for s in per_start),
         "max_final_error_mm": max(s["final_error_mm"] for s in per_start),
         "max_deviation_from_rollout_mm": max((s["max_deviation_from_rollout_mm"] or 0.0) for s in per_start),

@@ -114,26 +114,58 @@ def check_path(kin, board, path_board, label: str, q_init) -> None:
         q = check_point(kin, board, path_board[k], f"the field's path from {label} at", q_init=q)
 
 
-def plan(kin, board, field, starts, config: ExecuteConfig):
+def plan(kin, board, field, starts, config: ExecuteConfig, skip_infeasible: bool = False):
     """Check every start and the field's path from it; returns the hover postures and the rollouts.
+
+    Parameters
+    ----------
+    skip_infeasible : bool
+        Drop a start that fails a check (its reason is returned) instead of raising.
 
     Returns
     -------
+    kept : list of int
+        Indices of the starts that passed (all of them unless `skip_infeasible`).
     q_hover : list of ndarray (7,)
-        Joint angles with the pen `hover_m` above each start.
+        Joint angles with the pen `hover_m` above each kept start.
     rollouts : list of ndarray (K_s, 2)
-        The field's own RK4 path from each start (board m), cut where it reaches the goal tolerance.
+        The field's own RK4 path from each kept start (board m), cut where it reaches the goal
+        tolerance.
+    skipped : list of (int, str)
+        Dropped starts and why.
     """
     goal = field.goal_board_m
     check_point(kin, board, goal, "the goal")
-    q_hover, q_touch = [], []
+    starts = np.asarray(starts, dtype=float).reshape(-1, 2)
+    skipped = []
+
+    def failed(i, error) -> bool:
+        if not skip_infeasible:
+            raise error
+        skipped.append((i, str(error)))
+        return True
+
+    reachable = {}  # start index -> (q on the board, q above it)
     for i, s in enumerate(starts):
-        q_touch.append(check_point(kin, board, s, f"start {i}"))
-        q_hover.append(check_point(kin, board, s, f"the point above start {i}", config.hover_m, q_touch[-1]))
-    rollouts = rollout_to_goal(field.velocity, starts, goal, ROLLOUT_DT_S, config.time_limit_s, config.goal_tol_m)
-    for i, path in enumerate(rollouts):
-        check_path(kin, board, path, f"start {i}", q_touch[i])
-    return q_hover, rollouts
+        try:
+            q = check_point(kin, board, s, f"start {i}")
+            reachable[i] = (q, check_point(kin, board, s, f"the point above start {i}", config.hover_m, q))
+        except UserError as e:
+            failed(i, e)
+    idx = sorted(reachable)
+    rollouts = rollout_to_goal(field.velocity, starts[idx], goal, ROLLOUT_DT_S, config.time_limit_s,
+                               config.goal_tol_m) if idx else []
+    kept, q_hover, paths = [], [], []
+    for i, path in zip(idx, rollouts):
+        try:
+            check_path(kin, board, path, f"start {i}", reachable[i][0])
+        except UserError as e:
+            failed(i, e)
+            continue
+        kept.append(i)
+        q_hover.append(reachable[i][1])
+        paths.append(path)
+    return kept, q_hover, paths, sorted(skipped)
 
 
 # ----- the log ------------------------------------------------------------------------------
