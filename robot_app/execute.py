@@ -331,7 +331,7 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
     from robot_app.io.calibration import file_sha256
     from robot_app.robot.field import BoardField
     from robot_app.robot.kinematics import PandaKinematics
-    from robot_app.sim.execute import ExecuteConfig, Executor, plan
+    from robot_app.sim.execute import FIELD, ExecuteConfig, Executor, plan
     from robot_app.sim.scene import Scene
     from robot_app.sim.session import load_calibration_for_sim
 
@@ -351,7 +351,7 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
         if ps.start is not None and not 0 <= ps.start < len(starts):
             raise UserError(f"--push ...,{ps.start}: there are starts 0..{len(starts) - 1}")
     folder = run_folder(req.runs_root, req.name, req.model_path, req.force)
-    s_req = starts
+    requested = starts
     kept, q_hover, rollouts, skipped = plan(kin, cal.board, field, starts, config, req.skip_infeasible)
     for i, why in skipped:
         print_fn(f"skipping start {i} ({labels[i]}): {why}")
@@ -373,8 +373,6 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
         sim_s = scene.time_s
     loop_wall = time.perf_counter() - wall0
     a = ex.log.arrays()
-    from robot_app.sim.execute import FIELD
-
     per_start = [{"index": i, "label": labels[i], "start_board_m": starts[i].tolist(),
                   **start_metrics(a, i, outcomes[i], rollouts[i], field, kin, config)} for i in range(len(starts))]
     summary = {
@@ -390,7 +388,7 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
                    "speed_tol_mm_s": config.speed_tol_m_s * 1e3, "control_hz": scene_config.sim_hz,
                    "control": {k: getattr(config.control, k) for k in config.control.__dataclass_fields__}},
         "pushes": [vars(ps) for ps in pushes],
-        "skipped_starts": [{"index_requested": i, "start_board_m": np.asarray(s_req[i]).tolist(), "reason": why}
+        "skipped_starts": [{"index_requested": i, "start_board_m": requested[i].tolist(), "reason": why}
                            for i, why in skipped],
         "all_converged": all(s["converged"] for s in per_start),
         "max_final_error_mm": max(s["final_error_mm"] for s in per_start),

@@ -169,3 +169,15 @@ def test_video_decodes_and_its_ink_sits_where_the_tip_went(tmp_path, calibration
     near = ink_dist[np.clip(px[vis, 1].astype(int), 0, 479), np.clip(px[vis, 0].astype(int), 0, 639)] <= 2.0
     assert near.mean() > 0.9
     assert json.loads((tmp_path / "runs" / "run" / "summary.json").read_text())["video"]["files"] == [str(video)]
+
+
+def test_video_per_start_splits_the_run(tmp_path, calibration):
+    from robot_app.io.video import probe
+
+    summary, log = _run(tmp_path, calibration, [(0.12, 0.08), (-0.1, -0.1)], video=True, video_per_start=True,
+                        workers=0, time_limit_s=0.6)
+    files = summary["video"]["files"]
+    assert [f.rsplit("/", 1)[1] for f in files] == ["video_start00.mp4", "video_start01.mp4"]
+    for i, f in enumerate(files):
+        t = log["t_s"][log["start"] == i]
+        assert probe(f)["frames"] == int(np.floor((t[-1] - t[0]) * 30 + 1e-9)) + 1

@@ -11,6 +11,9 @@ Targets (issue 4):
 - review video wall time <= 1.0x its duration at 640x480, 30 fps on 2 cores;
 - ``demo`` end to end <= 5 min on 2 cores (``--demo``; runs it in a fresh folder).
 
+Starts that fail the pre-motion checks (e.g. a demo start from which the learned field's own
+path leaves the board) are skipped and listed, not executed.
+
 The cache folder holds what the cases need and is made on first use: a calibration of the
 default board and of a moved, tilted one (touch calibrations), the GShape skill recorded
 through the robot, and models learned from it and from LASA Multi_Models_1. The machine's
@@ -77,10 +80,9 @@ def prepare(cache: Path) -> dict:
 
 
 def cases(paths, runs: Path):
-    from robot_app.demo import push_towards_centre
     from robot_app.execute import ExecuteRequest
 
-    common = dict(runs_root=runs, progress=False, force=True)
+    common = dict(runs_root=runs, progress=False, force=True, skip_infeasible=True)
     yield ("GShape skill (recorded through the robot): 7 demo starts + 3 random + 1 push",
            ExecuteRequest(model_path=paths["gshape"], from_demos=True, random=3, calibration_path=paths["calibration"],
                           name="gshape", video=False, **common), "push_last")
@@ -108,12 +110,14 @@ def run_case(name, req, push_mode):
     wall = time.perf_counter() - wall
     st = s["starts"]
     cs = s["control_step"]
-    row = {"case": name, "starts": len(st), "converged": sum(x["converged"] for x in st),
+    row = {"case": name, "starts": len(st), "skipped": len(s["skipped_starts"]),
+           "skipped_why": [x["reason"] for x in s["skipped_starts"]], "converged": sum(x["converged"] for x in st),
            "max_final_mm": max(x["final_error_mm"] for x in st),
            "max_dev_mm": max(x["max_deviation_from_rollout_mm"] for x in st),
            "max_off_plane_mm": max(x["max_off_plane_mm"] for x in st),
            "peak_joint_ratio": max(x["peak_joint_speed_ratio"] for x in st),
-           "max_time_to_converge_s": max((x["time_to_converge_s"] or float("inf")) for x in st),
+           "max_time_to_converge_s": max(x["time_to_converge_s"] for x in st) if all(x["converged"] for x in st)
+           else None,
            "step_median_us": cs["median_us"], "field_us": cs["field_median_us"], "fk_jac_us": cs["kinematics_median_us"],
            "dls_us": cs["dls_median_us"], "sim_s": s["simulated_s"], "wall_s": wall, "load_avg": [load0, _load()],
            "folder": s["folder"]}
@@ -155,13 +159,13 @@ def micro_step(paths) -> dict:
 
 
 def video_case(summary_folder, paths, workers) -> dict:
-    """Render the review video of the GShape run again from its log (wall time vs duration)."""
+    """A short GShape run (2 seeded random starts) with its review video: wall time vs duration."""
     from robot_app.execute import ExecuteRequest, run_execute
 
     load0 = _load()
-    req = ExecuteRequest(model_path=paths["gshape"], starts=((0.12, 0.1), (-0.12, -0.08)),
-                         calibration_path=paths["calibration"], runs_root=Path(summary_folder).parent, name="video",
-                         force=True, video=True, workers=workers, progress=False)
+    req = ExecuteRequest(model_path=paths["gshape"], random=2, seed=1, calibration_path=paths["calibration"],
+                         runs_root=Path(summary_folder).parent, name="video", force=True, video=True, workers=workers,
+                         progress=False)
     s = run_execute(req, print_fn=lambda *_: None)
     v = s["video"]
     return {**{k: v[k] for k in ("frames", "video_s", "wall_s", "wall_over_duration", "workers", "files")},
@@ -181,18 +185,24 @@ def demo_case() -> dict:
             "load_avg": [load0, _load()]}
 
 
+def _num(x, fmt: str) -> str:
+    return "-" if x is None else format(x, fmt)
+
+
 def format_table(rows, micro, video, demo) -> str:
     lines = [f"## Execution (targets: path vs rollout <= {TARGET_DEV_MM} mm, off plane <= {TARGET_OFF_PLANE_MM} mm, "
              f"final <= {TARGET_FINAL_MM} mm)", "",
-             "| case | starts | converged | max final (mm) | max dev vs rollout (mm) | max off plane (mm) | "
+             "| case | starts run | skipped | converged | max final (mm) | max dev vs rollout (mm) | max off plane (mm) | "
              "peak joint speed / limit | slowest convergence (s) | step median (us) | field (us) | FK+J (us) | "
              "DLS (us) | sim (s) | wall (s) | load avg |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for r in rows:
-        lines.append(f"| {r['case']} | {r['starts']} | {r['converged']} | {r['max_final_mm']:.3f} | {r['max_dev_mm']:.3f} | "
-                     f"{r['max_off_plane_mm']:.4f} | {r['peak_joint_ratio']:.2f} | {r['max_time_to_converge_s']:.1f} | "
+        lines.append(f"| {r['case']} | {r['starts']} | {r['skipped']} | {r['converged']} | {r['max_final_mm']:.3f} | {r['max_dev_mm']:.3f} | "
+                     f"{r['max_off_plane_mm']:.4f} | {r['peak_joint_ratio']:.2f} | {_num(r['max_time_to_converge_s'], '.1f')} | "
                      f"{r['step_median_us']:.0f} | {r['field_us']:.0f} | {r['fk_jac_us']:.0f} | {r['dls_us']:.0f} | "
                      f"{r['sim_s']:.1f} | {r['wall_s']:.1f} | {r['load_avg'][0]}-{r['load_avg'][1]} |")
+    for r in rows:
+        lines += [f"- skipped in '{r['case'][:40]}...': {why}" for why in r["skipped_why"]]
     lines += ["", f"## Control step in isolation ({micro['ticks']} steps, GShape skill; target median <= "
                   f"{TARGET_STEP_US:.0f} us)", "",
               "| median (us) | p95 (us) | field eval (us) | FK + Jacobian (us) | twist + DLS + limits (us) | load avg |",

@@ -12,7 +12,11 @@ import multiprocessing as mp
 import os
 import sys
 import time
+from collections import deque
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
+from itertools import islice
 
 import numpy as np
 
@@ -286,6 +290,19 @@ def _render_range(bounds):
     return np.stack([_RENDERER.frame(f) for f in range(a, b)])
 
 
+def _in_order(pool, chunks, window: int):
+    """Results of `_render_range` over `chunks`, in order, with at most `window` chunks in flight."""
+    pending, todo = deque(), iter(chunks)
+    for chunk in islice(todo, window):
+        pending.append(pool.submit(_render_range, chunk))
+    while pending:
+        batch = pending.popleft().result()
+        nxt = next(todo, None)
+        if nxt is not None:
+            pending.append(pool.submit(_render_range, nxt))
+        yield batch
+
+
 def render_videos(job: VideoJob, outputs, fps: int, workers: int = None, progress: bool = True) -> dict:
     """Render the job's frames and encode them into one or more videos.
 
@@ -316,13 +333,13 @@ def render_videos(job: VideoJob, outputs, fps: int, workers: int = None, progres
     pool = writer = None
     try:
         if workers > 0:
-            pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(job,))
-            batches = pool.imap(_render_range, chunks)
+            pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                                       initargs=(job,))
+            batches = _in_order(pool, chunks, window=2 * workers)
         else:
             _init_worker(job)
             batches = map(_render_range, chunks)
-        writer, ends = None, iter(outputs)
-        end = -1
+        ends, end = iter(outputs), -1
         for f, img in enumerate(img for batch in batches for img in batch):
             if f >= end:
                 if writer is not None:
@@ -334,10 +351,12 @@ def render_videos(job: VideoJob, outputs, fps: int, workers: int = None, progres
             bar.update()
         writer.close()
         writer = None
+    except BrokenProcessPool as e:
+        raise RuntimeError(f"a video render process died ({e})") from e
     finally:
         bar.close()
         if writer is not None:
             writer.abort()
         if pool is not None:
-            pool.terminate()
+            pool.shutdown(wait=True, cancel_futures=True)
     return {"frames": n_frames, "wall_s": time.perf_counter() - wall, "video_s": n_frames / fps, "workers": workers}
