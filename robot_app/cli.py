@@ -230,6 +230,8 @@ def _execute(sub):
     p.add_argument("--calibration", default="calibration/board.json", help="board calibration (default: %(default)s)")
     p.add_argument("--runs-dir", default="runs", help="root of the run folders (default: %(default)s)")
     p.add_argument("--name", help="run folder name (default: the model's name, numbered if taken)")
+    p.add_argument("--skip-infeasible", action="store_true",
+                   help="drop (and report) start points that fail the checks before moving, instead of stopping")
     p.add_argument("--no-video", action="store_true", help="skip the review video")
     p.add_argument("--video-per-start", action="store_true", help="one video file per start")
     p.add_argument("--workers", type=int, help="render processes (default: CPU count, at most 4)")
@@ -248,7 +250,7 @@ def _execute(sub):
             calibration_path=Path(args.calibration), runs_root=Path(args.runs_dir), name=args.name,
             force=args.force, speed_scale=args.speed_scale, max_speed_m_s=args.max_speed,
             time_limit_s=args.time_limit, video=not args.no_video, video_per_start=args.video_per_start,
-            workers=args.workers, progress=not args.quiet))
+            workers=args.workers, skip_infeasible=args.skip_infeasible, progress=not args.quiet))
 
     p.set_defaults(run=run)
 

@@ -209,6 +209,14 @@ def free_run_folder(root, stem: str) -> Path:
     return folder
 
 
+def clear_run_folder(folder: Path) -> None:
+    """Create the run folder, or remove a previous run's files from it (``--force``)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for f in [folder / "log.npz", folder / "summary.json", *folder.glob("video*.mp4")]:
+        if f.is_file():
+            f.unlink()
+
+
 def write_npz_compressed_atomic(path, **arrays) -> None:
     buf = io.BytesIO()
     np.savez_compressed(buf, **{k: np.asarray(v) for k, v in arrays.items()})
@@ -398,7 +406,7 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
         "simulated_s": sim_s, "control_loop_wall_s": loop_wall,
         "starts": per_start,
     }
-    folder.mkdir(parents=True, exist_ok=True)
+    clear_run_folder(folder)
     write_npz_compressed_atomic(folder / "log.npz", **a, starts_board_m=starts, goal_board_m=field.goal_board_m,
                                 **{f"rollout_{i:02d}_board_m": r for i, r in enumerate(rollouts)})
     write_json_atomic(folder / "summary.json", summary)

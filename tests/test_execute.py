@@ -181,3 +181,16 @@ def test_video_per_start_splits_the_run(tmp_path, calibration):
     for i, f in enumerate(files):
         t = log["t_s"][log["start"] == i]
         assert probe(f)["frames"] == int(np.floor((t[-1] - t[0]) * 30 + 1e-9)) + 1
+
+
+def test_a_named_run_is_not_replaced_without_force(tmp_path, calibration):
+    from robot_app.errors import UserError
+
+    _run(tmp_path, calibration, [(0.1, 0.05)], time_limit_s=0.3)
+    summary = tmp_path / "runs" / "run" / "summary.json"
+    first = summary.read_bytes()
+    with pytest.raises(UserError, match="runs/run: exists; pass --force"):
+        _run(tmp_path, calibration, [(0.1, 0.05)], time_limit_s=0.3)
+    assert summary.read_bytes() == first
+    _run(tmp_path, calibration, [(-0.1, 0.05)], time_limit_s=0.3, force=True)
+    assert json.loads(summary.read_text())["starts"][0]["start_board_m"] == [-0.1, 0.05]
