@@ -281,14 +281,33 @@ def start_metrics(a, i, outcome, rollout, field, kin, config) -> dict:
 
 
 # ----- video ----------------------------------------------------------------------------------
+def video_captions(a, ticks, starts, labels, goal_board_m, model_label) -> list:
+    """Two caption lines per frame: model and start; time, distance to the goal and phase."""
+    from robot_app.sim.execute import FIELD, PHASE_NAMES
+
+    field_t0 = {}
+    for i in range(len(starts)):
+        f = np.flatnonzero((a["start"] == i) & (a["phase"] == FIELD))
+        field_t0[i] = a["t_s"][f[0]] if len(f) else np.inf
+    captions = []
+    for k in ticks:
+        i, phase = int(a["start"][k]), int(a["phase"][k])
+        t_field = a["t_s"][k] - field_t0[i]
+        when = f"field t = {t_field:5.2f} s" if t_field >= 0 else f"run t = {a['t_s'][k]:5.2f} s"
+        captions.append((f"{model_label} | start {i + 1}/{len(starts)} ({labels[i]}) at "
+                         f"({starts[i][0]:+.3f}, {starts[i][1]:+.3f}) m",
+                         f"{when} | distance to goal {np.linalg.norm(a['p_board_m'][k] - goal_board_m) * 1e3:6.1f} mm"
+                         f" | {PHASE_NAMES[phase]}"))
+    return captions
+
+
 def build_video(folder, a, starts, labels, field, demos_board, board, scene_config, model_label, per_start,
                 workers, progress) -> dict:
     """Render the review video(s) of a run from its log arrays."""
-    from robot_app.sim.execute import FIELD, PHASE_NAMES
-    from robot_app.sim.review import (DEMO_SPACING_M, VideoJob, decimate, field_inset, frame_ticks, ink_strokes,
-                                      render_videos, review_camera)
+    from robot_app.sim.review import (DEMO_SPACING_M, INK_CONTACT_M, VideoJob, decimate, field_inset, frame_ticks,
+                                      ink_strokes, render_videos, review_camera)
 
-    touching = (np.abs(a["w_board_m"]) <= 5e-4)
+    touching = np.abs(a["w_board_m"]) <= INK_CONTACT_M
     ink_w, ink_b, ink_t, ink_brk = ink_strokes(a["tip_world_m"], a["p_board_m"], touching)
     if per_start:
         groups = [np.flatnonzero(a["start"] == i) for i in range(len(starts))]
@@ -297,21 +316,7 @@ def build_video(folder, a, starts, labels, field, demos_board, board, scene_conf
     else:
         ticks, paths = [frame_ticks(a["t_s"], VIDEO_FPS)], [folder / "video.mp4"]
     tick = np.concatenate(ticks)
-    goal = field.goal_board_m
-    field_t0 = {}
-    for i in range(len(starts)):
-        f = np.flatnonzero((a["start"] == i) & (a["phase"] == FIELD))
-        field_t0[i] = a["t_s"][f[0]] if len(f) else np.inf
-    captions = []
-    for k in tick:
-        i, ph = int(a["start"][k]), int(a["phase"][k])
-        s = starts[i]
-        t_field = a["t_s"][k] - field_t0[i]
-        when = f"field t = {t_field:5.2f} s" if t_field >= 0 else f"run t = {a['t_s'][k]:5.2f} s"
-        captions.append((f"{model_label} | start {i + 1}/{len(starts)} ({labels[i]}) at "
-                         f"({s[0]:+.3f}, {s[1]:+.3f}) m",
-                         f"{when} | distance to goal {np.linalg.norm(a['p_board_m'][k] - goal) * 1e3:6.1f} mm | "
-                         f"{PHASE_NAMES[ph]}"))
+    captions = video_captions(a, tick, starts, labels, field.goal_board_m, model_label)
     inset, extent = field_inset(field, board.size_m, demos_board)
     job = VideoJob(scene_config=replace(scene_config, gui=False), camera=review_camera(scene_config.board), q_rad=a["q_rad"][tick],
                    tick=tick, captions=captions, ink_world_m=ink_w, ink_tick=ink_t, ink_break=ink_brk,
