@@ -56,22 +56,25 @@ class TrainConfig:
 
     lr: float = 5e-3                  # AdamW learning rate at the start
     weight_decay: float = 0.0         # AdamW decoupled weight decay
+    grad_clip: float = 10.0           # clip the gradient's global norm to this
     schedule: str = "cosine"          # learning-rate schedule over `iterations`
     lr_decay: float = 0.99            # exponential schedule only: factor per `decay_every` iterations
     decay_every: int = 1              # exponential schedule only
-    iterations: int = 2000            # maximum optimiser steps
+    warmup_iterations: int = 0        # first fit g alone to |g(x)| = remaining demo path length (0: off)
+    iterations: int = 2000            # maximum optimiser steps of the velocity fit
     batch_size: int = 0               # 0: full batch of the training points; else random mini-batches
     stride: int = 10                  # train on every stride-th demo sample; validate on those offset by stride // 2
     eval_every: int = 25              # iterations between validation checks (and log rows)
     patience: int = 400               # early stopping: iterations without a 0.5 % validation improvement
     min_iterations: int = 600         # never stop before this
+    consistency_weight: float = 0.0   # weight of the hinge on demo samples that climb V (see train._training_loss)
     relative_weight: float = 0.0      # extra weight on slow samples: w = 1 + a * vbar^2 / (|v|^2 + (floor vbar)^2)
     speed_floor: float = 0.1          # the floor above, as a fraction of the mean demo speed vbar
     seed: int = 0                     # torch and sampling seed
     dtype: str = "float32"            # torch dtype of training (the saved model is float64)
 
     def __post_init__(self):
-        if self.lr <= 0 or self.iterations < 1:
+        if self.lr <= 0 or self.iterations < 1 or self.warmup_iterations < 0:
             raise UserError(f"need lr > 0 and iterations >= 1, got {self.lr}, {self.iterations}")
         if self.schedule not in SCHEDULES:
             raise UserError(f"schedule must be one of {SCHEDULES}, got '{self.schedule}'")

@@ -42,9 +42,11 @@ SIGMA_DAMP = 1e-6      # damp the inverse Jacobian only where its smallest singu
 LAMBDA_MAX = 1e-6      # largest damping (normalised units), reached where dy/dx is singular
 
 
-def squash(y: torch.Tensor, dy: torch.Tensor):
-    """``s = y / (1 + |y|)`` and its tangents, for y (N, d) and tangents dy (N, d, d)."""
+def squash(y: torch.Tensor, dy):
+    """``s = y / (1 + |y|)`` and its tangents, for y (N, d) and tangents dy (N, d, d) or None."""
     r = torch.sqrt(torch.sum(y * y, dim=1, keepdim=True))
+    if dy is None:
+        return y / (1 + r), None
     r_safe = torch.where(r > 0, r, 1.0)
     radial = dy @ y[:, :, None]  # (N, d, 1): y . dy for each tangent
     ds = dy / (1 + r[:, :, None]) - radial * (y / (r_safe * (1 + r) ** 2))[:, None, :]
@@ -61,8 +63,10 @@ def solve_damped(jac: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
     """
     jt = jac.transpose(1, 2)
     jtj = jt @ jac
-    sigma_min_sq = torch.linalg.eigvalsh(jtj)[:, :1, None]
-    lam_sq = LAMBDA_MAX**2 * torch.clamp(1.0 - sigma_min_sq / SIGMA_DAMP**2, min=0.0)
+    with torch.no_grad():  # a numerical safeguard, not part of the model: no gradient through it
+        # (eigvalsh's gradient is infinite where J^T J has equal eigenvalues, e.g. J conformal)
+        sigma_min_sq = torch.linalg.eigvalsh(jtj)[:, :1, None]
+        lam_sq = LAMBDA_MAX**2 * torch.clamp(1.0 - sigma_min_sq / SIGMA_DAMP**2, min=0.0)
     damped = lam_sq > 0
     eye = torch.eye(jac.shape[1], dtype=jac.dtype)
     plain = torch.linalg.solve(torch.where(damped, eye, jac), rhs[:, :, None])
@@ -106,15 +110,20 @@ class LyapunovNet(nn.Module):
     def invertible(self) -> bool:
         return self.cfg.architecture == "invertible"
 
-    def transform(self, x: torch.Tensor):
-        """y = g(x) (N, d) and its Jacobian dy/dx (N, d, d), J[n, i, k] = dy_i / dx_k."""
-        y1, dy1 = with_identity(x)
+    def transform(self, x: torch.Tensor, jacobian: bool = True):
+        """y = g(x) (N, d) and its Jacobian dy/dx (N, d, d), J[n, i, k] = dy_i / dx_k.
+
+        With ``jacobian=False`` only y is computed (the Jacobian comes back as None).
+        """
+        y1, dy1 = with_identity(x) if jacobian else (x, None)
         for block in self.m1:
             h, dh = block((y1, dy1))
-            y1, dy1 = y1 + h, dy1 + dh
+            y1, dy1 = y1 + h, None if dy1 is None else dy1 + dh
         z, dz = self.m2(squash(y1, dy1) if self.invertible else (y1, dy1))
         m2 = softplus(z)
         y = (1 + m2) * y1
+        if dy1 is None:
+            return y, None
         dy = (1 + m2)[:, None, :] * dy1 + y1[:, None, :] * (torch.sigmoid(z)[:, None, :] * dz)
         return y, dy.transpose(1, 2)
 
@@ -136,11 +145,15 @@ class LyapunovNet(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x_dot = (dy/dx)^-1 y_dot(g(x)), (N, d) -> (N, d)."""
+        return self.field(x)[0]
+
+    def field(self, x: torch.Tensor):
+        """x_dot (N, d) together with y (N, d) and dy/dx (N, d, d) from the same pass."""
         y, jac = self.transform(x)
-        return solve_damped(jac, self.y_dot(y, self.decay_rate(x)))
+        return solve_damped(jac, self.y_dot(y, self.decay_rate(x))), y, jac
 
     def energy(self, x: torch.Tensor) -> torch.Tensor:
-        y, _ = self.transform(x)
+        y, _ = self.transform(x, jacobian=False)
         return 0.5 * torch.sum(y * y, dim=1)
 
     def jacobian_singular_value_bound(self) -> float:

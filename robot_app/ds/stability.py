@@ -65,6 +65,7 @@ def grid_checks(model, lo, hi) -> dict:
         "vdot_over_v_max": float(np.max(rate[outside_ball] / energy[outside_ball])),
     }
     if hasattr(model, "jacobian_det"):
+        out.update(convergence_time_bound(model, pts))
         det = model.jacobian_det(pts)
         out.update({
             "det_min": float(np.min(det)),
@@ -74,6 +75,34 @@ def grid_checks(model, lo, hi) -> dict:
             "singular_value_bound": float(model.net.jacobian_singular_value_bound()),
         })
     return out
+
+
+def sphere_points(centre, radius: float, n: int = 720) -> np.ndarray:
+    """Points on the circle (2-D) or a seeded Fibonacci-like sample of the sphere around centre."""
+    d = len(centre)
+    if d == 2:
+        a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+        dirs = np.stack([np.cos(a), np.sin(a)], axis=1)
+    else:
+        dirs = np.random.default_rng(0).normal(size=(n * 4, d))
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    return centre + radius * dirs
+
+
+def convergence_time_bound(model, pts) -> dict:
+    """Time within which every grid start is guaranteed to be within `TOL_M` of the goal.
+
+    With V_dot <= -2 beta V, |y(t)| <= |y(0)| exp(-beta t). The sublevel set |y| < r_tol, with
+    r_tol the least |y| on the tolerance sphere, lies inside that sphere when g is a
+    homeomorphism (the invertible architecture), so ``ln(max |y(x0)| / r_tol) / beta`` bounds the
+    time from any grid point. 0 if the architecture gives no such guarantee.
+    """
+    tol = TOL_M / METRES_PER_UNIT.get(model.units, 1.0)
+    y_box = float(np.max(np.linalg.norm(model.transform(pts), axis=1)))
+    y_tol = float(np.min(np.linalg.norm(model.transform(sphere_points(model.goal, tol)), axis=1)))
+    proven = model.net.jacobian_singular_value_bound() > 0 and model.net.cfg.dynamics == "learned"
+    bound = float(np.log(y_box / y_tol) / model.net.cfg.beta) if proven else float("nan")
+    return {"y_max_on_grid": y_box, "y_min_on_tolerance_sphere": y_tol, "convergence_time_bound_s": bound}
 
 
 def converge_from(model, starts, tol: float, horizon_s: float, box_size: float) -> dict:
@@ -156,7 +185,8 @@ def format_certificate(cert: dict) -> str:
     if "det_min" in cert:
         lines.append(
             f"  det(dy/dx) in [{cert['det_min']:.3g}, {cert['det_max']:.3g}], sign changes {cert['det_sign_changes']}, "
-            f"provable singular-value bound {cert['singular_value_bound']:.3g}"
+            f"provable singular-value bound {cert['singular_value_bound']:.3g}; "
+            f"every grid start within {cert['tolerance']:.3g} {u} by {cert['convergence_time_bound_s']:.3g} s (bound)"
         )
     lines.append(
         f"  {cert['starts']} random starts: {100 * cert['converged_fraction']:.1f}% within {cert['tolerance']:.3g} {u} "

@@ -16,6 +16,7 @@ from robot_app.ds.model import LyapunovDS, LyapunovNet
 
 MIN_IMPROVEMENT = 0.005    # early stopping: relative validation improvement that resets patience
 VALIDATION_POINTS = 1000   # with stride 1, validate on this many of the training points
+MAX_RECOVERIES = 5         # non-finite losses survived (each halves the learning rate) before stopping
 
 
 @dataclass
@@ -37,25 +38,54 @@ def fit_normalisation(trajectories) -> Normalisation:
     return Normalisation(goal, scale)
 
 
+def remaining_arc_length(x: np.ndarray) -> np.ndarray:
+    """Path length from each sample of a path (K, d) to its end, (K,)."""
+    step = np.linalg.norm(np.diff(x, axis=0), axis=1)
+    return np.concatenate([np.cumsum(step[::-1])[::-1], [0.0]])
+
+
 def split_points(trajectories, norm: Normalisation, stride: int):
     """Normalised training and validation points: every stride-th sample, offset by stride // 2.
 
     Returns
     -------
-    (x_train, v_train, x_val, v_val) : ndarrays, each (M, d)
+    (x_train, v_train, s_train, x_val, v_val) : ndarrays
+        Positions and velocities (M, d); ``s_train`` (M,) the remaining path length of each
+        training point (normalised units), the target of the warm-up of g.
     """
-    def take(offset):
-        xs = [(tr.x[offset::stride] - norm.goal) / norm.scale for tr in trajectories]
-        vs = [tr.x_dot[offset::stride] / norm.scale for tr in trajectories]
-        return np.concatenate(xs), np.concatenate(vs)
+    per_demo = []
+    for tr in trajectories:
+        x = (tr.x - norm.goal) / norm.scale
+        per_demo.append((x, tr.x_dot / norm.scale, remaining_arc_length(x)))
 
-    x_tr, v_tr = take(0)
+    def take(offset):
+        return [np.concatenate([d[i][offset::stride] for d in per_demo]) for i in range(3)]
+
+    x_tr, v_tr, s_tr = take(0)
     if stride > 1:
-        x_va, v_va = take(stride // 2)
+        x_va, v_va, _ = take(stride // 2)
     else:  # all points train; validate on a fixed spread-out subset of them
         keep = np.linspace(0, len(x_tr) - 1, min(len(x_tr), VALIDATION_POINTS)).astype(int)
         x_va, v_va = x_tr[keep], v_tr[keep]
-    return x_tr, v_tr, x_va, v_va
+    return x_tr, v_tr, s_tr, x_va, v_va
+
+
+def warm_up_energy(net, x, s, tc: cfgmod.TrainConfig) -> float:
+    """Fit g alone so that |g(x)| follows the demos' remaining path length ``s``.
+
+    A Lyapunov candidate that the demonstrations already descend (as in CLF-DM's first step)
+    is a far better start for the velocity fit than a random g. Returns the final loss.
+    """
+    params = list(net.m1.parameters()) + list(net.m2.parameters())
+    opt = torch.optim.AdamW(params, lr=tc.lr, weight_decay=tc.weight_decay)
+    loss = torch.zeros(())
+    for _ in range(tc.warmup_iterations):
+        opt.zero_grad(set_to_none=True)
+        y, _ = net.transform(x, jacobian=False)
+        loss = torch.mean((torch.sqrt(torch.sum(y * y, dim=1) + 1e-12) - s) ** 2)
+        loss.backward()
+        opt.step()
+    return float(loss.detach())
 
 
 def learning_rate(tc: cfgmod.TrainConfig, it: int) -> float:
@@ -84,6 +114,22 @@ def _velocity_loss(net, x, v, w=None) -> torch.Tensor:
     return torch.mean(err if w is None else w * err)
 
 
+def _training_loss(net, x, v, w, tc: cfgmod.TrainConfig) -> torch.Tensor:
+    """Weighted velocity MSE, plus (``consistency_weight``) a hinge on demos that climb V.
+
+    The hinge ``ReLU(V_dot_demo / y^T y + beta)^2``, with ``V_dot_demo = y^T (dy/dx) x_dot_demo``,
+    asks g for a Lyapunov function the demonstrations themselves descend at the rate the
+    dynamics guarantee; where they do not, eq. (13)'s projection would cut their velocity.
+    """
+    x_dot, y, jac = net.field(x)
+    loss = torch.mean(w * torch.sum((x_dot - v) ** 2, dim=1))
+    if tc.consistency_weight:
+        yy = torch.sum(y * y, dim=1).clamp_min(1e-12)
+        demo_rate = torch.sum(y * (jac @ v[:, :, None])[:, :, 0], dim=1) / yy
+        loss = loss + tc.consistency_weight * torch.mean(torch.relu(demo_rate + net.decay_rate(x)) ** 2)
+    return loss
+
+
 def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progress: bool = True,
           provenance=None) -> LyapunovDS:
     """Fit the DS of `preset` to demonstrations.
@@ -110,45 +156,59 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
     tc = preset.train
     dtype = getattr(torch, tc.dtype)
     norm = fit_normalisation(trajectories)
-    x_tr, v_tr, x_va, v_va = split_points(trajectories, norm, tc.stride)
+    x_tr, v_tr, s_tr, x_va, v_va = split_points(trajectories, norm, tc.stride)
     w_tr = torch.tensor(sample_weights(v_tr, tc), dtype=dtype)
-    x_tr, v_tr, x_va, v_va = (torch.tensor(a, dtype=dtype) for a in (x_tr, v_tr, x_va, v_va))
+    x_tr, v_tr, s_tr, x_va, v_va = (torch.tensor(a, dtype=dtype) for a in (x_tr, v_tr, s_tr, x_va, v_va))
 
     torch.manual_seed(tc.seed)
     gen = torch.Generator().manual_seed(tc.seed)
     net = LyapunovNet(mc).to(dtype)
+    start = time.perf_counter()
+    warmup_loss = warm_up_energy(net, x_tr, s_tr, tc) if tc.warmup_iterations else None
     opt = torch.optim.AdamW(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
 
-    rows, best = [], (math.inf, None, 0)
-    start = time.perf_counter()
+    rows = []
+    best = (math.inf, _snapshot(net), 0)  # (validation loss, state, iteration)
+    lr_scale, recoveries, skipped = 1.0, 0, 0
     bar = tqdm(range(tc.iterations), desc="training", unit="it", file=sys.stderr, disable=not progress,
                leave=False, dynamic_ncols=True)
     it = 0
     for it in bar:
         for group in opt.param_groups:
-            group["lr"] = learning_rate(tc, it)
+            group["lr"] = lr_scale * learning_rate(tc, it)
         if tc.batch_size:
             idx = torch.randint(0, len(x_tr), (tc.batch_size,), generator=gen)
             xb, vb, wb = x_tr[idx], v_tr[idx], w_tr[idx]
         else:
             xb, vb, wb = x_tr, v_tr, w_tr
         opt.zero_grad(set_to_none=True)
-        loss = _velocity_loss(net, xb, vb, wb)
+        loss = _training_loss(net, xb, vb, wb, tc)
+        if not torch.isfinite(loss):
+            # Diverged: go back to the best state with a fresh optimiser and half the step.
+            recoveries += 1
+            if recoveries > MAX_RECOVERIES:
+                break
+            net.load_state_dict(best[1])
+            opt = torch.optim.AdamW(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+            lr_scale *= 0.5
+            continue
         loss.backward()
+        if not torch.isfinite(torch.nn.utils.clip_grad_norm_(net.parameters(), tc.grad_clip)):
+            skipped += 1  # a non-finite gradient from a finite loss: skip this step
+            continue
         opt.step()
         if (it + 1) % tc.eval_every == 0 or it + 1 == tc.iterations:
             with torch.no_grad():
                 val = float(_velocity_loss(net, x_va, v_va))
-            rows.append((it + 1, float(loss.detach()), val, learning_rate(tc, it), time.perf_counter() - start))
+            rows.append((it + 1, float(loss.detach()), val, lr_scale * learning_rate(tc, it), time.perf_counter() - start))
             bar.set_postfix(loss=f"{float(loss.detach()):.3e}", val=f"{val:.3e}")
             if val < best[0] * (1 - MIN_IMPROVEMENT):
-                best = (val, {k: t.detach().clone() for k, t in net.state_dict().items()}, it + 1)
+                best = (val, _snapshot(net), it + 1)
             if it + 1 >= tc.min_iterations and it + 1 - best[2] >= tc.patience:
                 break
     bar.close()
     seconds = time.perf_counter() - start
-    if best[1] is not None:
-        net.load_state_dict(best[1])
+    net.load_state_dict(best[1])
     net = net.double()
     if log_path is not None:
         _write_log(log_path, rows)
@@ -161,6 +221,9 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
         "iterations": it + 1,
         "best_iteration": best[2],
         "stopped_early": it + 1 < tc.iterations,
+        "warmup_loss": warmup_loss,
+        "divergence_recoveries": recoveries,
+        "skipped_steps": skipped,
         "val_rms_velocity": rms_val,
         "train_points": int(len(x_tr)),
         "demos": len(trajectories),
@@ -168,6 +231,10 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
         "description": preset.description,
     }
     return LyapunovDS(net, norm.goal, norm.scale, units, training=summary, provenance=provenance)
+
+
+def _snapshot(net) -> dict:
+    return {k: t.detach().clone() for k, t in net.state_dict().items()}
 
 
 def _write_log(path, rows) -> None:
