@@ -12,9 +12,9 @@ from robot_app.ds.nets import SIGMOID_OVER_ONE_PLUS_SOFTPLUS_MAX
 
 CONFIGS = [
     ModelConfig(beta_goal=3.0, goal_radius=0.3),
-    ModelConfig(architecture="faithful", center_n=False, blocks=1),
+    ModelConfig(architecture="faithful", center_n=False, blocks=1, smooth_projection=0.0),
     ModelConfig(dynamics="linear"),
-    ModelConfig(dim=3, width=16),
+    ModelConfig(dim=3, width=16, m1_bias=True),
 ]
 IDS = ["invertible", "faithful", "linear", "invertible-3d"]
 

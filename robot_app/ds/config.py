@@ -20,13 +20,15 @@ class ModelConfig:
     depth: int = 3                    # layers (linear maps) of m1 and m2; the paper uses 3
     n_width: int = 128                # hidden width of n (cheap: it needs no Jacobian)
     n_depth: int = 3                  # layers of n
-    n_activation: str = "softplus"    # activation of n: "softplus" (the paper) or "tanh"
+    n_activation: str = "tanh"        # activation of n: "tanh" (fits sharp turns far better) or "softplus" (the paper)
     n_init_gain: float = 1.0          # scale of n's first-layer initialisation: larger lets smooth units resolve sharp turns
     blocks: int = 2                   # invertible only: residual blocks x + m1_k(x) composed in stage 1
+    m1_bias: bool = True              # invertible only: biases in m1's hidden layers, using m1_k(x) - m1_k(0)
     lipschitz: float = 0.9            # invertible only: bound on each residual branch (< 1), and on stage 2's perturbation
     beta: float = 0.1                 # minimum energy decay: y^T y_dot <= -beta y^T y (1/s)
     beta_goal: float = 0.0            # extra decay rate near the goal, fading as exp(-|x|^2 / (2 goal_radius^2))
     goal_radius: float = 0.05         # normalised units (the data span [-1, 1])
+    smooth_projection: float = 0.1    # 0: eq. (13)'s ReLU; tau > 0: tau * softplus(./tau) >= ReLU (smooth, never dead), 1/s
     center_n: bool = True             # use n(y) - n(0) so y_dot(0) = 0 (removes the limit cycle at the goal)
 
     def __post_init__(self):
@@ -45,6 +47,8 @@ class ModelConfig:
             raise UserError(f"n_init_gain must be > 0, got {self.n_init_gain}")
         if not 0.0 < self.lipschitz < 1.0:
             raise UserError(f"lipschitz must be in (0, 1), got {self.lipschitz}")
+        if self.smooth_projection < 0.0:
+            raise UserError(f"smooth_projection must be >= 0, got {self.smooth_projection}")
         if self.beta <= 0.0 or self.beta_goal < 0.0 or self.goal_radius <= 0.0:
             raise UserError(f"need beta > 0, beta_goal >= 0, goal_radius > 0; got "
                             f"{self.beta}, {self.beta_goal}, {self.goal_radius}")
@@ -60,21 +64,21 @@ class TrainConfig:
     schedule: str = "cosine"          # learning-rate schedule over `iterations`
     lr_decay: float = 0.99            # exponential schedule only: factor per `decay_every` iterations
     decay_every: int = 1              # exponential schedule only
-    warmup_iterations: int = 0        # first fit g alone to |g(x)| = remaining demo path length (0: off)
-    iterations: int = 2000            # maximum optimiser steps of the velocity fit
+    warmup_iterations: int = 1000     # phase 1: g alone, |g(x)| = remaining demo path length (0: skip)
+    freeze_g: bool = True             # phase 2 trains n alone with g fixed (False: everything jointly)
+    iterations: int = 3000            # phase 2: maximum optimiser steps of the velocity fit
+    finetune_iterations: int = 0      # phase 3: everything jointly (after a frozen-g phase 2)
+    finetune_lr: float = 5e-4         # phase 3's starting learning rate
     batch_size: int = 0               # 0: full batch of the training points; else random mini-batches
     stride: int = 10                  # train on every stride-th demo sample; validate on those offset by stride // 2
     eval_every: int = 25              # iterations between validation checks (and log rows)
     patience: int = 400               # early stopping: iterations without a 0.5 % validation improvement
-    min_iterations: int = 600         # never stop before this
-    consistency_weight: float = 0.0   # weight of the hinge on demo samples that climb V (see train._training_loss)
-    relative_weight: float = 0.0      # extra weight on slow samples: w = 1 + a * vbar^2 / (|v|^2 + (floor vbar)^2)
-    speed_floor: float = 0.1          # the floor above, as a fraction of the mean demo speed vbar
+    min_iterations: int = 1200        # never stop before this
     seed: int = 0                     # torch and sampling seed
     dtype: str = "float32"            # torch dtype of training (the saved model is float64)
 
     def __post_init__(self):
-        if self.lr <= 0 or self.iterations < 1 or self.warmup_iterations < 0:
+        if self.lr <= 0 or self.finetune_lr <= 0 or self.iterations < 1 or min(self.warmup_iterations, self.finetune_iterations) < 0:
             raise UserError(f"need lr > 0 and iterations >= 1, got {self.lr}, {self.iterations}")
         if self.schedule not in SCHEDULES:
             raise UserError(f"schedule must be one of {SCHEDULES}, got '{self.schedule}'")
@@ -97,8 +101,8 @@ def _paper_preset() -> Preset:
     # Section IV: AdamW, lr 1e-5 decayed by 0.99, 2000 iterations, mini-batches of 64;
     # the faithful g and n without the n(0) fix.
     return Preset(
-        ModelConfig(architecture="faithful", center_n=False, blocks=1),
-        TrainConfig(lr=1e-5, schedule="exponential", lr_decay=0.99, decay_every=20, iterations=2000,
+        ModelConfig(architecture="faithful", center_n=False, blocks=1, n_activation="softplus", smooth_projection=0.0),
+        TrainConfig(warmup_iterations=0, freeze_g=False, lr=1e-5, schedule="exponential", lr_decay=0.99, decay_every=20, iterations=2000,
                     batch_size=64, stride=1, patience=10**9, min_iterations=0),
         "the paper's own setting: faithful network, AdamW lr 1e-5 x 0.99, 2000 iterations of batch 64",
     )
@@ -107,7 +111,7 @@ def _paper_preset() -> Preset:
 PRESETS = {
     "tuned": lambda: Preset(description="default: invertible-by-construction g, AdamW with cosine decay, full batch"),
     "faithful": lambda: Preset(
-        ModelConfig(architecture="faithful", center_n=False, blocks=1),
+        ModelConfig(architecture="faithful", center_n=False, blocks=1, n_activation="softplus", smooth_projection=0.0),
         TrainConfig(),
         "the paper's network exactly (no Lipschitz bounds, n(0) != 0) with the tuned optimiser",
     ),

@@ -125,10 +125,13 @@ class NumpyField:
     """Frozen weights of a `LyapunovNet`; every method takes normalised states (N, d)."""
 
     def __init__(self, m1, m2, n, invertible: bool, center_n: bool, beta: float, beta_goal: float,
-                 goal_radius: float):
+                 goal_radius: float, smooth_projection: float):
         self.m1, self.m2, self.n = m1, m2, n
+        # m1_k(0) (zero for bias-free blocks), subtracted so that y1(0) = 0
+        self.m1_offsets = [run_value(block, np.zeros((1, m1[0][0][1].shape[0])))[0] for block in m1]
         self.invertible = invertible
         self.beta, self.beta_goal, self.goal_radius = beta, beta_goal, goal_radius
+        self.smooth_projection = smooth_projection
         self.n0 = None
         if n is not None and center_n:
             dim = m1[0][0][1].shape[0]
@@ -140,7 +143,7 @@ class NumpyField:
         return cls(
             [_freeze(b) for b in net.m1], _freeze(net.m2),
             None if net.n is None else _freeze(net.n),
-            net.invertible, cfg.center_n, cfg.beta, cfg.beta_goal, cfg.goal_radius,
+            net.invertible, cfg.center_n, cfg.beta, cfg.beta_goal, cfg.goal_radius, cfg.smooth_projection,
         )
 
     def transform(self, x):
@@ -149,8 +152,9 @@ class NumpyField:
         h = np.empty((n, 1 + d, d))
         h[:, 0] = x
         h[:, 1:] = np.eye(d)
-        for block in self.m1:
+        for block, offset in zip(self.m1, self.m1_offsets):
             h = h + run_stack(block, h)
+            h[:, 0] -= offset
         z = run_stack(self.m2, _squash(h) if self.invertible else h)
         scale = 1 + _softplus(z[:, :1])             # (N, 1, d): 1 + m2
         dm2 = expit(z[:, :1]) * z[:, 1:]            # (N, d, d): tangents of m2
@@ -170,10 +174,11 @@ class NumpyField:
         if self.n0 is not None:
             nv = nv - self.n0
         yy = np.sum(y * y, axis=1)
-        excess = np.maximum(np.sum(y * nv, axis=1) + rate * yy, 0.0)
         ok = yy > YY_TINY
-        ratio = np.where(ok, excess / np.where(ok, yy, 1.0), 0.0)
-        return nv - y * ratio[:, None]
+        excess = np.where(ok, np.sum(y * nv, axis=1) / np.where(ok, yy, 1.0), 0.0) + rate
+        tau = self.smooth_projection
+        cut = np.maximum(excess, 0.0) if tau == 0 else tau * _softplus(excess / tau)
+        return nv - y * cut[:, None]
 
     def velocity(self, x):
         """x_dot (N, d) at x (N, d), normalised units."""

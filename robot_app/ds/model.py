@@ -23,6 +23,9 @@ function theorem g is a diffeomorphism of R^d with ``g(x) = 0`` only at the goal
 Dynamics (eq. 13): ``y_dot = n(y) - y ReLU(y^T n(y) + beta y^T y) / y^T y`` gives
 ``V_dot = y^T y_dot <= -beta y^T y``; with ``center_n`` n is replaced by ``n(y) - n(0)``.
 ``beta`` may grow near the goal (``beta_goal``), a floor on the final approach rate.
+With ``smooth_projection = tau > 0`` the ReLU becomes ``tau softplus(. / tau)`` (>= ReLU, so the
+bound holds): the radial part of n then always receives a gradient, whereas under the ReLU a
+network whose n points outward everywhere is stuck at the slowest allowed decay.
 The ablation ``dynamics="linear"`` uses ``y_dot = -y``.
 """
 
@@ -91,7 +94,7 @@ class LyapunovNet(nn.Module):
         invertible = cfg.architecture == "invertible"
         n_blocks = cfg.blocks if invertible else 1
         self.m1 = nn.ModuleList(
-            MLP(sizes, "prelu", hidden_bias=False, last_bias=False,
+            MLP(sizes, "prelu", hidden_bias=invertible and cfg.m1_bias, last_bias=False,
                 lipschitz=cfg.lipschitz if invertible else None)
             for _ in range(n_blocks)
         )
@@ -118,6 +121,8 @@ class LyapunovNet(nn.Module):
         y1, dy1 = with_identity(x) if jacobian else (x, None)
         for block in self.m1:
             h, dh = block((y1, dy1))
+            if self.cfg.m1_bias and self.invertible:
+                h = h - block((torch.zeros_like(y1[:1]), None))[0]  # keep y1(0) = 0
             y1, dy1 = y1 + h, None if dy1 is None else dy1 + dh
         z, dz = self.m2(squash(y1, dy1) if self.invertible else (y1, dy1))
         m2 = softplus(z)
@@ -140,8 +145,10 @@ class LyapunovNet(nn.Module):
         if self.cfg.center_n:
             n = n - self.n((torch.zeros_like(y[:1]), None))[0]
         yy = torch.sum(y * y, dim=1)
-        excess = torch.relu(torch.sum(y * n, dim=1) + rate * yy)
-        return n - y * safe_ratio(excess, yy)[:, None]
+        excess = safe_ratio(torch.sum(y * n, dim=1), yy) + rate  # 1/s
+        tau = self.cfg.smooth_projection
+        cut = torch.relu(excess) if tau == 0 else tau * nn.functional.softplus(excess / tau)
+        return n - y * cut[:, None]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x_dot = (dy/dx)^-1 y_dot(g(x)), (N, d) -> (N, d)."""

@@ -1,6 +1,21 @@
-"""Fitting a `LyapunovDS` to demonstrations: normalisation, AdamW, early stopping, CSV log."""
+"""Fitting a `LyapunovDS` to demonstrations: normalisation, phases, AdamW, early stopping, CSV log.
+
+Training runs up to three phases, each an AdamW loop with its own learning-rate schedule,
+early stopping on held-out demo samples, gradient clipping and recovery from divergence:
+
+1. ``energy`` (``warmup_iterations``): g alone, so that |g(x)| follows each demo's remaining
+   path length. V = 1/2 |g|^2 then decreases along the demonstrations (as CLF-DM's first step
+   asks of its Lyapunov function), and g stays invertible by construction.
+2. ``dynamics`` (``iterations``): with ``freeze_g``, n alone on the velocity loss (paper eq. 3),
+   with y and (dy/dx)^-1 computed once at the training samples. For an invertible g this loses
+   no expressiveness (any field x_dot = f(x) is y_dot = (dy/dx) f in y) and makes each step
+   a small MLP pass. Without ``freeze_g`` (the paper's setting, or the y_dot = -y ablation that
+   has no n) all parameters train jointly on the velocity loss.
+3. ``finetune`` (``finetune_iterations``): everything jointly at ``finetune_lr``.
+"""
 
 import csv
+import io
 import math
 import sys
 import time
@@ -13,10 +28,12 @@ from tqdm import tqdm
 from robot_app.ds import config as cfgmod
 from robot_app.ds.data import check_same_dim, common_goal
 from robot_app.ds.model import LyapunovDS, LyapunovNet
+from robot_app.io.atomic import write_bytes_atomic
 
 MIN_IMPROVEMENT = 0.005    # early stopping: relative validation improvement that resets patience
 VALIDATION_POINTS = 1000   # with stride 1, validate on this many of the training points
 MAX_RECOVERIES = 5         # non-finite losses survived (each halves the learning rate) before stopping
+LOG_HEADER = ["phase", "iteration", "train_loss", "val_loss", "lr", "seconds"]
 
 
 @dataclass
@@ -44,90 +61,125 @@ def remaining_arc_length(x: np.ndarray) -> np.ndarray:
     return np.concatenate([np.cumsum(step[::-1])[::-1], [0.0]])
 
 
-def split_points(trajectories, norm: Normalisation, stride: int):
-    """Normalised training and validation points: every stride-th sample, offset by stride // 2.
+@dataclass
+class Samples:
+    """Normalised demo samples: positions x (M, d), velocities v (M, d), remaining path s (M,)."""
 
-    Returns
-    -------
-    (x_train, v_train, s_train, x_val, v_val) : ndarrays
-        Positions and velocities (M, d); ``s_train`` (M,) the remaining path length of each
-        training point (normalised units), the target of the warm-up of g.
+    x: torch.Tensor
+    v: torch.Tensor
+    s: torch.Tensor
+
+
+def split_samples(trajectories, norm: Normalisation, stride: int, dtype=torch.float64):
+    """Training samples (every stride-th) and validation samples (offset by stride // 2).
+
+    With stride 1 every sample trains and a fixed spread-out subset of them validates.
     """
     per_demo = []
     for tr in trajectories:
         x = (tr.x - norm.goal) / norm.scale
         per_demo.append((x, tr.x_dot / norm.scale, remaining_arc_length(x)))
 
-    def take(offset):
-        return [np.concatenate([d[i][offset::stride] for d in per_demo]) for i in range(3)]
+    def take(offset, keep=None):
+        arrays = [np.concatenate([d[i][offset::stride] for d in per_demo]) for i in range(3)]
+        if keep is not None:
+            arrays = [a[keep] for a in arrays]
+        return Samples(*(torch.tensor(a, dtype=dtype) for a in arrays))
 
-    x_tr, v_tr, s_tr = take(0)
+    train_set = take(0)
     if stride > 1:
-        x_va, v_va, _ = take(stride // 2)
-    else:  # all points train; validate on a fixed spread-out subset of them
-        keep = np.linspace(0, len(x_tr) - 1, min(len(x_tr), VALIDATION_POINTS)).astype(int)
-        x_va, v_va = x_tr[keep], v_tr[keep]
-    return x_tr, v_tr, s_tr, x_va, v_va
+        return train_set, take(stride // 2)
+    n = len(train_set.x)
+    return train_set, take(0, np.linspace(0, n - 1, min(n, VALIDATION_POINTS)).astype(int))
 
 
-def warm_up_energy(net, x, s, tc: cfgmod.TrainConfig) -> float:
-    """Fit g alone so that |g(x)| follows the demos' remaining path length ``s``.
-
-    A Lyapunov candidate that the demonstrations already descend (as in CLF-DM's first step)
-    is a far better start for the velocity fit than a random g. Returns the final loss.
-    """
-    params = list(net.m1.parameters()) + list(net.m2.parameters())
-    opt = torch.optim.AdamW(params, lr=tc.lr, weight_decay=tc.weight_decay)
-    loss = torch.zeros(())
-    for _ in range(tc.warmup_iterations):
-        opt.zero_grad(set_to_none=True)
-        y, _ = net.transform(x, jacobian=False)
-        loss = torch.mean((torch.sqrt(torch.sum(y * y, dim=1) + 1e-12) - s) ** 2)
-        loss.backward()
-        opt.step()
-    return float(loss.detach())
-
-
-def learning_rate(tc: cfgmod.TrainConfig, it: int) -> float:
-    """Learning rate at iteration `it` (0-based)."""
+def learning_rate(tc: cfgmod.TrainConfig, lr0: float, it: int, iterations: int) -> float:
+    """Learning rate at iteration `it` (0-based) of a phase of `iterations` starting at `lr0`."""
     if tc.schedule == "cosine":
-        return tc.lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * it / tc.iterations)))
+        return lr0 * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * it / iterations)))
     if tc.schedule == "exponential":
-        return tc.lr * tc.lr_decay ** (it // tc.decay_every)
-    return tc.lr
+        return lr0 * tc.lr_decay ** (it // tc.decay_every)
+    return lr0
 
 
-def sample_weights(v: np.ndarray, tc: cfgmod.TrainConfig) -> np.ndarray:
-    """Per-sample loss weights (M,), mean 1: slow samples count more when ``relative_weight > 0``.
+def _mse(pred, target) -> torch.Tensor:
+    return torch.mean(torch.sum((pred - target) ** 2, dim=1))
 
-    Timing drift of a reproduction grows with the *relative* speed error, which the plain
-    velocity MSE (paper eq. 3) neglects where the demos are slow (their starts and ends).
+
+def velocity_loss(net, data: Samples) -> torch.Tensor:
+    """Paper eq. (3): mean squared velocity error over the samples."""
+    return _mse(net(data.x), data.v)
+
+
+def energy_loss(net, data: Samples) -> torch.Tensor:
+    """Mean squared difference between |g(x)| and the remaining path length."""
+    y, _ = net.transform(data.x, jacobian=False)
+    return torch.mean((torch.sqrt(torch.sum(y * y, dim=1) + 1e-12) - data.s) ** 2)
+
+
+class FrozenG:
+    """y and (dy/dx)^-1 at fixed samples, so that x_dot = J^-1 y_dot(y) costs one pass of n."""
+
+    def __init__(self, net, data: Samples):
+        with torch.no_grad():
+            self.y, jac = net.transform(data.x)
+            self.jac_inv = torch.linalg.inv(jac)
+            self.rate = net.decay_rate(data.x)
+        self.v = data.v
+
+    def loss(self, net, idx=None) -> torch.Tensor:
+        y, jac_inv, rate, v = ((a if idx is None else a[idx]) for a in (self.y, self.jac_inv, self.rate, self.v))
+        x_dot = (jac_inv @ net.y_dot(y, rate)[:, :, None])[:, :, 0]
+        return _mse(x_dot, v)
+
+
+def _optimise(net, params, batch_loss, val_loss, n_points: int, iterations: int, lr0: float,
+              tc: cfgmod.TrainConfig, phase: str, log: list, bar, start: float) -> dict:
+    """One AdamW phase with early stopping on `val_loss()`; leaves `net` at its best state.
+
+    `batch_loss(idx)` gives the loss on training samples idx (None: all of them).
     """
-    speed_sq = np.sum(v * v, axis=1)
-    vbar_sq = np.mean(speed_sq)
-    w = 1.0 + tc.relative_weight * vbar_sq / (speed_sq + tc.speed_floor**2 * vbar_sq)
-    return w / np.mean(w)
-
-
-def _velocity_loss(net, x, v, w=None) -> torch.Tensor:
-    err = torch.sum((net(x) - v) ** 2, dim=1)
-    return torch.mean(err if w is None else w * err)
-
-
-def _training_loss(net, x, v, w, tc: cfgmod.TrainConfig) -> torch.Tensor:
-    """Weighted velocity MSE, plus (``consistency_weight``) a hinge on demos that climb V.
-
-    The hinge ``ReLU(V_dot_demo / y^T y + beta)^2``, with ``V_dot_demo = y^T (dy/dx) x_dot_demo``,
-    asks g for a Lyapunov function the demonstrations themselves descend at the rate the
-    dynamics guarantee; where they do not, eq. (13)'s projection would cut their velocity.
-    """
-    x_dot, y, jac = net.field(x)
-    loss = torch.mean(w * torch.sum((x_dot - v) ** 2, dim=1))
-    if tc.consistency_weight:
-        yy = torch.sum(y * y, dim=1).clamp_min(1e-12)
-        demo_rate = torch.sum(y * (jac @ v[:, :, None])[:, :, 0], dim=1) / yy
-        loss = loss + tc.consistency_weight * torch.mean(torch.relu(demo_rate + net.decay_rate(x)) ** 2)
-    return loss
+    params = list(params)
+    gen = torch.Generator().manual_seed(tc.seed)
+    opt = torch.optim.AdamW(params, lr=lr0, weight_decay=tc.weight_decay)
+    best = (math.inf, _snapshot(net), 0)  # (validation loss, state, iteration)
+    lr_scale, recoveries, skipped, it = 1.0, 0, 0, 0
+    bar.set_description(phase)
+    for it in range(1, iterations + 1):
+        bar.update(1)
+        lr = lr_scale * learning_rate(tc, lr0, it - 1, iterations)
+        for group in opt.param_groups:
+            group["lr"] = lr
+        idx = torch.randint(0, n_points, (tc.batch_size,), generator=gen) if tc.batch_size else None
+        opt.zero_grad(set_to_none=True)
+        loss = batch_loss(idx)
+        if not torch.isfinite(loss):
+            # Diverged: back to the best state with a fresh optimiser and half the step.
+            recoveries += 1
+            if recoveries > MAX_RECOVERIES:
+                break
+            net.load_state_dict(best[1])
+            opt = torch.optim.AdamW(params, lr=lr0, weight_decay=tc.weight_decay)
+            lr_scale *= 0.5
+            continue
+        loss.backward()
+        if not torch.isfinite(torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)):
+            skipped += 1  # a non-finite gradient from a finite loss: skip this step
+            continue
+        opt.step()
+        if it % tc.eval_every == 0 or it == iterations:
+            with torch.no_grad():
+                val = float(val_loss())
+            log.append((phase, it, float(loss.detach()), val, lr, time.perf_counter() - start))
+            bar.set_postfix(loss=f"{float(loss.detach()):.3e}", val=f"{val:.3e}")
+            if val < best[0] * (1 - MIN_IMPROVEMENT):
+                best = (val, _snapshot(net), it)
+            if it >= min(tc.min_iterations, iterations) and it - best[2] >= tc.patience:
+                break
+    bar.update(iterations - it)
+    net.load_state_dict(best[1])
+    return {"iterations": it, "best_iteration": best[2], "best_val_loss": best[0],
+            "stopped_early": it < iterations, "divergence_recoveries": recoveries, "skipped_steps": skipped}
 
 
 def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progress: bool = True,
@@ -143,89 +195,62 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
     units : str
         Length unit of the data ("mm", "m"), stored with the model.
     log_path : path, optional
-        Where to write the CSV training log (iteration, losses, learning rate, seconds).
+        Where to write the CSV training log (phase, iteration, losses, learning rate, seconds).
     progress : bool
-        Show a progress bar with the loss on stderr.
+        Show a progress bar with the phase and loss on stderr.
 
     Returns
     -------
     LyapunovDS
-        The model with the best validation loss; its ``training`` dict summarises the run.
+        The model at the best validation loss of each phase; ``training`` summarises the run.
     """
     mc = cfgmod.from_dict(cfgmod.ModelConfig, {**cfgmod.to_dict(preset.model), "dim": check_same_dim(trajectories)})
     tc = preset.train
     dtype = getattr(torch, tc.dtype)
     norm = fit_normalisation(trajectories)
-    x_tr, v_tr, s_tr, x_va, v_va = split_points(trajectories, norm, tc.stride)
-    w_tr = torch.tensor(sample_weights(v_tr, tc), dtype=dtype)
-    x_tr, v_tr, s_tr, x_va, v_va = (torch.tensor(a, dtype=dtype) for a in (x_tr, v_tr, s_tr, x_va, v_va))
+    train_set, val_set = split_samples(trajectories, norm, tc.stride, dtype)
+    n_points = len(train_set.x)
 
     torch.manual_seed(tc.seed)
-    gen = torch.Generator().manual_seed(tc.seed)
     net = LyapunovNet(mc).to(dtype)
+    frozen = tc.freeze_g and net.n is not None
+    plan = [("energy", tc.warmup_iterations), ("dynamics" if frozen else "joint", tc.iterations),
+            ("finetune", tc.finetune_iterations if frozen else 0)]
+    log, phases = [], {}
     start = time.perf_counter()
-    warmup_loss = warm_up_energy(net, x_tr, s_tr, tc) if tc.warmup_iterations else None
-    opt = torch.optim.AdamW(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
-
-    rows = []
-    best = (math.inf, _snapshot(net), 0)  # (validation loss, state, iteration)
-    lr_scale, recoveries, skipped = 1.0, 0, 0
-    bar = tqdm(range(tc.iterations), desc="training", unit="it", file=sys.stderr, disable=not progress,
-               leave=False, dynamic_ncols=True)
-    it = 0
-    for it in bar:
-        for group in opt.param_groups:
-            group["lr"] = lr_scale * learning_rate(tc, it)
-        if tc.batch_size:
-            idx = torch.randint(0, len(x_tr), (tc.batch_size,), generator=gen)
-            xb, vb, wb = x_tr[idx], v_tr[idx], w_tr[idx]
-        else:
-            xb, vb, wb = x_tr, v_tr, w_tr
-        opt.zero_grad(set_to_none=True)
-        loss = _training_loss(net, xb, vb, wb, tc)
-        if not torch.isfinite(loss):
-            # Diverged: go back to the best state with a fresh optimiser and half the step.
-            recoveries += 1
-            if recoveries > MAX_RECOVERIES:
-                break
-            net.load_state_dict(best[1])
-            opt = torch.optim.AdamW(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
-            lr_scale *= 0.5
-            continue
-        loss.backward()
-        if not torch.isfinite(torch.nn.utils.clip_grad_norm_(net.parameters(), tc.grad_clip)):
-            skipped += 1  # a non-finite gradient from a finite loss: skip this step
-            continue
-        opt.step()
-        if (it + 1) % tc.eval_every == 0 or it + 1 == tc.iterations:
-            with torch.no_grad():
-                val = float(_velocity_loss(net, x_va, v_va))
-            rows.append((it + 1, float(loss.detach()), val, lr_scale * learning_rate(tc, it), time.perf_counter() - start))
-            bar.set_postfix(loss=f"{float(loss.detach()):.3e}", val=f"{val:.3e}")
-            if val < best[0] * (1 - MIN_IMPROVEMENT):
-                best = (val, _snapshot(net), it + 1)
-            if it + 1 >= tc.min_iterations and it + 1 - best[2] >= tc.patience:
-                break
-    bar.close()
+    with tqdm(total=sum(n for _, n in plan), unit="it", file=sys.stderr, disable=not progress,
+              leave=False, dynamic_ncols=True) as bar:
+        for phase, iterations in plan:
+            if iterations == 0:
+                continue
+            if phase == "energy":
+                args = (list(net.m1.parameters()) + list(net.m2.parameters()),
+                        lambda idx: energy_loss(net, _subset(train_set, idx)),
+                        lambda: energy_loss(net, val_set), tc.lr)
+            elif phase == "dynamics":
+                fit, check = FrozenG(net, train_set), FrozenG(net, val_set)
+                args = (net.n.parameters(), lambda idx: fit.loss(net, idx), lambda: check.loss(net), tc.lr)
+            else:
+                lr0 = tc.finetune_lr if phase == "finetune" else tc.lr
+                args = (net.parameters(), lambda idx: velocity_loss(net, _subset(train_set, idx)),
+                        lambda: velocity_loss(net, val_set), lr0)
+            params, batch_loss, val_loss, lr0 = args
+            phases[phase] = _optimise(net, params, batch_loss, val_loss, n_points, iterations, lr0, tc,
+                                      phase, log, bar, start)
     seconds = time.perf_counter() - start
-    net.load_state_dict(best[1])
     net = net.double()
     if log_path is not None:
-        _write_log(log_path, rows)
+        write_log(log_path, log)
 
-    # Losses in physical units: RMS velocity error on the validation points.
-    with torch.no_grad():
-        rms_val = math.sqrt(float(_velocity_loss(net, x_va.double(), v_va.double()))) * float(norm.scale[0])
+    with torch.no_grad():  # RMS velocity error on the validation samples, physical units
+        val64 = Samples(val_set.x.double(), val_set.v.double(), val_set.s.double())
+        rms_val = math.sqrt(float(velocity_loss(net, val64))) * float(norm.scale[0])
     summary = {
         "seconds": seconds,
-        "iterations": it + 1,
-        "best_iteration": best[2],
-        "stopped_early": it + 1 < tc.iterations,
-        "warmup_loss": warmup_loss,
-        "divergence_recoveries": recoveries,
-        "skipped_steps": skipped,
+        "phases": phases,
+        "iterations": sum(p["iterations"] for p in phases.values()),
         "val_rms_velocity": rms_val,
-        "train_points": int(len(x_tr)),
+        "train_points": n_points,
         "demos": len(trajectories),
         "train_config": cfgmod.to_dict(tc),
         "description": preset.description,
@@ -233,16 +258,18 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
     return LyapunovDS(net, norm.goal, norm.scale, units, training=summary, provenance=provenance)
 
 
+def _subset(data: Samples, idx) -> Samples:
+    return data if idx is None else Samples(data.x[idx], data.v[idx], data.s[idx])
+
+
 def _snapshot(net) -> dict:
     return {k: t.detach().clone() for k, t in net.state_dict().items()}
 
 
-def _write_log(path, rows) -> None:
-    from robot_app.io.atomic import write_bytes_atomic
-    import io
-
+def write_log(path, rows) -> None:
+    """The CSV training log, atomically."""
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["iteration", "train_loss", "val_loss", "lr", "seconds"])
+    w.writerow(LOG_HEADER)
     w.writerows(rows)
     write_bytes_atomic(path, buf.getvalue().encode())
