@@ -1,0 +1,217 @@
+"""Quick LASA check of the baselines: fit SEDS and CLF-DM per shape and print one row each.
+
+    python -m robot_app.baselines.check_lasa --shapes GShape Angle
+    python -m robot_app.baselines.check_lasa              # all 30 shapes
+
+Columns: training seconds; RMS of |f(x_demo) - xdot_demo| over all demo points (mm/s); mean and
+max over demos of the final distance to the goal of an RK4 reproduction started at the demo's
+first point with that demo's time steps and sample count (mm); the fraction of 1000 seeded
+random starts, uniform in the demo bounding box scaled 1.5x about its centre, that come within
+1 mm of the goal within 30 s (RK4 at 2 ms); how many of those that did not (at most 20 per
+shape) do reach it when integrated with an implicit solver (Radau); and the fraction within
+1 mm after 30 s of RK4 at 10 ms. The two step sizes differ for CLF-DM: where its regression does not vanish at the goal,
+the correction turns the field fast near the goal (the field's Jacobian grows like
+|f_gmr(x*)| / |x - x*|, a few hundred 1/s at 1 mm on LASA), and across the switching surfaces of
+its WSAQF the gradient of V turns within micrometres; explicit RK4 then has spurious fixed
+points (at 10 ms about 1-2 mm from the goal) although the continuous field converges.
+
+The learning core's metrics module will replace these numbers in the real benchmark; this
+script exists to check the baselines on their own.
+"""
+
+import argparse
+import sys
+import time
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from robot_app.baselines.clfdm import CLFDMConfig, fit_clfdm
+from robot_app.baselines.optim import on_one_thread
+from robot_app.baselines.seds import SEDSConfig, fit_seds
+from robot_app.ds.lasa import load_shape, shape_names
+
+CONVERGED_MM = 1.0
+HORIZON_S = 30.0
+BOX_SCALE = 1.5
+FINE_STEP_S = 0.002  # resolves CLF-DM's fast turning near the goal (see the module docstring)
+COARSE_STEP_S = 0.01
+
+
+def rk4_step(field, x, dt):
+    """One classical Runge-Kutta step of ``xdot = field(x)`` for states x (N, d)."""
+    k1 = field(x)
+    k2 = field(x + 0.5 * dt * k1)
+    k3 = field(x + 0.5 * dt * k2)
+    k4 = field(x + dt * k3)
+    return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def rk4_rollout(field, x0, dts):
+    """Integrate from x0 (N, d) over the steps ``dts`` (M,); returns states (M + 1, N, d)."""
+    xs = [np.asarray(x0, dtype=float)]
+    for dt in dts:
+        xs.append(rk4_step(field, xs[-1], dt))
+    return np.stack(xs)
+
+
+def demo_box(trajectories, scale=BOX_SCALE):
+    """Bounding box of all demo points scaled about its centre: (low (d,), high (d,))."""
+    x = np.concatenate([tr.x for tr in trajectories])
+    centre, half = 0.5 * (x.max(0) + x.min(0)), 0.5 * (x.max(0) - x.min(0))
+    return centre - scale * half, centre + scale * half
+
+
+def time_to_reach(field, x0, goal, radius, horizon_s, dt):
+    """First time (s) each start x0 (N, d) is within ``radius`` of ``goal`` under fixed-step RK4.
+
+    Starts that have arrived stop being integrated; ``inf`` where not reached by ``horizon_s``.
+    """
+    x = np.array(x0, dtype=float)
+    reached = np.where(np.linalg.norm(x - goal, axis=1) <= radius, 0.0, np.inf)
+    for step in range(1, int(round(horizon_s / dt)) + 1):
+        live = np.flatnonzero(np.isinf(reached))
+        if live.size == 0:
+            break
+        x[live] = rk4_step(field, x[live], dt)
+        arrived = live[np.linalg.norm(x[live] - goal, axis=1) <= radius]
+        reached[arrived] = step * dt
+    return reached
+
+
+def random_starts(trajectories, n_starts, seed):
+    """Seeded uniform random starts in the demo bounding box scaled 1.5x, (n_starts, d)."""
+    low, high = demo_box(trajectories)
+    return np.random.default_rng(seed).uniform(low, high, size=(n_starts, low.shape[0]))
+
+
+def random_start_check(model, trajectories, n_starts, seed, dt=FINE_STEP_S):
+    """Random starts (see `random_starts`) that reach 1 mm of the goal within 30 s under RK4 at ``dt``.
+
+    Returns (fraction reached, (rechecked, reached) by `stiff_recheck` of the starts that failed).
+    """
+    x0 = random_starts(trajectories, n_starts, seed)
+    reached = time_to_reach(model.velocity, x0, model.goal, CONVERGED_MM, HORIZON_S, dt)
+    return float(np.mean(np.isfinite(reached))), stiff_recheck(model, x0[~np.isfinite(reached)])
+
+
+def stiff_recheck(model, x0, n_max=20):
+    """Re-integrate up to ``n_max`` starts with an implicit solver (Radau, scipy).
+
+    Tells numerical stalls of the explicit RK4 apart from real failures to converge: returns
+    (number rechecked, number that reach 1 mm of the goal within 30 s).
+    """
+    def arrive(t, y):
+        return np.linalg.norm(y - model.goal) - CONVERGED_MM
+
+    arrive.terminal = True
+    starts = x0[:n_max]
+    ok = 0
+    for x in starts:
+        sol = solve_ivp(lambda t, y: model.velocity(y), (0.0, HORIZON_S), x, method="Radau", rtol=1e-6,
+                        atol=1e-6, events=arrive)
+        ok += int(sol.t_events[0].size > 0)
+    return len(starts), ok
+
+
+def fixed_step_fraction(model, trajectories, n_starts, seed, dt):
+    """Like `random_start_fraction` but fixed-step RK4 at ``dt``; the distance after 30 s counts."""
+    x = random_starts(trajectories, n_starts, seed)
+    for _ in range(int(round(HORIZON_S / dt))):
+        x = rk4_step(model.velocity, x, dt)
+    return float(np.mean(np.linalg.norm(x - model.goal, axis=1) <= CONVERGED_MM))
+
+
+def reproduction_final_distances(model, trajectories):
+    """Final distance to the goal (mm) of the RK4 reproduction of each demo."""
+    out = []
+    for tr in trajectories:
+        xs = rk4_rollout(model.velocity, tr.x[:1], np.diff(tr.t_s))
+        out.append(float(np.linalg.norm(xs[-1, 0] - model.goal)))
+    return np.array(out)
+
+
+def velocity_rmse(model, trajectories):
+    """RMS over all demo points of |f(x_demo) - xdot_demo| (mm/s)."""
+    x = np.concatenate([tr.x for tr in trajectories])
+    v = np.concatenate([tr.x_dot for tr in trajectories])
+    return float(np.sqrt(np.mean(np.sum((model.velocity(x) - v) ** 2, axis=1))))
+
+
+FITTERS = {
+    "seds": lambda demos, seed: fit_seds(demos, SEDSConfig(), seed=seed, units="mm", progress=False),
+    "clfdm": lambda demos, seed: fit_clfdm(demos, CLFDMConfig(), seed=seed, units="mm", progress=False),
+}
+
+
+def check_shape(name, method, n_starts, seed):
+    demos = load_shape(name)
+    model = FITTERS[method](demos, seed)
+    final = reproduction_final_distances(model, demos)
+    reached, stiff = random_start_check(model, demos, n_starts, seed)
+    return {
+        "shape": name,
+        "method": method,
+        "train_s": model.training["seconds"],
+        "vrmse": velocity_rmse(model, demos),
+        "final_mean": float(final.mean()),
+        "final_max": float(final.max()),
+        "reached": reached,
+        "stiff": stiff,
+        "coarse": fixed_step_fraction(model, demos, n_starts, seed, COARSE_STEP_S),
+    }
+
+
+HEADER = ("| shape | method | train s | Vrmse demo pts (mm/s) | final dist mean / max (mm) "
+          "| reach 1 mm in 30 s (RK4 2 ms) | RK4 failures reaching under Radau | within 1 mm at 30 s (RK4 10 ms) |")
+RULE = "|---|---|---:|---:|---:|---:|---:|---:|"
+
+
+def format_row(r):
+    return (f"| {r['shape']} | {r['method']} | {r['train_s']:.1f} | {r['vrmse']:.2f} | "
+            f"{r['final_mean']:.2f} / {r['final_max']:.2f} | {100 * r['reached']:.1f}% | "
+            f"{r['stiff'][1]} of {r['stiff'][0]} | {100 * r['coarse']:.1f}% |")
+
+
+def summary_rows(rows, methods):
+    out = []
+    for m in methods:
+        rs = [r for r in rows if r["method"] == m]
+        if not rs:
+            continue
+        mean = {k: np.mean([r[k] for r in rs]) for k in ("train_s", "vrmse", "final_mean", "reached", "coarse")}
+        out.append(
+            f"| **mean** | {m} | {mean['train_s']:.1f} | {mean['vrmse']:.2f} | {mean['final_mean']:.2f} / "
+            f"{max(r['final_max'] for r in rs):.2f} | {100 * mean['reached']:.1f}% (min "
+            f"{100 * min(r['reached'] for r in rs):.1f}%) | {sum(r['stiff'][1] for r in rs)} of "
+            f"{sum(r['stiff'][0] for r in rs)} | {100 * mean['coarse']:.1f}% (min "
+            f"{100 * min(r['coarse'] for r in rs):.1f}%) |"
+        )
+    return out
+
+
+@on_one_thread
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="python -m robot_app.baselines.check_lasa", description=__doc__.splitlines()[0])
+    parser.add_argument("--shapes", nargs="+", default=None, help="LASA shape names (default: all 30)")
+    parser.add_argument("--methods", nargs="+", choices=sorted(FITTERS), default=["seds", "clfdm"])
+    parser.add_argument("--starts", type=int, default=1000, help="random starts per shape (default 1000)")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    shapes = args.shapes or shape_names()
+    print(HEADER)
+    print(RULE)
+    rows = []
+    start = time.perf_counter()
+    for name in shapes:
+        for method in args.methods:
+            row = check_shape(name, method, args.starts, args.seed)
+            rows.append(row)
+            print(format_row(row), flush=True)
+    for line in summary_rows(rows, args.methods):
+        print(line)
+    print(f"\n{len(shapes)} shapes in {time.perf_counter() - start:.0f} s", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,283 @@
+"""CLF-DM: Control Lyapunov Function-based Dynamic Movements (Khansari-Zadeh & Billard, RAS 2014).
+
+Three steps, as in the paper:
+
+1. learn a WSAQF Lyapunov function V consistent with the demonstrations (`wsaqf.py`);
+2. fit an unconstrained regression of xdot on x: GMR on a joint GMM (scikit-learn EM);
+3. at run time correct the regressed velocity minimally so that V decreases fast enough::
+
+       f(x) = f_gmr(x) + u(x),  u = -lambda grad V,  lambda = (Vdot + rho) / |grad V|^2  if Vdot + rho >= 0,
+       rho(x) = rho0 (1 - exp(-kappa0 |x - x*|^2)) |grad V(x)|,
+
+   the closed-form solution of ``min |u|^2`` s.t. ``grad V . (f_gmr + u) <= -rho``. After the
+   correction ``Vdot <= -rho(x)`` everywhere away from the goal. This ``rho`` is the one in the
+   authors' ``DS_stabilizer.m`` (squared norm, times ``|grad V|``, so that ``rho0`` is the least
+   speed of descent across the level sets); ``rho0`` and ``kappa0`` are given for millimetres and
+   converted to the data's unit.
+"""
+
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from robot_app.baselines.gmm import (
+    as_batch,
+    fit_joint_gmm,
+    inverse_cholesky,
+    mixture_linear_velocity,
+    stack_demos,
+)
+from robot_app.baselines.modelfile import read_model_file, write_model_file
+from robot_app.baselines.optim import on_one_thread
+from robot_app.baselines.wsaqf import WSAQF, learn_wsaqf
+from robot_app.errors import UserError
+
+MM_PER_UNIT = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
+
+
+def mm_per_unit(units: str) -> float:
+    """Millimetres in one length unit (``"mm"``, ``"cm"`` or ``"m"``)."""
+    if units not in MM_PER_UNIT:
+        raise UserError(f"unknown length unit {units!r}; CLF-DM supports {sorted(MM_PER_UNIT)}")
+    return MM_PER_UNIT[units]
+
+
+@dataclass
+class CLFDMConfig:
+    """CLF-DM hyper-parameters. Defaults follow the authors' demo_CLFDM.m (CLFDM package 1.0)."""
+
+    # Gaussian components of the GMR (no LASA value found in the package; same K as SEDS's demo).
+    n_components: int = 6
+    # Asymmetric quadratic components L of the WSAQF (demo_CLFDM.m: 2 for 'w', 1 for 'Sshape').
+    n_asymmetric: int = 2
+    # Weight of the reward for agreeing samples against the violation penalty (Vxf0.w = 1e-4).
+    w: float = 1e-4
+    # Lower bound on the eigenvalues of sym(P_l), whose sum is fixed to 1 (options.tol_mat_bias = 0.1).
+    eigenvalue_floor: float = 0.1
+    # Learn the WSAQF component weights (options.optimizePriors = true in demo_CLFDM.m).
+    optimize_priors: bool = True
+    # L-BFGS iterations at most for the WSAQF (options.max_iter = 500).
+    max_iterations: int = 500
+    # Stop when an iteration lowers the objective by less than this, relatively (options.tol_stopping).
+    tolerance: float = 1e-10
+    # Least descent speed across the level sets of V far from the goal, mm/s (rho0 = 1).
+    rho0_mm_s: float = 1.0
+    # How fast that bound switches on with distance to the goal, 1/mm^2 (kappa0 = 0.1).
+    kappa0_per_mm2: float = 0.1
+    # Covariance regularisation of the GMR's GMM, in normalised (unit-size) data units.
+    gmm_reg_covar: float = 1e-6
+
+    def __post_init__(self):
+        for name in ("n_components", "max_iterations"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise UserError(f"CLF-DM {name} must be a positive integer, got {value!r}")
+        if not (isinstance(self.n_asymmetric, int) and self.n_asymmetric >= 0):
+            raise UserError(f"CLF-DM n_asymmetric must be a non-negative integer, got {self.n_asymmetric!r}")
+        for name in ("w", "tolerance", "rho0_mm_s", "kappa0_per_mm2", "gmm_reg_covar"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise UserError(f"CLF-DM {name} must be a positive number, got {value!r}")
+        if not 0 < self.eigenvalue_floor < 1:
+            raise UserError(f"CLF-DM eigenvalue_floor must be in (0, 1), got {self.eigenvalue_floor!r}")
+        if not isinstance(self.optimize_priors, bool):
+            raise UserError(f"CLF-DM optimize_priors must be true or false, got {self.optimize_priors!r}")
+
+
+def gmr_parameters(z, z_dot, n_components, seed, reg_covar):
+    """Fit a joint GMM on unit-size data and return the GMR as a mixture of affine maps.
+
+    Returns
+    -------
+    dict with ``log_priors`` (K,), ``means`` (K, d), ``covariances`` (K, d, d) of the positions
+    (goal frame, physical units) and ``gains`` (K, d, d, 1/s), ``offsets`` (K, d, units/s) such
+    that ``xdot = sum_k h_k(z) (gains_k z + offsets_k)``.
+    """
+    d = z.shape[1]
+    ls, vs = float(np.max(np.abs(z))), float(np.max(np.abs(z_dot)))
+    weights, mu, cov = fit_joint_gmm(np.hstack([z / ls, z_dot / vs]), n_components, seed, reg_covar)
+    cov_xx, cov_dx = cov[:, :d, :d], cov[:, d:, :d]
+    gains_n = np.linalg.solve(cov_xx, cov_dx.transpose(0, 2, 1)).transpose(0, 2, 1)
+    offsets_n = mu[:, d:] - np.einsum("kij,kj->ki", gains_n, mu[:, :d])
+    return {
+        "log_priors": np.log(weights),
+        "means": mu[:, :d] * ls,
+        "covariances": cov_xx * ls ** 2,
+        "gains": gains_n * vs / ls,
+        "offsets": offsets_n * vs,
+    }
+
+
+class CLFDM:
+    """A fitted CLF-DM model in physical units (see the module docstring).
+
+    Parameters
+    ----------
+    gmr : dict
+        As returned by `gmr_parameters`.
+    lyapunov : WSAQF
+        In the goal frame, in the model's length unit.
+    goal : ndarray (d,)
+    units : str
+        ``"mm"``, ``"cm"`` or ``"m"``.
+    config : CLFDMConfig
+    """
+
+    method = "clfdm"
+    _PARAM_NDIM = {"log_priors": 1, "means": 2, "covariances": 3, "gains": 3, "offsets": 2,
+                   "V_weights": 1, "V_P": 3, "V_mu": 2}
+
+    def __init__(self, gmr, lyapunov, goal, units, config=None, training=None, certificate=None,
+                 provenance=None):
+        self.gmr = {k: np.asarray(v, dtype=float) for k, v in gmr.items()}
+        self.lyapunov = lyapunov
+        self.goal = np.asarray(goal, dtype=float)
+        self.units = units
+        self.config = config if config is not None else CLFDMConfig()
+        self.training = training or {}
+        self.certificate = certificate
+        self.provenance = provenance or {}
+        scale = mm_per_unit(units)
+        self.rho0 = self.config.rho0_mm_s / scale  # units/s
+        self.kappa0 = self.config.kappa0_per_mm2 * scale ** 2  # 1/units^2
+        self._inv_chol = inverse_cholesky(self.gmr["covariances"])
+
+    @property
+    def dim(self) -> int:
+        return self.goal.shape[0]
+
+    def regressed_velocity(self, x):
+        """The uncorrected GMR velocity (step 2), (N, d) -> (N, d)."""
+        batch, single = as_batch(x, self.dim)
+        v = self._gmr(batch - self.goal)
+        return v[0] if single else v
+
+    def _gmr(self, z):
+        g = self.gmr
+        return mixture_linear_velocity(z, g["log_priors"], g["means"], self._inv_chol, g["gains"], g["offsets"])
+
+    def _rho(self, z, grad):
+        return self.rho0 * (1.0 - np.exp(-self.kappa0 * np.sum(z * z, axis=1))) * np.linalg.norm(grad, axis=1)
+
+    def rho(self, x):
+        """The required decrease rate rho(x) (V units/s), (N, d) -> (N,)."""
+        batch, single = as_batch(x, self.dim)
+        z = batch - self.goal
+        _, grad = self.lyapunov.value_and_gradient(z)
+        r = self._rho(z, grad)
+        return r[0] if single else r
+
+    def velocity(self, x):
+        """Corrected velocity (units/s), (N, d) -> (N, d) or (d,) -> (d,): ``Vdot <= -rho``."""
+        batch, single = as_batch(x, self.dim)
+        z = batch - self.goal
+        v = self._gmr(z)
+        _, grad = self.lyapunov.value_and_gradient(z)
+        grad_sq = np.sum(grad * grad, axis=1)
+        excess = np.sum(grad * v, axis=1) + self._rho(z, grad)  # Vdot + rho
+        active = (excess >= 0.0) & (grad_sq > 0.0)
+        lam = np.where(active, excess / np.where(active, grad_sq, 1.0), 0.0)
+        v = v - lam[:, None] * grad
+        return v[0] if single else v
+
+    def energy(self, x):
+        """The learned WSAQF V(x - x*) (units^2-based, >= 0): (N, d) -> (N,), (d,) -> ()."""
+        batch, single = as_batch(x, self.dim)
+        V, _ = self.lyapunov.value_and_gradient(batch - self.goal)
+        return V[0] if single else V
+
+    def save(self, path):
+        params = dict(self.gmr, V_weights=self.lyapunov.weights, V_P=self.lyapunov.P, V_mu=self.lyapunov.mu)
+        write_model_file(path, method=self.method, config=asdict(self.config), params=params, goal=self.goal,
+                         units=self.units, training=self.training, certificate=self.certificate,
+                         provenance=self.provenance)
+
+    @classmethod
+    def load(cls, path):
+        payload = read_model_file(path, method=cls.method, param_shapes=cls._PARAM_NDIM)
+        p = payload["params"]
+        try:
+            config = CLFDMConfig(**payload["config"])
+            gmr = {k: p[k] for k in ("log_priors", "means", "covariances", "gains", "offsets")}
+            model = cls(gmr, WSAQF(p["V_weights"], p["V_P"], p["V_mu"]), payload["goal"], payload["units"],
+                        config=config, training=payload["training"], certificate=payload.get("certificate"),
+                        provenance=payload["provenance"])
+        except (TypeError, ValueError, UserError, np.linalg.LinAlgError) as e:
+            raise UserError(f"{path}: inconsistent CLF-DM model file ({type(e).__name__})") from None
+        _check_shapes(path, model)
+        return model
+
+
+def _check_shapes(path, model):
+    g, V = model.gmr, model.lyapunov
+    K, d = g["means"].shape
+    L1 = V.weights.shape[0]
+    ok = (g["log_priors"].shape == (K,) and g["covariances"].shape == (K, d, d) and g["gains"].shape == (K, d, d)
+          and g["offsets"].shape == (K, d) and V.P.shape == (L1, d, d) and V.mu.shape == (L1, d)
+          and model.goal.shape == (d,))
+    if not ok:
+        raise UserError(f"{path}: CLF-DM parameter shapes disagree")
+
+
+@on_one_thread
+def fit_clfdm(trajectories, config: CLFDMConfig | None = None, seed: int = 0, units: str = "mm",
+              progress: bool = True) -> CLFDM:
+    """Fit CLF-DM to demonstrations.
+
+    Parameters
+    ----------
+    trajectories : list of Trajectory
+        Demonstrations in physical units; their mean end point becomes the goal.
+    config : CLFDMConfig, optional
+    seed : int
+        Seeds the GMM's k-means initialisation and the WSAQF's initial centres.
+    units : str
+        Length unit of the data (``"mm"``, ``"cm"``, ``"m"``): the WSAQF is learned in mm, and
+        rho0/kappa0 are converted, so that the authors' LASA settings apply to any unit.
+    progress : bool
+        Show a progress bar on stderr.
+
+    Returns
+    -------
+    CLFDM
+    """
+    config = config or CLFDMConfig()
+    trajectories = list(trajectories)
+    scale = mm_per_unit(units)
+    start = time.perf_counter()
+    data = stack_demos(trajectories)
+    if data.dim * config.eigenvalue_floor >= 1.0:
+        raise UserError(f"CLF-DM eigenvalue_floor {config.eigenvalue_floor} is infeasible in {data.dim} "
+                        f"dimensions (the eigenvalues of each P_l sum to 1)")
+    t0 = time.perf_counter()
+    V_mm, info = learn_wsaqf(data.z * scale, data.z_dot * scale, n_asymmetric=config.n_asymmetric, w=config.w,
+                             eigenvalue_floor=config.eigenvalue_floor, optimize_priors=config.optimize_priors,
+                             max_iterations=config.max_iterations, tolerance=config.tolerance, seed=seed,
+                             progress=progress)
+    t1 = time.perf_counter()
+    gmr = gmr_parameters(data.z, data.z_dot, config.n_components, seed, config.gmm_reg_covar)
+    t2 = time.perf_counter()
+    model = CLFDM(gmr, V_mm.scaled(scale), data.goal, units, config=config)
+    x = data.z + data.goal
+    gmr_err = model.regressed_velocity(x) - data.z_dot
+    err = model.velocity(x) - data.z_dot
+    model.training = {
+        "seconds": time.perf_counter() - start,
+        "seconds_lyapunov": t1 - t0,
+        "seconds_gmr": t2 - t1,
+        "iterations": info["iterations"],
+        "function_evaluations": info["function_evaluations"],
+        "objective_name": "wsaqf_direction",
+        "objective": info["objective"],
+        "objective_initial": info["objective_initial"],
+        "optimizer_message": info["message"],
+        "components": config.n_components,
+        "asymmetric_components": config.n_asymmetric,
+        "samples": int(data.z.shape[0]),
+        "violation_fraction": info["violation_fraction"],
+        "rms_velocity_error_gmr": float(np.sqrt(np.mean(np.sum(gmr_err ** 2, axis=1)))),
+        "rms_velocity_error": float(np.sqrt(np.mean(np.sum(err ** 2, axis=1)))),
+    }
+    model.provenance = {"seed": int(seed), "demos": len(trajectories), "samples": int(data.z.shape[0])}
+    return model
