@@ -182,7 +182,10 @@ class CLFDM:
         return v[0] if single else v
 
     def energy(self, x):
-        """The learned WSAQF V(x - x*) (units^2-based, >= 0): (N, d) -> (N,), (d,) -> ()."""
+        """The learned WSAQF V(x - x*) >= 0: (N, d) -> (N,), (d,) -> ().
+
+        Values are those of the function as learned in millimetres, whatever ``units`` is.
+        """
         batch, single = as_batch(x, self.dim)
         V, _ = self.lyapunov.value_and_gradient(batch - self.goal)
         return V[0] if single else V

@@ -1,0 +1,168 @@
+"""CLF-DM: WSAQF constraints, Vdot <= -rho against a numerical gradient, reproduction, files."""
+
+import numpy as np
+import pytest
+import torch
+from numpy.testing import assert_allclose, assert_array_equal
+
+from robot_app.baselines import check_lasa
+from robot_app.baselines.clfdm import CLFDM, CLFDMConfig, fit_clfdm
+from robot_app.baselines.wsaqf import _torch_gradient
+from robot_app.ds.data import Trajectory
+from robot_app.errors import UserError
+from strokes import GOAL_MM, synthetic_stroke
+
+FD_STEP_MM = 1e-5
+REPRO_MEAN_TOL_MM = 1.0
+FINAL_TOL_MM = 0.5
+
+
+@pytest.fixture(scope="module")
+def demos():
+    return synthetic_stroke()
+
+
+@pytest.fixture(scope="module")
+def model(demos):
+    return fit_clfdm(demos, CLFDMConfig(n_components=4), seed=0, progress=False)
+
+
+def random_states(n, seed, half_width_mm=80.0):
+    return np.random.default_rng(seed).uniform(GOAL_MM - half_width_mm, GOAL_MM + half_width_mm, size=(n, 2))
+
+
+def numerical_gradient(f, x, h):
+    """Central differences of a scalar field f: (N, d) -> (N,), independent of the analytic gradient."""
+    return np.stack([(f(x + h * e) - f(x - h * e)) / (2.0 * h) for e in np.eye(x.shape[1])], axis=1)
+
+
+def test_wsaqf_satisfies_its_constraints(model):
+    V = model.lyapunov
+    P_mm = V.P  # units are mm here, the frame the constraints are stated in
+    for P in P_mm:
+        eig = np.linalg.eigvalsh(0.5 * (P + P.T))
+        assert np.all(eig >= model.config.eigenvalue_floor - 1e-12)
+        assert_allclose(np.sum(eig), 1.0, rtol=1e-12)
+    assert np.all(V.weights > 0.0) and np.isclose(V.weights.sum(), 1.0)
+    assert_array_equal(V.mu[0], np.zeros(2))
+    assert_allclose(P_mm[0], P_mm[0].T)
+
+
+def test_energy_is_positive_away_from_the_goal(model):
+    x = random_states(2000, 1)
+    assert np.all(model.energy(x) > 0.0)
+    assert model.energy(model.goal) == 0.0
+
+
+def test_analytic_gradient_matches_finite_differences_and_torch(model):
+    x = random_states(500, 2)
+    z = x - model.goal
+    _, grad = model.lyapunov.value_and_gradient(z)
+    assert_allclose(grad, numerical_gradient(model.energy, x, FD_STEP_MM), rtol=1e-5, atol=1e-6)
+    V = model.lyapunov
+    grad_t = _torch_gradient(torch.from_numpy(z), torch.from_numpy(V.weights), torch.from_numpy(V.P),
+                             torch.from_numpy(V.mu)).numpy()
+    assert_allclose(grad, grad_t, rtol=1e-12, atol=1e-12)
+
+
+def test_corrected_field_decreases_energy_at_rate_rho(model):
+    x = random_states(3000, 3)
+    grad_fd = numerical_gradient(model.energy, x, FD_STEP_MM)
+    v = model.velocity(x)
+    v_dot = np.sum(grad_fd * v, axis=1)
+    rho = model.rho(x)
+    tol = 1e-5 * np.linalg.norm(grad_fd, axis=1) * np.linalg.norm(v, axis=1) + 1e-9
+    assert np.all(v_dot <= -rho + tol)
+    assert np.all(rho[np.linalg.norm(x - model.goal, axis=1) > 1.0] > 0.0)
+    # The correction is needed somewhere: the plain regression violates the bound on some states.
+    v_gmr = model.regressed_velocity(x)
+    assert np.any(np.sum(grad_fd * v_gmr, axis=1) > -rho)
+
+
+def test_correction_is_minimal(model):
+    """Where the regression already satisfies the bound it is left alone; elsewhere only the
+    component along grad V changes, so that Vdot = -rho exactly."""
+    x = random_states(3000, 4)
+    z = x - model.goal
+    _, grad = model.lyapunov.value_and_gradient(z)
+    v_gmr, v = model.regressed_velocity(x), model.velocity(x)
+    rho = model.rho(x)
+    fine = np.sum(grad * v_gmr, axis=1) + rho < 0.0
+    assert_array_equal(v[fine], v_gmr[fine])
+    fixed = ~fine
+    assert_allclose(np.sum(grad[fixed] * v[fixed], axis=1), -rho[fixed], rtol=1e-9, atol=1e-9)
+    du = v[fixed] - v_gmr[fixed]
+    cross = du[:, 0] * grad[fixed, 1] - du[:, 1] * grad[fixed, 0]  # du parallel to grad V
+    assert_allclose(cross, 0.0, atol=1e-9 * np.max(np.abs(du)) * np.max(np.abs(grad)))
+
+
+def test_reproduces_the_synthetic_stroke(model, demos):
+    for tr in demos:
+        xs = check_lasa.rk4_rollout(model.velocity, tr.x[:1], np.diff(tr.t_s))[:, 0]
+        assert np.mean(np.linalg.norm(xs - tr.x, axis=1)) < REPRO_MEAN_TOL_MM
+        assert np.linalg.norm(xs[-1] - GOAL_MM) < FINAL_TOL_MM
+
+
+def test_random_starts_in_the_enlarged_box_converge(model, demos):
+    x0 = check_lasa.random_starts(demos, 100, seed=5)
+    reached = check_lasa.time_to_reach(model.velocity, x0, model.goal, 1.0, 30.0, dt=check_lasa.FINE_STEP_S)
+    assert np.all(np.isfinite(reached))
+
+
+def test_units_only_rescale_the_field(model, demos):
+    """The same demos in metres give the same GMR and an equally good WSAQF (learned in mm; the
+    non-convex fit may take another path from rounding-level differences), and the run-time
+    conversion of rho0/kappa0 makes equal parameters give exactly the scaled field."""
+    demos_m = [Trajectory(t_s=tr.t_s, x=tr.x / 1000.0, x_dot=tr.x_dot / 1000.0) for tr in demos]
+    model_m = fit_clfdm(demos_m, CLFDMConfig(n_components=4), seed=0, units="m", progress=False)
+    for name, factor in [("means", 1e-3), ("gains", 1.0), ("offsets", 1e-3), ("log_priors", 1.0)]:
+        assert_allclose(model_m.gmr[name], model.gmr[name] * factor, rtol=1e-8, atol=1e-12)
+    assert_allclose(model_m.training["objective"], model.training["objective"], rtol=1e-3)
+
+    gmr_m = dict(model.gmr, means=model.gmr["means"] / 1000.0, offsets=model.gmr["offsets"] / 1000.0,
+                 covariances=model.gmr["covariances"] / 1000.0 ** 2)
+    same_m = CLFDM(gmr_m, model.lyapunov.scaled(1000.0), model.goal / 1000.0, "m", config=model.config)
+    x = random_states(500, 6)
+    assert_allclose(same_m.velocity(x / 1000.0) * 1000.0, model.velocity(x), rtol=1e-9, atol=1e-9)
+    assert_allclose(same_m.energy(x / 1000.0), model.energy(x), rtol=1e-9)
+
+
+def test_save_load_round_trip(model, tmp_path):
+    path = tmp_path / "clfdm.pt"
+    model.save(path)
+    payload = torch.load(path, weights_only=True)
+    assert payload["method"] == "clfdm" and payload["units"] == "mm"
+    loaded = CLFDM.load(path)
+    x = random_states(100, 7)
+    assert_array_equal(loaded.velocity(x), model.velocity(x))
+    assert_array_equal(loaded.energy(x), model.energy(x))
+    assert loaded.training == model.training and loaded.config == model.config
+
+
+def test_bad_files_give_one_line_errors(model, tmp_path):
+    path = tmp_path / "clfdm.pt"
+    model.save(path)
+    payload = torch.load(path, weights_only=True)
+    cases = [
+        ("missing.pt", None, "no such model file"),
+        ("seds.pt", dict(payload, method="seds"), "is a 'seds' model, not 'clfdm'"),
+        ("noV.pt", dict(payload, params={k: v for k, v in payload["params"].items() if k != "V_P"}),
+         "parameter 'V_P' is missing"),
+        ("shapes.pt", dict(payload, params=dict(payload["params"], V_mu=torch.zeros(5, 2))), "shapes disagree"),
+        ("units.pt", dict(payload, units="furlong"), "inconsistent CLF-DM model file"),
+    ]
+    for name, content, match in cases:
+        if content is not None:
+            torch.save(content, tmp_path / name)
+        with pytest.raises(UserError, match=match) as info:
+            CLFDM.load(tmp_path / name)
+        assert "\n" not in str(info.value) and name in str(info.value)
+
+
+def test_config_and_unit_validation(demos):
+    with pytest.raises(UserError, match="eigenvalue_floor"):
+        CLFDMConfig(eigenvalue_floor=0.0)
+    with pytest.raises(UserError, match="n_asymmetric"):
+        CLFDMConfig(n_asymmetric=-1)
+    with pytest.raises(UserError, match="unknown length unit"):
+        fit_clfdm(demos, units="inch", progress=False)
