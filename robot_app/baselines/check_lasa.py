@@ -7,10 +7,12 @@ Columns: training seconds; RMS of |f(x_demo) - xdot_demo| over all demo points (
 max over demos of the final distance to the goal of an RK4 reproduction started at the demo's
 first point with that demo's time steps and sample count (mm); the fraction of 1000 seeded
 random starts, uniform in the demo bounding box scaled 1.5x about its centre, that come within
-1 mm of the goal within 30 s (RK4 at 2 ms); how many of those that did not (at most 20 per
-shape) do reach it when integrated with an implicit solver (Radau); and the fraction within
-1 mm after 30 s of RK4 at 10 ms. The two step sizes differ for CLF-DM: where its regression does not vanish at the goal,
-the correction turns the field fast near the goal (the field's Jacobian grows like
+1 mm of the goal within 30 s (``--horizon-s``; RK4 at 2 ms); how many of those that did not (at
+most 20 per shape) reach it when integrated with an implicit solver (Radau); and the fraction
+within 1 mm after 30 s of RK4 at 10 ms.
+
+The two step sizes differ for CLF-DM: where its regression does not vanish at the goal, the
+correction turns the field fast near the goal (the field's Jacobian grows like
 |f_gmr(x*)| / |x - x*|, a few hundred 1/s at 1 mm on LASA), and across the switching surfaces of
 its WSAQF the gradient of V turns within micrometres; explicit RK4 then has spurious fixed
 points (at 10 ms about 1-2 mm from the goal) although the continuous field converges.
@@ -85,21 +87,21 @@ def random_starts(trajectories, n_starts, seed):
     return np.random.default_rng(seed).uniform(low, high, size=(n_starts, low.shape[0]))
 
 
-def random_start_check(model, trajectories, n_starts, seed, dt=FINE_STEP_S):
-    """Random starts (see `random_starts`) that reach 1 mm of the goal within 30 s under RK4 at ``dt``.
+def random_start_check(model, trajectories, n_starts, seed, horizon_s=HORIZON_S, dt=FINE_STEP_S):
+    """Random starts (see `random_starts`) that reach 1 mm of the goal within ``horizon_s`` (RK4 at ``dt``).
 
     Returns (fraction reached, (rechecked, reached) by `stiff_recheck` of the starts that failed).
     """
     x0 = random_starts(trajectories, n_starts, seed)
-    reached = time_to_reach(model.velocity, x0, model.goal, CONVERGED_MM, HORIZON_S, dt)
-    return float(np.mean(np.isfinite(reached))), stiff_recheck(model, x0[~np.isfinite(reached)])
+    reached = time_to_reach(model.velocity, x0, model.goal, CONVERGED_MM, horizon_s, dt)
+    return float(np.mean(np.isfinite(reached))), stiff_recheck(model, x0[~np.isfinite(reached)], horizon_s)
 
 
-def stiff_recheck(model, x0, n_max=20):
+def stiff_recheck(model, x0, horizon_s, n_max=20):
     """Re-integrate up to ``n_max`` starts with an implicit solver (Radau, scipy).
 
     Tells numerical stalls of the explicit RK4 apart from real failures to converge: returns
-    (number rechecked, number that reach 1 mm of the goal within 30 s).
+    (number rechecked, number that reach 1 mm of the goal within ``horizon_s``).
     """
     def arrive(t, y):
         return np.linalg.norm(y - model.goal) - CONVERGED_MM
@@ -108,16 +110,16 @@ def stiff_recheck(model, x0, n_max=20):
     starts = x0[:n_max]
     ok = 0
     for x in starts:
-        sol = solve_ivp(lambda t, y: model.velocity(y), (0.0, HORIZON_S), x, method="Radau", rtol=1e-6,
+        sol = solve_ivp(lambda t, y: model.velocity(y), (0.0, horizon_s), x, method="Radau", rtol=1e-6,
                         atol=1e-6, events=arrive)
         ok += int(sol.t_events[0].size > 0)
     return len(starts), ok
 
 
-def fixed_step_fraction(model, trajectories, n_starts, seed, dt):
-    """Like `random_start_fraction` but fixed-step RK4 at ``dt``; the distance after 30 s counts."""
+def fixed_step_fraction(model, trajectories, n_starts, seed, dt, horizon_s=HORIZON_S):
+    """Fraction of random starts within 1 mm of the goal after ``horizon_s`` of fixed-step RK4 at ``dt``."""
     x = random_starts(trajectories, n_starts, seed)
-    for _ in range(int(round(HORIZON_S / dt))):
+    for _ in range(int(round(horizon_s / dt))):
         x = rk4_step(model.velocity, x, dt)
     return float(np.mean(np.linalg.norm(x - model.goal, axis=1) <= CONVERGED_MM))
 
@@ -138,17 +140,22 @@ def velocity_rmse(model, trajectories):
     return float(np.sqrt(np.mean(np.sum((model.velocity(x) - v) ** 2, axis=1))))
 
 
-FITTERS = {
-    "seds": lambda demos, seed: fit_seds(demos, SEDSConfig(), seed=seed, units="mm", progress=False),
-    "clfdm": lambda demos, seed: fit_clfdm(demos, CLFDMConfig(), seed=seed, units="mm", progress=False),
-}
+METHODS = ("seds", "clfdm")
 
 
-def check_shape(name, method, n_starts, seed):
+def fit(method, demos, seed, seds_margin_per_s):
+    if method == "seds":
+        config = SEDSConfig(stability_margin_per_s=seds_margin_per_s)
+        return fit_seds(demos, config, seed=seed, units="mm", progress=False)
+    return fit_clfdm(demos, CLFDMConfig(), seed=seed, units="mm", progress=False)
+
+
+def check_shape(name, method, n_starts, seed, horizon_s=HORIZON_S,
+                seds_margin_per_s=SEDSConfig.stability_margin_per_s):
     demos = load_shape(name)
-    model = FITTERS[method](demos, seed)
+    model = fit(method, demos, seed, seds_margin_per_s)
     final = reproduction_final_distances(model, demos)
-    reached, stiff = random_start_check(model, demos, n_starts, seed)
+    reached, stiff = random_start_check(model, demos, n_starts, seed, horizon_s)
     return {
         "shape": name,
         "method": method,
@@ -158,12 +165,12 @@ def check_shape(name, method, n_starts, seed):
         "final_max": float(final.max()),
         "reached": reached,
         "stiff": stiff,
-        "coarse": fixed_step_fraction(model, demos, n_starts, seed, COARSE_STEP_S),
+        "coarse": fixed_step_fraction(model, demos, n_starts, seed, COARSE_STEP_S, horizon_s),
     }
 
 
 HEADER = ("| shape | method | train s | Vrmse demo pts (mm/s) | final dist mean / max (mm) "
-          "| reach 1 mm in 30 s (RK4 2 ms) | RK4 failures reaching under Radau | within 1 mm at 30 s (RK4 10 ms) |")
+          "| reach 1 mm in {T} s (RK4 2 ms) | RK4 failures reaching under Radau | within 1 mm at {T} s (RK4 10 ms) |")
 RULE = "|---|---|---:|---:|---:|---:|---:|---:|"
 
 
@@ -194,18 +201,21 @@ def summary_rows(rows, methods):
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m robot_app.baselines.check_lasa", description=__doc__.splitlines()[0])
     parser.add_argument("--shapes", nargs="+", default=None, help="LASA shape names (default: all 30)")
-    parser.add_argument("--methods", nargs="+", choices=sorted(FITTERS), default=["seds", "clfdm"])
+    parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
     parser.add_argument("--starts", type=int, default=1000, help="random starts per shape (default 1000)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--horizon-s", type=float, default=HORIZON_S, help="time allowed to reach 1 mm (default 30)")
+    parser.add_argument("--seds-margin-per-s", type=float, default=SEDSConfig.stability_margin_per_s,
+                        help="SEDS stability margin (default: SEDSConfig's)")
     args = parser.parse_args(argv)
     shapes = args.shapes or shape_names()
-    print(HEADER)
+    print(HEADER.format(T=f"{args.horizon_s:g}"))
     print(RULE)
     rows = []
     start = time.perf_counter()
     for name in shapes:
         for method in args.methods:
-            row = check_shape(name, method, args.starts, args.seed)
+            row = check_shape(name, method, args.starts, args.seed, args.horizon_s, args.seds_margin_per_s)
             rows.append(row)
             print(format_row(row), flush=True)
     for line in summary_rows(rows, args.methods):
