@@ -8,7 +8,8 @@ max over demos of the final distance to the goal of an RK4 reproduction started 
 first point with that demo's time steps and sample count (mm); the fraction of 1000 seeded
 random starts, uniform in the demo bounding box scaled 1.5x about its centre, that come within
 1 mm of the goal within 30 s (``--horizon-s``; RK4 at 2 ms); how many of those that did not (at
-most 20 per shape) reach it when integrated with an implicit solver (Radau); and the fraction
+most 20 per shape) reach it when integrated with an implicit solver (Radau; "undecided" when that
+needs more than 20,000 field evaluations); and the fraction
 within 1 mm after 30 s of RK4 at 10 ms.
 
 The two step sizes differ for CLF-DM: where its regression does not vanish at the goal, the
@@ -97,23 +98,41 @@ def random_start_check(model, trajectories, n_starts, seed, horizon_s=HORIZON_S,
     return float(np.mean(np.isfinite(reached))), stiff_recheck(model, x0[~np.isfinite(reached)], horizon_s)
 
 
-def stiff_recheck(model, x0, horizon_s, n_max=20):
+class _Budget(Exception):
+    pass
+
+
+def stiff_recheck(model, x0, horizon_s, n_max=20, max_evaluations=20_000):
     """Re-integrate up to ``n_max`` starts with an implicit solver (Radau, scipy).
 
-    Tells numerical stalls of the explicit RK4 apart from real failures to converge: returns
-    (number rechecked, number that reach 1 mm of the goal within ``horizon_s``).
+    Tells numerical stalls of the explicit RK4 apart from real failures to converge. A start
+    whose integration needs more than ``max_evaluations`` field evaluations is left undecided.
+
+    Returns
+    -------
+    (rechecked, reached 1 mm within ``horizon_s``, undecided)
     """
     def arrive(t, y):
         return np.linalg.norm(y - model.goal) - CONVERGED_MM
 
     arrive.terminal = True
     starts = x0[:n_max]
-    ok = 0
+    reached = undecided = 0
     for x in starts:
-        sol = solve_ivp(lambda t, y: model.velocity(y), (0.0, horizon_s), x, method="Radau", rtol=1e-6,
-                        atol=1e-6, events=arrive)
-        ok += int(sol.t_events[0].size > 0)
-    return len(starts), ok
+        count = [0]
+
+        def rhs(t, y):
+            count[0] += 1
+            if count[0] > max_evaluations:
+                raise _Budget
+            return model.velocity(y)
+
+        try:
+            sol = solve_ivp(rhs, (0.0, horizon_s), x, method="Radau", rtol=1e-6, atol=1e-6, events=arrive)
+            reached += int(sol.t_events[0].size > 0)
+        except _Budget:
+            undecided += 1
+    return len(starts), reached, undecided
 
 
 def fixed_step_fraction(model, trajectories, n_starts, seed, dt, horizon_s=HORIZON_S):
@@ -177,7 +196,12 @@ RULE = "|---|---|---:|---:|---:|---:|---:|---:|"
 def format_row(r):
     return (f"| {r['shape']} | {r['method']} | {r['train_s']:.1f} | {r['vrmse']:.2f} | "
             f"{r['final_mean']:.2f} / {r['final_max']:.2f} | {100 * r['reached']:.1f}% | "
-            f"{r['stiff'][1]} of {r['stiff'][0]} | {100 * r['coarse']:.1f}% |")
+            f"{_stiff_text(r['stiff'])} | {100 * r['coarse']:.1f}% |")
+
+
+def _stiff_text(stiff):
+    rechecked, reached, undecided = stiff
+    return f"{reached} of {rechecked}" + (f" ({undecided} undecided)" if undecided else "")
 
 
 def summary_rows(rows, methods):
@@ -190,8 +214,8 @@ def summary_rows(rows, methods):
         out.append(
             f"| **mean** | {m} | {mean['train_s']:.1f} | {mean['vrmse']:.2f} | {mean['final_mean']:.2f} / "
             f"{max(r['final_max'] for r in rs):.2f} | {100 * mean['reached']:.1f}% (min "
-            f"{100 * min(r['reached'] for r in rs):.1f}%) | {sum(r['stiff'][1] for r in rs)} of "
-            f"{sum(r['stiff'][0] for r in rs)} | {100 * mean['coarse']:.1f}% (min "
+            f"{100 * min(r['reached'] for r in rs):.1f}%) | "
+            f"{_stiff_text([sum(r['stiff'][i] for r in rs) for i in range(3)])} | {100 * mean['coarse']:.1f}% (min "
             f"{100 * min(r['coarse'] for r in rs):.1f}%) |"
         )
     return out
