@@ -159,6 +159,17 @@ def test_bad_files_give_one_line_errors(model, tmp_path):
         assert "\n" not in str(info.value) and name in str(info.value)
 
 
+def test_without_asymmetric_components_V_is_quadratic(demos):
+    m = fit_clfdm(demos, CLFDMConfig(n_components=4, n_asymmetric=0, max_iterations=100), progress=False)
+    x = random_states(100, 8)
+    z = x - m.goal
+    P0 = m.lyapunov.P[0]
+    assert_allclose(m.energy(x), np.sum((z @ P0) * z, axis=1), rtol=1e-12)
+    grad_fd, v = numerical_gradient(m.energy, x, FD_STEP_MM), m.velocity(x)
+    tol = 1e-5 * np.linalg.norm(grad_fd, axis=1) * np.linalg.norm(v, axis=1) + 1e-9
+    assert np.all(np.sum(grad_fd * v, axis=1) <= -m.rho(x) + tol)
+
+
 def test_config_and_unit_validation(demos):
     with pytest.raises(UserError, match="eigenvalue_floor"):
         CLFDMConfig(eigenvalue_floor=0.0)

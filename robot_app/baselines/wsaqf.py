@@ -99,7 +99,7 @@ def _unpack(theta, floor, length_scale, optimize_priors):
     else:
         weights = torch.full((L1,), 1.0 / L1, dtype=torch.float64)
     P = _torch_matrices(theta, floor)
-    mu = torch.cat([torch.zeros_like(theta["m"][:1]), theta["m"] * length_scale])
+    mu = torch.cat([torch.zeros((1, theta["M"].shape[-1]), dtype=torch.float64), theta["m"] * length_scale])
     return weights, P, mu
 
 
