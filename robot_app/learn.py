@@ -6,10 +6,9 @@ from pathlib import Path
 import torch
 
 from robot_app import __version__
-from robot_app.ds import config as cfgmod
+from robot_app.ds import methods
 from robot_app.ds.rollout import reproduce
 from robot_app.ds.stability import certify, format_certificate
-from robot_app.ds.train import train
 from robot_app.errors import UserError
 
 
@@ -56,29 +55,39 @@ def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tun
     paths = output_paths(out)
     if out.exists() and not force:
         raise UserError(f"{out}: exists; pass --force to overwrite it")
+    methods.check_method(preset_name, overrides)
     trajectories, units, provenance = load_demonstrations(source_folder, lasa_shape, demos)
-    preset = cfgmod.get_preset(preset_name, overrides)
-    preset.train.seed = seed
-    if iterations is not None:
-        preset.train.iterations = iterations
     torch.set_num_threads(1)
     provenance.update({"preset": preset_name, "overrides": list(overrides), "seed": seed, "robot_app": __version__,
                        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")})
     print_fn(f"training '{preset_name}' on {len(trajectories)} demo(s) from {provenance['source']}")
-    model = train(trajectories, preset, units, log_path=paths["log"], progress=progress, provenance=provenance)
-    t = model.training
-    print_fn(f"trained in {t['seconds']:.1f} s, {t['iterations']} iterations "
-             f"(best at {t['best_iteration']}), validation RMS velocity error {t['val_rms_velocity']:.3g} {units}/s")
+    if iterations is not None:
+        overrides = [*overrides, f"train.iterations={iterations}"]
+    model = methods.fit(preset_name, trajectories, units, seed=seed, overrides=overrides, log_path=paths["log"],
+                        progress=progress, provenance=provenance)
+    print_fn(training_line(model, units))
     model.certificate = certify(model, trajectories, seed=seed)
     print_fn(format_certificate(model.certificate))
     model.save(out)
-    print_fn(f"wrote {out} and {paths['log']}")
+    print_fn(f"wrote {out}" + (f" and {paths['log']}" if paths["log"].exists() else ""))
     if figure and model.dim == 2:
         from robot_app.ds.plots import save_model_figure
         save_model_figure(paths["figure"], model, trajectories, reproduce(model, trajectories),
                           f"{provenance['source']} ({preset_name})")
         print_fn(f"wrote {paths['figure']}")
     return model
+
+
+def training_line(model, units: str) -> str:
+    """One line on how training went, for any method."""
+    t = model.training
+    seconds = t.get("seconds", t.get("train_s", float("nan")))
+    line = f"trained in {seconds:.1f} s"
+    if "phases" in t:
+        line += ", " + ", ".join(f"{k} {p['iterations']} it" for k, p in t["phases"].items())
+    if "val_rms_velocity" in t:
+        line += f"; validation RMS velocity error {t['val_rms_velocity']:.3g} {units}/s"
+    return line
 
 
 def main_learn(args):

@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-DEFAULT_METHODS = ("tuned", "faithful", "paper", "linear")
+DEFAULT_METHODS = ("tuned", "faithful", "paper", "linear", "seds", "clfdm")
 OUT_DIR = Path("results/lasa")
 
 # The paper's Table I (mean SEA in mm^2, mean Vrmse in mm/s), quoted for comparison.
@@ -40,21 +40,18 @@ def run_job(job):
     """Train one method on one shape, reproduce, measure, certify; save the model. Runs in a worker."""
     import torch
 
-    from robot_app.ds import config as cfgmod
+    from robot_app.ds import methods
     from robot_app.ds.lasa import UNITS, load_shape
     from robot_app.ds.metrics import evaluate, summarise
     from robot_app.ds.rollout import reproduce
     from robot_app.ds.stability import certify
-    from robot_app.ds.train import train
 
     torch.set_num_threads(1)
     method, shape, seed, model_path, overrides = job
     trajectories = load_shape(shape)
-    preset = cfgmod.get_preset(method, overrides)
-    preset.train.seed = seed
     wall = time.perf_counter()
-    model = train(trajectories, preset, UNITS, progress=False,
-                  provenance={"source": f"lasa:{shape}", "preset": method, "seed": seed})
+    model = methods.fit(method, trajectories, UNITS, seed=seed, overrides=overrides, progress=False,
+                        provenance={"source": f"lasa:{shape}", "preset": method, "seed": seed})
     train_s = time.perf_counter() - wall
     per_demo = evaluate(model, trajectories, reproduce(model, trajectories))
     model.certificate = certify(model, trajectories, seed=seed)
@@ -71,16 +68,14 @@ def main(args):
     unknown = sorted(set(shapes) - set(shape_names()))
     if unknown:
         raise UserError(f"unknown LASA shapes {unknown}")
+    from robot_app.ds.methods import BASELINES, check_method
     methods = args.methods.split(",")
-    from robot_app.ds.config import PRESETS, get_preset
-    bad = [m for m in methods if m not in PRESETS]
-    if bad:
-        raise UserError(f"unknown methods {bad}; choose from {', '.join(PRESETS)}")
+    for m in methods:  # validate names and overrides before starting any work
+        check_method(m, () if m in BASELINES else args.set)
     out = Path(args.out)
     (out / "models").mkdir(parents=True, exist_ok=True)
-    for m in methods:  # validate overrides before starting any work
-        get_preset(m, args.set)
-    jobs = [(m, s, args.seed, str(out / "models" / f"{m}_{s}.pt"), args.set) for m in methods for s in shapes]
+    jobs = [(m, s, args.seed, str(out / "models" / f"{m}_{s}.pt"), [] if m in BASELINES else args.set)
+            for m in methods for s in shapes]
     results = _run_all(jobs, args.jobs)
     _write_outputs(out, results, methods, shapes)
     return 0
@@ -196,7 +191,7 @@ def markdown_report(results, means, methods) -> str:
             c = r["certificate"]
             parts.append(
                 f"| {r['shape']} | {r['sea']:.1f} | {r['vrmse_demo']:.2f} | {r['vrmse_repro']:.2f} | {r['dtw']:.0f} | "
-                f"{r['final_dist']:.2f} | {r['train_s']:.1f} | {r['training']['iterations']} | "
+                f"{r['final_dist']:.2f} | {r['train_s']:.1f} | {r['training'].get('iterations', '-')} | "
                 f"{'ok' if c['passed'] else 'FAIL'} | {100 * c['converged_fraction']:.1f} | {c['vdot_nonnegative']} | "
                 f"{c.get('det_sign_changes', '-')} | {c.get('det_min', math.nan):.3g} | {c['vdot_over_v_max']:.3g} |")
         parts.append("")

@@ -2,14 +2,21 @@
 
 from robot_app.errors import file_error
 
+MODEL_METHODS = ("lyapunov", "seds", "clfdm")
+
 
 def load_model(path):
-    """Open a model file of any method (``lyapunov``; baselines once registered)."""
-    from robot_app.ds.model import LyapunovDS
+    """Open a model file of any method (lyapunov, seds, clfdm); one-line `UserError` if bad."""
     from robot_app.io.models import load_model_dict
 
     d = load_model_dict(path)
-    loaders = {LyapunovDS.method: LyapunovDS.from_dict}
-    if d["method"] not in loaders:
-        raise file_error(path, f"unknown model method '{d['method']}' (known: {', '.join(loaders)})")
-    return loaders[d["method"]](d, path)
+    if d["method"] == "lyapunov":
+        from robot_app.ds.model import LyapunovDS
+        return LyapunovDS.from_dict(d, path)
+    if d["method"] == "seds":
+        from robot_app.baselines.seds import SEDS
+        return SEDS.load(path)
+    if d["method"] == "clfdm":
+        from robot_app.baselines.clfdm import CLFDM
+        return CLFDM.load(path)
+    raise file_error(path, f"unknown model method '{d['method']}' (known: {', '.join(MODEL_METHODS)})")

@@ -1,10 +1,14 @@
 """Figures in the style of the paper's Fig. 2: the field with demos and reproductions, and y-space."""
 
+import io
+
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from robot_app.io.atomic import write_bytes_atomic  # noqa: E402
 
 GRID_POINTS = 120  # per axis, for streamlines and level sets
 
@@ -58,10 +62,14 @@ def draw_y_space(ax, model, reproductions):
 
 
 def save_model_figure(path, model, trajectories, reproductions, title: str) -> None:
-    """Two panels: field (dark) and y-space trajectories (white); 2-D models only."""
-    fig, (a0, a1) = plt.subplots(1, 2, figsize=(8, 4), dpi=120)
-    draw_field(a0, model, trajectories, reproductions, title)
-    draw_y_space(a1, model, reproductions)
+    """The field (dark) and, for the Lyapunov DS, the y-space trajectories (white); 2-D only."""
+    y_space = hasattr(model, "transform")
+    fig, axes = plt.subplots(1, 2 if y_space else 1, figsize=(8 if y_space else 4, 4), dpi=120, squeeze=False)
+    draw_field(axes[0, 0], model, trajectories, reproductions, title)
+    if y_space:
+        draw_y_space(axes[0, 1], model, reproductions)
     fig.tight_layout()
-    fig.savefig(path)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
     plt.close(fig)
+    write_bytes_atomic(path, buf.getvalue())

@@ -26,6 +26,8 @@ HORIZON_FACTOR = 10.0     # horizon = this times the longest demo duration
 DT_S = 0.05               # nominal RK4 step for the random starts
 MAX_STEP_FRACTION = 0.01  # no RK4 step moves more than this fraction of the box size
 
+FD_STEP_FRACTION = 1e-6   # central-difference step of V along f, as a fraction of the box size
+
 METRES_PER_UNIT = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
 
 
@@ -45,6 +47,15 @@ def grid_points(lo, hi, total: int = GRID_POINTS) -> np.ndarray:
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, d)
 
 
+def energy_rate(model, pts, box_size: float) -> np.ndarray:
+    """V_dot = grad V . f (N,): the model's own analytic rate, else a central difference along f."""
+    if hasattr(model, "energy_rate"):
+        return model.energy_rate(pts)
+    f = model.velocity(pts)
+    eps = FD_STEP_FRACTION * box_size / np.maximum(np.linalg.norm(f, axis=1), 1e-300)
+    return (model.energy(pts + eps[:, None] * f) - model.energy(pts - eps[:, None] * f)) / (2 * eps)
+
+
 def grid_checks(model, lo, hi) -> dict:
     """V, V_dot and (Lyapunov DS) det(dy/dx) on the grid; counts of violations and margins."""
     pts = grid_points(lo, hi)
@@ -53,7 +64,7 @@ def grid_checks(model, lo, hi) -> dict:
     away = dist > 1e-9 * size
     outside_ball = dist > GOAL_BALL_FRACTION * size
     energy = model.energy(pts)
-    rate = model.energy_rate(pts)
+    rate = energy_rate(model, pts, size)
     out = {
         "grid_points": int(len(pts)),
         "goal_ball_radius": GOAL_BALL_FRACTION * size,

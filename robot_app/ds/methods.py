@@ -1,0 +1,41 @@
+"""Fitting by name: the Lyapunov DS presets and the baselines behind one call."""
+
+from robot_app.ds import config as cfgmod
+from robot_app.errors import UserError
+
+BASELINES = ("seds", "clfdm")
+
+
+def method_names() -> list:
+    """Lyapunov presets (tuned, faithful, paper, linear) then the baselines."""
+    return list(cfgmod.PRESETS) + list(BASELINES)
+
+
+def check_method(name: str, overrides=()) -> None:
+    """Raise `UserError` for an unknown method or overrides it cannot take."""
+    if name in BASELINES:
+        if overrides:
+            raise UserError(f"--set applies to the Lyapunov presets, not to '{name}'")
+        return
+    if name not in cfgmod.PRESETS:
+        raise UserError(f"unknown method '{name}'; choose from {', '.join(method_names())}")
+    cfgmod.get_preset(name, overrides)
+
+
+def fit(name: str, trajectories, units: str, seed: int = 0, overrides=(), log_path=None,
+        progress: bool = True, provenance=None):
+    """Fit method `name` to demonstrations; returns a model with the shared interface."""
+    check_method(name, overrides)
+    if name == "seds":
+        from robot_app.baselines.seds import fit_seds
+        model = fit_seds(trajectories, seed=seed, units=units, progress=progress)
+    elif name == "clfdm":
+        from robot_app.baselines.clfdm import fit_clfdm
+        model = fit_clfdm(trajectories, seed=seed, units=units, progress=progress)
+    else:
+        from robot_app.ds.train import train
+        preset = cfgmod.get_preset(name, overrides)
+        preset.train.seed = seed
+        return train(trajectories, preset, units, log_path=log_path, progress=progress, provenance=provenance)
+    model.provenance = {**(model.provenance or {}), **(provenance or {})}
+    return model
