@@ -30,22 +30,24 @@ def test_killed_recording_leaves_readable_files(tmp_path, sig):
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < deadline, "first episode never finished"
         time.sleep(0.02)
-    time.sleep(0.2)  # well inside the second episode (>= 5 s of sim at ~10x real time)
+    time.sleep(0.5)  # inside the next episode (each is >= 5 s of sim at ~10x real time)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, err
     assert "Traceback" not in err
     meta = json.loads((folder / "meta.json").read_text())
-    assert [e["partial"] for e in meta["episodes"]] == [False, True]
-    partial = read_demo(folder / meta["episodes"][1]["file"], 100.0)
-    assert meta["episodes"][1]["file"] == "demo_001_partial.npz"
-    assert 2 <= len(partial["t_s"]) == meta["episodes"][1]["samples"]
+    flags = [e["partial"] for e in meta["episodes"]]  # on a loaded machine the kill may land in episode 3
+    assert len(flags) >= 2 and flags[-1] and not any(flags[:-1])
+    last = meta["episodes"][-1]
+    partial = read_demo(folder / last["file"], 100.0)
+    assert last["file"] == f"demo_{len(flags) - 1:03d}_partial.npz"
+    assert 2 <= len(partial["t_s"]) == last["samples"]
     assert np.all(np.isfinite(partial["q_rad"]))
-    trajs, _ = load_trajectories(folder)  # the learner sees only the complete episode
-    assert len(trajs) == 1
+    trajs, _ = load_trajectories(folder)  # the learner sees only the complete episodes
+    assert len(trajs) == len(flags) - 1
     assert not list(folder.glob(".*.tmp"))  # no half-written temporary files
     # recording again extends after the partial episode instead of overwriting it
     out = subprocess.run([*cmd[:5], "lasa:GShape:1", *cmd[6:]], cwd=tmp_path, env=env, capture_output=True,
                          text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    assert (folder / "demo_002.npz").exists() and (folder / "demo_001_partial.npz").exists()
+    assert (folder / f"demo_{len(flags):03d}.npz").exists() and (folder / last["file"]).exists()

@@ -11,7 +11,7 @@ from strokes import synthetic_stroke
 
 RATE_HZ = 100.0
 TINY = ["--set", "model.width=16", "--set", "model.n_width=32", "--set", "train.lr=1e-2",
-        "--iterations", "200", "--quiet"]
+        "--set", "train.warmup_iterations=200", "--iterations", "300", "--quiet"]
 
 
 def write_skill(folder, n_demos=2):
@@ -40,7 +40,8 @@ def test_learn_from_demo_folder_writes_model_log_and_figure(tmp_path, capsys):
     raw = torch.load(out, weights_only=True)
     assert raw["training"]["demos"] == 2
     log = (tmp_path / "models" / "stroke.train.csv").read_text().splitlines()
-    assert log[0] == "iteration,train_loss,val_loss,lr,seconds" and len(log) > 2
+    assert log[0] == "phase,iteration,train_loss,val_loss,lr,seconds" and len(log) > 2
+    assert {row.split(",")[0] for row in log[1:]} == {"energy", "dynamics"}
     assert (tmp_path / "models" / "stroke.png").stat().st_size > 10_000
     # Single-demo training.
     one = tmp_path / "models" / "one.pt"

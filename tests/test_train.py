@@ -20,7 +20,7 @@ UNITS = "mm"
 
 def small_preset(seed=0):
     return Preset(ModelConfig(width=16, n_width=32),
-                  TrainConfig(iterations=400, lr=1e-2, stride=5, min_iterations=400, seed=seed))
+                  TrainConfig(warmup_iterations=300, iterations=600, lr=1e-2, stride=5, seed=seed))
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +59,7 @@ def test_certificate_on_trained_model(trained):
 def test_training_is_deterministic_for_a_seed():
     demos = synthetic_stroke(n_demos=1, k=100)
     preset = small_preset()
-    preset.train.iterations = preset.train.min_iterations = 30
+    preset.train.iterations = preset.train.warmup_iterations = 30
     a = train(demos, preset, UNITS, progress=False)
     b = train(demos, preset, UNITS, progress=False)
     x = demos[0].x
@@ -80,7 +80,7 @@ def test_save_load_round_trip(trained, tmp_path):
         x = demos[0].x[::10]
         np.testing.assert_array_equal(loaded.velocity(x), model.velocity(x))
         assert loaded.certificate == {"passed": True}
-        assert loaded.training["iterations"] == model.training["iterations"]
+        assert loaded.training["phases"] == model.training["phases"]
 
 
 def test_bad_states_and_files_give_one_line_errors(trained, tmp_path):
