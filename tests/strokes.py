@@ -24,3 +24,21 @@ def synthetic_stroke(n_demos=3, k=300, duration_s=2.0, seed=0, goal=(5.0, -3.0),
         x = goal + np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
         demos.append(Trajectory(t, x, np.gradient(x, t, axis=0)))
     return demos
+
+
+GOAL_MM = np.array([120.0, -40.0])  # goal of `arc_stroke`
+
+
+def arc_demo(radius_mm, phase0_rad, duration_s=2.0, n=200):
+    """A quarter-turn spiral into GOAL_MM that starts moving and ends at rest."""
+    t = np.linspace(0.0, duration_s, n)
+    sigma = 1.0 - (1.0 - t / duration_s) ** 3
+    rho = radius_mm * (1.0 - sigma)
+    phi = phase0_rad + 0.5 * np.pi * sigma
+    x = GOAL_MM + np.c_[rho * np.cos(phi), rho * np.sin(phi)]
+    return Trajectory(t_s=t, x=x, x_dot=np.gradient(x, t, axis=0))
+
+
+def arc_stroke():
+    """Three arcs into GOAL_MM (mm), used by the baseline tests."""
+    return [arc_demo(40.0, 0.0), arc_demo(36.0, 0.15), arc_demo(44.0, -0.15)]
