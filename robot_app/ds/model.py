@@ -29,6 +29,8 @@ network whose n points outward everywhere is stuck at the slowest allowed decay.
 The ablation ``dynamics="linear"`` uses ``y_dot = -y``.
 """
 
+import dataclasses
+
 import numpy as np
 import torch
 from torch import nn
@@ -283,6 +285,10 @@ class LyapunovDS:
     def from_dict(cls, d: dict, path="model") -> "LyapunovDS":
         if d.get("method") != METHOD:
             raise file_error(path, f"is a '{d.get('method')}' model, not '{METHOD}'")
+        known = {f.name for f in dataclasses.fields(cfgmod.ModelConfig)}
+        if not isinstance(d.get("config"), dict) or set(d["config"]) != known:
+            raise file_error(path, "written by another robot_app version (its model settings differ from this "
+                                   "version's); retrain it with `python -m robot_app learn`")
         try:
             mcfg = cfgmod.from_dict(cfgmod.ModelConfig, dict(d["config"]))
             net = LyapunovNet(mcfg).double()
