@@ -1,4 +1,6 @@
-"""CLF-DM: WSAQF constraints, Vdot <= -rho against a numerical gradient, reproduction, files."""
+"""CLF-DM: WSAQF constraints, Vdot <= -rho against a numerical gradient, the discrete-time
+safeguard (explicit steps lower V; the goal is an equilibrium; convergence under the
+certificate's integrator), reproduction, files."""
 
 import numpy as np
 import pytest
@@ -6,9 +8,10 @@ import torch
 from numpy.testing import assert_allclose, assert_array_equal
 
 from robot_app.baselines import check_lasa
-from robot_app.baselines.clfdm import CLFDM, CLFDMConfig, fit_clfdm
-from robot_app.baselines.wsaqf import _torch_gradient
+from robot_app.baselines.clfdm import SAFEGUARD_DECREASE_CAP, CLFDM, CLFDMConfig, fit_clfdm
+from robot_app.baselines.wsaqf import WSAQF, _torch_gradient
 from robot_app.ds.data import Trajectory
+from robot_app.ds.stability import certificate_box, converge_from
 from robot_app.errors import UserError
 from strokes import GOAL_MM, arc_stroke
 
@@ -66,26 +69,33 @@ def test_analytic_gradient_matches_finite_differences_and_torch(model):
 
 
 def test_corrected_field_decreases_energy_at_rate_rho(model):
+    """The paper's continuous-time field meets Vdot <= -rho; the safeguarded field meets
+    Vdot <= -min(rho, beta V / h), and the plain regression violates the bound somewhere."""
     x = random_states(3000, 3)
     grad_fd = numerical_gradient(model.energy, x, FD_STEP_MM)
-    v = model.velocity(x)
-    v_dot = np.sum(grad_fd * v, axis=1)
     rho = model.rho(x)
-    tol = 1e-5 * np.linalg.norm(grad_fd, axis=1) * np.linalg.norm(v, axis=1) + 1e-9
-    assert np.all(v_dot <= -rho + tol)
+    for v, bound in [(model.continuous_velocity(x), rho), (model.velocity(x), safeguard_rate(model, x))]:
+        v_dot = np.sum(grad_fd * v, axis=1)
+        tol = 1e-5 * np.linalg.norm(grad_fd, axis=1) * np.linalg.norm(v, axis=1) + 1e-9
+        assert np.all(v_dot <= -bound + tol)
     assert np.all(rho[np.linalg.norm(x - model.goal, axis=1) > 1.0] > 0.0)
-    # The correction is needed somewhere: the plain regression violates the bound on some states.
     v_gmr = model.regressed_velocity(x)
     assert np.any(np.sum(grad_fd * v_gmr, axis=1) > -rho)
 
 
+def safeguard_rate(model, x):
+    """The decrease rate the safeguard guarantees: min(rho, beta V / h), (N,)."""
+    h = model.config.safeguard_step_s
+    return np.minimum(model.rho(x), SAFEGUARD_DECREASE_CAP * model.energy(x) / h)
+
+
 def test_correction_is_minimal(model):
     """Where the regression already satisfies the bound it is left alone; elsewhere only the
-    component along grad V changes, so that Vdot = -rho exactly."""
+    component along grad V changes, so that Vdot = -rho exactly (the continuous-time field)."""
     x = random_states(3000, 4)
     z = x - model.goal
     _, grad = model.lyapunov.value_and_gradient(z)
-    v_gmr, v = model.regressed_velocity(x), model.velocity(x)
+    v_gmr, v = model.regressed_velocity(x), model.continuous_velocity(x)
     rho = model.rho(x)
     fine = np.sum(grad * v_gmr, axis=1) + rho < 0.0
     assert_array_equal(v[fine], v_gmr[fine])
@@ -96,17 +106,81 @@ def test_correction_is_minimal(model):
     assert_allclose(cross, 0.0, atol=1e-9 * np.max(np.abs(du)) * np.max(np.abs(grad)))
 
 
+def test_wsaqf_is_convex(model):
+    """The safeguard's guarantee rests on convexity: V(mid) <= mean of the ends, on random chords."""
+    rng = np.random.default_rng(9)
+    a, b = random_states(2000, 10), random_states(2000, 11)
+    t = rng.uniform(size=(2000, 1))
+    mid = model.energy(t * a + (1 - t) * b)
+    assert np.all(mid <= t[:, 0] * model.energy(a) + (1 - t[:, 0]) * model.energy(b) + 1e-9)
+
+
+def test_explicit_steps_up_to_h_lower_the_energy(model):
+    x = random_states(3000, 12)
+    V, v = model.energy(x), model.velocity(x)
+    rate = safeguard_rate(model, x)
+    h = model.config.safeguard_step_s
+    for dt in (h, 0.5 * h, 0.1 * h):
+        assert np.all(model.energy(x + dt * v) <= V - dt * rate + 1e-9 * (1.0 + V))
+
+
+def test_goal_is_an_equilibrium_and_the_field_vanishes_there(model):
+    """The regression and the paper's field do not vanish at the goal; the safeguarded field does,
+    continuously: each step ends in the sublevel set {V <= V(x)}, whose radius is at most
+    sqrt(V(x) / (w_0 lambda_min(P_0))) since V >= w_0 z^T P_0 z."""
+    assert np.linalg.norm(model.regressed_velocity(model.goal)) > 0.1
+    assert_allclose(model.velocity(model.goal), np.zeros(2), atol=1e-12)
+    V = model.lyapunov
+    quad_floor = V.weights[0] * np.min(np.linalg.eigvalsh(V.P[0]))
+    h = model.config.safeguard_step_s
+    for r_mm in (1e-2, 1e-4, 1e-6):
+        near = model.goal + r_mm * np.array([[1.0, 0.0], [0.0, 1.0], [-0.6, -0.8]])
+        bound = (r_mm + np.sqrt(model.energy(near) / quad_floor)) / h
+        assert np.all(np.linalg.norm(model.velocity(near), axis=1) <= bound * (1.0 + 1e-9))
+        assert np.all(np.linalg.norm(model.continuous_velocity(near), axis=1) > 0.1)
+    assert np.all(bound < 1e-3)
+
+
+def test_without_safeguard_the_field_is_the_papers(model):
+    plain = CLFDM(model.gmr, model.lyapunov, model.goal, model.units,
+                  config=CLFDMConfig(n_components=4, safeguard_step_s=0.0))
+    x = random_states(200, 13)
+    assert_array_equal(plain.velocity(x), model.continuous_velocity(x))
+
+
+def wall_model(safeguard_step_s):
+    """A WSAQF whose switching surface runs through the goal (V jumps x5e5 across it within
+    1 mm of the goal) and a regression pushing into it with a spurious equilibrium at (4, -4)."""
+    gmr = {"log_priors": np.zeros(1), "means": np.zeros((1, 2)), "covariances": 1e4 * np.eye(2)[None],
+           "gains": -np.eye(2)[None], "offsets": np.array([[4.0, -4.0]])}
+    V = WSAQF(np.array([0.01, 0.99]), np.stack([0.5 * np.eye(2), 0.5 * np.eye(2)]),
+              np.array([[0.0, 0.0], [0.0, 100.0]]))
+    return CLFDM(gmr, V, np.zeros(2), "mm", config=CLFDMConfig(safeguard_step_s=safeguard_step_s))
+
+
+def test_safeguard_makes_a_stiff_field_converge_under_the_certificate_integrator():
+    """The continuous field reaches 1 mm from these starts within 15 s (checked with Radau), but
+    explicit RK4 with the certificate's steps stalls a few mm out; with the safeguard all arrive."""
+    starts = np.random.default_rng(0).uniform(-50.0, 50.0, size=(200, 2))
+    plain = converge_from(wall_model(0.0), starts, 1.0, 30.0, 100.0)
+    guarded = converge_from(wall_model(0.05), starts, 1.0, 30.0, 100.0)
+    assert plain["converged_fraction"] < 0.5
+    assert guarded["converged_fraction"] == 1.0
+
+
+def test_random_starts_converge_under_the_certificate_integrator(model, demos):
+    lo, hi = certificate_box(demos)
+    starts = np.random.default_rng(5).uniform(lo, hi, size=(300, 2))
+    horizon_s = 10.0 * max(tr.t_s[-1] - tr.t_s[0] for tr in demos)
+    result = converge_from(model, starts, 1.0, horizon_s, float(np.max(hi - lo)))
+    assert result["converged_fraction"] == 1.0
+
+
 def test_reproduces_the_synthetic_stroke(model, demos):
     for tr in demos:
         xs = check_lasa.rk4_rollout(model.velocity, tr.x[:1], np.diff(tr.t_s))[:, 0]
         assert np.mean(np.linalg.norm(xs - tr.x, axis=1)) < REPRO_MEAN_TOL_MM
         assert np.linalg.norm(xs[-1] - GOAL_MM) < FINAL_TOL_MM
-
-
-def test_random_starts_in_the_enlarged_box_converge(model, demos):
-    x0 = check_lasa.random_starts(demos, 100, seed=5)
-    reached = check_lasa.time_to_reach(model.velocity, x0, model.goal, 1.0, 30.0, dt=check_lasa.FINE_STEP_S)
-    assert np.all(np.isfinite(reached))
 
 
 def test_units_only_rescale_the_field(model, demos):
@@ -167,7 +241,7 @@ def test_without_asymmetric_components_V_is_quadratic(demos):
     assert_allclose(m.energy(x), np.sum((z @ P0) * z, axis=1), rtol=1e-12)
     grad_fd, v = numerical_gradient(m.energy, x, FD_STEP_MM), m.velocity(x)
     tol = 1e-5 * np.linalg.norm(grad_fd, axis=1) * np.linalg.norm(v, axis=1) + 1e-9
-    assert np.all(np.sum(grad_fd * v, axis=1) <= -m.rho(x) + tol)
+    assert np.all(np.sum(grad_fd * v, axis=1) <= -safeguard_rate(m, x) + tol)
 
 
 def test_config_and_unit_validation(demos):
@@ -175,5 +249,7 @@ def test_config_and_unit_validation(demos):
         CLFDMConfig(eigenvalue_floor=0.0)
     with pytest.raises(UserError, match="n_asymmetric"):
         CLFDMConfig(n_asymmetric=-1)
+    with pytest.raises(UserError, match="safeguard_step_s"):
+        CLFDMConfig(safeguard_step_s=-0.01)
     with pytest.raises(UserError, match="unknown length unit"):
         fit_clfdm(demos, units="inch", progress=False)

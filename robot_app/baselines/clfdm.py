@@ -14,6 +14,37 @@ Three steps, as in the paper:
    authors' ``DS_stabilizer.m`` (squared norm, times ``|grad V|``, so that ``rho0`` is the least
    speed of descent across the level sets); ``rho0`` and ``kappa0`` are given for millimetres and
    converted to the data's unit.
+
+Discrete-time safeguard (the optional ``dt`` argument of ``DS_stabilizer.m``)
+--------------------------------------------------------------------------
+The continuous-time bound does not survive explicit integration on LASA. The learned WSAQF's
+switching surfaces ``z^T P_l (z - mu_l) = 0`` pass through the goal, and on their active side V
+grows like ``w_l |P_l mu_l|^2 d^2`` with the depth d: measured on a 1 mm circle around the goal,
+max V / min V is 4e5 (Angle) to 9e13 (NShape). A step that crosses such a surface by 0.1 mm
+raises V by orders of magnitude, and with it the sublevel set the trajectory may roam; RK4 paths
+then slide away along the surface or settle on spurious fixed points of the step map. And since
+``grad V(x*) = 0`` the correction vanishes at the goal, where ``f_gmr(x*)`` is not zero (a few
+mm/s on LASA), so the goal was not even an equilibrium (the paper sets ``u(x*) = -f_gmr(x*)``).
+
+So `velocity` enforces the decrease over a nominal explicit step ``h`` (``safeguard_step_s``)::
+
+    V(x + h f(x)) <= c(x) = V(x) - min(h rho(x), beta V(x)),
+
+changing the continuous-time field ``f_c`` as little as cheaply possible: from ``y = z + h f_c``
+a few relaxed projection steps ``y -= (V(y) - c_aim) / |grad V(y)|^2 grad V(y)`` (the gradient at
+the predicted point is the normal of the surface being crossed, so motion along it survives),
+then, if still ``V(y) > c``, ``y *= c / V(y)``; ``f = (y - z) / h``. The last step always succeeds
+because V is convex with ``V(0) = 0`` (``z^T P_l (z - mu_l)`` is a convex quadratic since
+``sym(P_l)`` is positive definite, and ``max(0, s)^2`` is convex and non-decreasing), so
+``V(t y) <= t V(y)``. Convexity also gives, for every explicit Euler step ``dt <= h``,
+``V(x + dt f) <= V(x) - dt min(rho, beta V / h)`` and ``grad V . f <= -min(rho, beta V / h)``;
+``f(x*) = 0``; and ``f -> f_c`` as ``h -> 0``. The default ``h = 0.05 s`` is the coarsest step the
+project's integrators take (the certificate's RK4 caps its step at 0.05 s; reproductions step at
+the demos' sample time, the robot controller at the simulation rate). RK4 combines four such
+velocities from different points and is not covered by the Euler argument; its behaviour is
+measured (the certificate). The authors' version instead removes the component along
+``grad V(x)`` (the gradient before the crossing) and shrinks the speed by ``V / V_next`` up to
+ten times, without a guarantee.
 """
 
 import time
@@ -34,6 +65,10 @@ from robot_app.baselines.wsaqf import WSAQF, learn_wsaqf
 from robot_app.errors import UserError
 
 MM_PER_UNIT = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
+
+SAFEGUARD_DECREASE_CAP = 0.1  # beta: the safeguard asks at most this fraction of V per step h
+SAFEGUARD_AIM = 0.1           # projection steps aim this fraction of the asked decrease below c
+SAFEGUARD_PROJECTIONS = 10    # relaxed projection steps before the radial fallback
 
 
 def mm_per_unit(units: str) -> float:
@@ -67,6 +102,9 @@ class CLFDMConfig:
     kappa0_per_mm2: float = 0.1
     # Covariance regularisation of the GMR's GMM, in normalised (unit-size) data units.
     gmm_reg_covar: float = 1e-6
+    # Nominal explicit step h of the discrete-time safeguard, s (DS_stabilizer's dt); 0 = off (the
+    # paper's continuous-time field). See the module docstring for what it guarantees.
+    safeguard_step_s: float = 0.05
 
     def __post_init__(self):
         for name in ("n_components", "max_iterations"):
@@ -81,6 +119,8 @@ class CLFDMConfig:
                 raise UserError(f"CLF-DM {name} must be a positive number, got {value!r}")
         if not 0 < self.eigenvalue_floor < 1:
             raise UserError(f"CLF-DM eigenvalue_floor must be in (0, 1), got {self.eigenvalue_floor!r}")
+        if not (np.isfinite(self.safeguard_step_s) and self.safeguard_step_s >= 0):
+            raise UserError(f"CLF-DM safeguard_step_s must be a non-negative number, got {self.safeguard_step_s!r}")
         if not isinstance(self.optimize_priors, bool):
             raise UserError(f"CLF-DM optimize_priors must be true or false, got {self.optimize_priors!r}")
 
@@ -107,6 +147,55 @@ def gmr_parameters(z, z_dot, n_components, seed, reg_covar):
         "gains": gains_n * vs / ls,
         "offsets": offsets_n * vs,
     }
+
+
+def clf_correction(v, grad, rho):
+    """The paper's minimal correction: ``v - lambda grad`` with ``grad . v_new = -rho`` where violated.
+
+    v, grad (N, d) and rho (N,); where ``grad = 0`` (the goal) v is returned unchanged.
+    """
+    grad_sq = np.sum(grad * grad, axis=1)
+    excess = np.sum(grad * v, axis=1) + rho  # Vdot + rho
+    active = (excess >= 0.0) & (grad_sq > 0.0)
+    lam = np.where(active, excess / np.where(active, grad_sq, 1.0), 0.0)
+    return v - lam[:, None] * grad
+
+
+def discrete_safeguard(z, v, V, rho, h, value_and_gradient):
+    """Change velocities v so that the explicit step of length h lowers V enough (module docstring).
+
+    Parameters
+    ----------
+    z : ndarray (N, d)
+        Positions in the goal frame.
+    v : ndarray (N, d)
+        Continuous-time corrected velocities.
+    V, rho : ndarray (N,)
+        V(z) and rho(z).
+    h : float
+        Nominal step, s.
+    value_and_gradient : callable
+        z (M, d) -> V (M,), grad V (M, d) of a convex V with V(0) = 0.
+
+    Returns
+    -------
+    ndarray (N, d) with ``V(z + h v_new) <= V - min(h rho, beta V)``.
+    """
+    decrease = np.minimum(h * rho, SAFEGUARD_DECREASE_CAP * V)
+    target = V - decrease
+    aim = target - SAFEGUARD_AIM * decrease
+    y = z + h * v
+    for _ in range(SAFEGUARD_PROJECTIONS):
+        V_y, grad_y = value_and_gradient(y)
+        over = V_y > target
+        if not over.any():
+            break
+        g = grad_y[over]
+        y[over] -= ((V_y[over] - aim[over]) / np.maximum(np.sum(g * g, axis=1), 1e-300))[:, None] * g
+    V_y, _ = value_and_gradient(y)
+    over = V_y > target
+    y[over] *= (target[over] / V_y[over])[:, None]  # V(t y) <= t V(y) for convex V, V(0) = 0
+    return (y - z) / h
 
 
 class CLFDM:
@@ -168,17 +257,28 @@ class CLFDM:
         r = self._rho(z, grad)
         return r[0] if single else r
 
-    def velocity(self, x):
-        """Corrected velocity (units/s), (N, d) -> (N, d) or (d,) -> (d,): ``Vdot <= -rho``."""
+    def continuous_velocity(self, x):
+        """The paper's corrected velocity (units/s), ``Vdot <= -rho``: (N, d) -> (N, d) or (d,) -> (d,)."""
         batch, single = as_batch(x, self.dim)
         z = batch - self.goal
-        v = self._gmr(z)
         _, grad = self.lyapunov.value_and_gradient(z)
-        grad_sq = np.sum(grad * grad, axis=1)
-        excess = np.sum(grad * v, axis=1) + self._rho(z, grad)  # Vdot + rho
-        active = (excess >= 0.0) & (grad_sq > 0.0)
-        lam = np.where(active, excess / np.where(active, grad_sq, 1.0), 0.0)
-        v = v - lam[:, None] * grad
+        v = clf_correction(self._gmr(z), grad, self._rho(z, grad))
+        return v[0] if single else v
+
+    def velocity(self, x):
+        """Velocity (units/s) with the discrete-time safeguard: (N, d) -> (N, d) or (d,) -> (d,).
+
+        ``V(x + dt f) <= V(x) - dt min(rho, beta V / h)`` for explicit steps ``dt <= h``; equal to
+        `continuous_velocity` when ``safeguard_step_s`` is 0.
+        """
+        batch, single = as_batch(x, self.dim)
+        z = batch - self.goal
+        V, grad = self.lyapunov.value_and_gradient(z)
+        rho = self._rho(z, grad)
+        v = clf_correction(self._gmr(z), grad, rho)
+        h = self.config.safeguard_step_s
+        if h > 0:
+            v = discrete_safeguard(z, v, V, rho, h, self.lyapunov.value_and_gradient)
         return v[0] if single else v
 
     def energy(self, x):
@@ -264,6 +364,7 @@ def fit_clfdm(trajectories, config: CLFDMConfig | None = None, seed: int = 0, un
     model = CLFDM(gmr, V_mm.scaled(scale), data.goal, units, config=config)
     x = data.z + data.goal
     gmr_err = model.regressed_velocity(x) - data.z_dot
+    continuous_err = model.continuous_velocity(x) - data.z_dot
     err = model.velocity(x) - data.z_dot
     model.training = {
         "seconds": time.perf_counter() - start,
@@ -280,6 +381,7 @@ def fit_clfdm(trajectories, config: CLFDMConfig | None = None, seed: int = 0, un
         "samples": int(data.z.shape[0]),
         "violation_fraction": info["violation_fraction"],
         "rms_velocity_error_gmr": float(np.sqrt(np.mean(np.sum(gmr_err ** 2, axis=1)))),
+        "rms_velocity_error_continuous": float(np.sqrt(np.mean(np.sum(continuous_err ** 2, axis=1)))),
         "rms_velocity_error": float(np.sqrt(np.mean(np.sum(err ** 2, axis=1)))),
     }
     model.provenance = {"seed": int(seed), "demos": len(trajectories), "samples": int(data.z.shape[0])}
