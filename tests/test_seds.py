@@ -7,10 +7,11 @@ from numpy.testing import assert_allclose, assert_array_equal
 
 from robot_app.baselines import check_lasa
 from robot_app.baselines.seds import SEDS, SEDSConfig, fit_seds, seds_velocity_torch
+from robot_app.ds.stability import certificate_box, converge_from
 from robot_app.errors import UserError
 from strokes import GOAL_MM, arc_stroke
 
-MARGIN_PER_S = 1e-3
+MARGIN_PER_S = SEDSConfig().stability_margin_per_s
 REPRO_MEAN_TOL_MM = 1.0  # mean distance of a reproduction to its 40 mm demo
 FINAL_TOL_MM = 0.5
 
@@ -33,10 +34,12 @@ def test_fitted_matrices_have_negative_definite_symmetric_parts(model):
     assert model.training["max_symmetric_eigenvalue_per_s"] < 0.0
 
 
-def test_quadratic_energy_decreases_along_the_field(model):
+def test_quadratic_energy_decays_at_the_margin_rate(model):
+    """d/dt 0.5 |x - x*|^2 <= -margin |x - x*|^2: |x - x*| shrinks at least like exp(-margin t)."""
     x = np.random.default_rng(1).uniform(GOAL_MM - 80.0, GOAL_MM + 80.0, size=(2000, 2))
-    v_dot = np.sum((x - model.goal) * model.velocity(x), axis=1)  # d/dt 0.5|x - x*|^2
-    assert np.all(v_dot < 0.0)
+    z = x - model.goal
+    v_dot = np.sum(z * model.velocity(x), axis=1)
+    assert np.all(v_dot <= -MARGIN_PER_S * np.sum(z * z, axis=1) * (1.0 - 1e-9))
     assert_allclose(model.energy(x), 0.5 * np.sum((x - GOAL_MM) ** 2, axis=1), rtol=1e-9)
 
 
@@ -68,10 +71,12 @@ def test_reproduces_the_synthetic_stroke(model, demos):
         assert np.linalg.norm(xs[-1] - GOAL_MM) < FINAL_TOL_MM
 
 
-def test_random_starts_in_the_enlarged_box_converge(model, demos):
-    x0 = check_lasa.random_starts(demos, 200, seed=3)
-    reached = check_lasa.time_to_reach(model.velocity, x0, model.goal, 1.0, 30.0, dt=0.01)
-    assert np.all(np.isfinite(reached))
+def test_random_starts_converge_under_the_certificate_integrator(model, demos):
+    lo, hi = certificate_box(demos)
+    starts = np.random.default_rng(3).uniform(lo, hi, size=(300, 2))
+    horizon_s = 10.0 * max(tr.t_s[-1] - tr.t_s[0] for tr in demos)
+    result = converge_from(model, starts, 1.0, horizon_s, float(np.max(hi - lo)))
+    assert result["converged_fraction"] == 1.0
 
 
 def test_likelihood_objective_is_stable_and_fits(demos):

@@ -49,8 +49,13 @@ class SEDSConfig:
     max_iterations: int = 500
     # Stop when an iteration lowers the objective by less than this, relatively (options.tol_stopping).
     tolerance: float = 1e-10
-    # Strictness of the stability constraint, 1/s: every A_k + A_k^T <= -2 * margin * I.
-    stability_margin_per_s: float = 1e-3
+    # Strictness of the stability constraint, 1/s: every A_k + A_k^T <= -2 * margin * I, so that
+    # |x - x*| decays at least like exp(-margin t) (the paper asks only for negative definiteness).
+    # The optimiser drives eigenvalues to the bound: with 1e-3/s (a 1000 s time constant) 8 LASA
+    # shapes had starts still creeping towards the goal after 30 s although stable; 0.05/s (20 s)
+    # reached it from all of them at -1.1..+0.9 mm/s Vrmse (results/baselines/check_lasa.md). Still
+    # no finite-time proof: from 250 mm, reaching 1 mm is guaranteed by ln(250) / margin = 110 s.
+    stability_margin_per_s: float = 0.05
     # Added to each position covariance, in normalised units (options.tol_mat_bias).
     covariance_floor: float = 1e-6
     # Covariance regularisation of the initial scikit-learn GMM fit, normalised units.
