@@ -155,11 +155,11 @@ def wall_model(safeguard_step_s):
            "gains": -np.eye(2)[None], "offsets": np.array([[4.0, -4.0]])}
     V = WSAQF(np.array([0.01, 0.99]), np.stack([0.5 * np.eye(2), 0.5 * np.eye(2)]),
               np.array([[0.0, 0.0], [0.0, 100.0]]))
-    return CLFDM(gmr, V, np.zeros(2), "mm", config=CLFDMConfig(safeguard_step_s=safeguard_step_s))
+    return CLFDM(gmr, V, np.zeros(2), "mm", config=CLFDMConfig(rho0_mm_s=5.0, safeguard_step_s=safeguard_step_s))
 
 
 def test_safeguard_makes_a_stiff_field_converge_under_the_certificate_integrator():
-    """The continuous field reaches 1 mm from these starts within 15 s (checked with Radau), but
+    """The continuous field takes 2-6 s to 1 mm from these starts (Radau, first 20 checked), but
     explicit RK4 with the certificate's steps stalls a few mm out; with the safeguard all arrive."""
     starts = np.random.default_rng(0).uniform(-50.0, 50.0, size=(200, 2))
     plain = converge_from(wall_model(0.0), starts, 1.0, 30.0, 100.0)

@@ -12,11 +12,13 @@ most 20 per shape) reach it when integrated with an implicit solver (Radau; "und
 needs more than 20,000 field evaluations); and the fraction
 within 1 mm after 30 s of RK4 at 10 ms.
 
-The two step sizes differ for CLF-DM: where its regression does not vanish at the goal, the
-correction turns the field fast near the goal (the field's Jacobian grows like
-|f_gmr(x*)| / |x - x*|, a few hundred 1/s at 1 mm on LASA), and across the switching surfaces of
-its WSAQF the gradient of V turns within micrometres; explicit RK4 then has spurious fixed
-points (at 10 ms about 1-2 mm from the goal) although the continuous field converges.
+The two step sizes were chosen for CLF-DM's continuous-time field (``safeguard_step_s = 0``):
+where its regression does not vanish at the goal, the correction turns the field fast near the
+goal (the field's Jacobian grows like |f_gmr(x*)| / |x - x*|, a few hundred 1/s at 1 mm on
+LASA), and across the switching surfaces of its WSAQF the gradient of V turns within
+micrometres; explicit RK4 then has spurious fixed points (at 10 ms about 1-2 mm from the goal)
+although the continuous field converges. The default CLF-DM model now applies the discrete-time
+safeguard described in `clfdm.py`, made for explicit steps up to 50 ms.
 
 The learning core's metrics module will replace these numbers in the real benchmark; this
 script exists to check the baselines on their own.

@@ -96,8 +96,13 @@ class CLFDMConfig:
     max_iterations: int = 500
     # Stop when an iteration lowers the objective by less than this, relatively (options.tol_stopping).
     tolerance: float = 1e-10
-    # Least descent speed across the level sets of V far from the goal, mm/s (rho0 = 1).
-    rho0_mm_s: float = 1.0
+    # Least descent speed across the level sets of V far from the goal, mm/s. The authors use 1;
+    # that guarantees convergence but not in finite time, and on LASA the learned V's level sets
+    # reach far beyond the data: from some starts of the certificate the field (also under an
+    # implicit solver) crossed them at ~1 mm/s, out to 200 mm from the goal, for longer than the
+    # certificate's horizon (10x the demo duration). Measured with the safeguard, all 30 shapes:
+    # 1 -> 27 pass, 3 -> 29 (LShape 97.1%), 5 -> 30, mean Vrmse at the demo points 5.47, 5.55, 5.75.
+    rho0_mm_s: float = 5.0
     # How fast that bound switches on with distance to the goal, 1/mm^2 (kappa0 = 0.1).
     kappa0_per_mm2: float = 0.1
     # Covariance regularisation of the GMR's GMM, in normalised (unit-size) data units.
