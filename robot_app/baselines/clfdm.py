@@ -20,31 +20,34 @@ Discrete-time safeguard (the optional ``dt`` argument of ``DS_stabilizer.m``)
 The continuous-time bound does not survive explicit integration on LASA. The learned WSAQF's
 switching surfaces ``z^T P_l (z - mu_l) = 0`` pass through the goal, and on their active side V
 grows like ``w_l |P_l mu_l|^2 d^2`` with the depth d: measured on a 1 mm circle around the goal,
-max V / min V is 4e5 (Angle) to 9e13 (NShape). A step that crosses such a surface by 0.1 mm
-raises V by orders of magnitude, and with it the sublevel set the trajectory may roam; RK4 paths
-then slide away along the surface or settle on spurious fixed points of the step map. And since
-``grad V(x*) = 0`` the correction vanishes at the goal, where ``f_gmr(x*)`` is not zero (a few
-mm/s on LASA), so the goal was not even an equilibrium (the paper sets ``u(x*) = -f_gmr(x*)``).
+max V / min V is 64 on GShape, 4e5 on Angle, 9e13 on NShape. A step that crosses such a surface
+by 0.1 mm raises V by orders of magnitude, and with it the sublevel set the trajectory may roam;
+RK4 paths then slide away along the surface or settle on spurious fixed points of the step map.
+And since ``grad V(x*) = 0`` the correction vanishes at the goal, where ``f_gmr(x*)`` is not zero
+(4-9 mm/s on the LASA shapes checked), so the goal was not an equilibrium of the field.
 
 So `velocity` enforces the decrease over a nominal explicit step ``h`` (``safeguard_step_s``)::
 
-    V(x + h f(x)) <= c(x) = V(x) - min(h rho(x), beta V(x)),
+    V(x + h f(x)) <= c(x) = V(x) - min(h rho(x), beta V(x)),      beta = SAFEGUARD_DECREASE_CAP,
 
-changing the continuous-time field ``f_c`` as little as cheaply possible: from ``y = z + h f_c``
-a few relaxed projection steps ``y -= (V(y) - c_aim) / |grad V(y)|^2 grad V(y)`` (the gradient at
-the predicted point is the normal of the surface being crossed, so motion along it survives),
-then, if still ``V(y) > c``, ``y *= c / V(y)``; ``f = (y - z) / h``. The last step always succeeds
-because V is convex with ``V(0) = 0`` (``z^T P_l (z - mu_l)`` is a convex quadratic since
-``sym(P_l)`` is positive definite, and ``max(0, s)^2`` is convex and non-decreasing), so
-``V(t y) <= t V(y)``. Convexity also gives, for every explicit Euler step ``dt <= h``,
+(the cap keeps the demand feasible where ``h rho > V``: next to a switching surface ``rho``, which
+scales with ``|grad V|``, is large while V is small), changing the continuous-time field ``f_c``
+little and cheaply: from ``y = z + h f_c`` a few relaxed projection steps
+``y -= (V(y) - c_aim) / |grad V(y)|^2 grad V(y)`` (the gradient at the predicted point is the
+normal of the surface being crossed, so motion along the surface survives), then, if still
+``V(y) > c``, ``y *= c / V(y)``; ``f = (y - z) / h``. The last step always succeeds because V is
+convex with ``V(0) = 0`` (``z^T P_l (z - mu_l)`` is a convex quadratic since ``sym(P_l)`` is
+positive definite, and ``max(0, s)^2`` is convex and non-decreasing), so ``V(t y) <= t V(y)``.
+Convexity also gives, for every explicit Euler step ``dt <= h``,
 ``V(x + dt f) <= V(x) - dt min(rho, beta V / h)`` and ``grad V . f <= -min(rho, beta V / h)``;
 ``f(x*) = 0``; and ``f -> f_c`` as ``h -> 0``. The default ``h = 0.05 s`` is the coarsest step the
 project's integrators take (the certificate's RK4 caps its step at 0.05 s; reproductions step at
-the demos' sample time, the robot controller at the simulation rate). RK4 combines four such
-velocities from different points and is not covered by the Euler argument; its behaviour is
-measured (the certificate). The authors' version instead removes the component along
-``grad V(x)`` (the gradient before the crossing) and shrinks the speed by ``V / V_next`` up to
-ten times, without a guarantee.
+the demos' sample time, 1.3-8.7 ms on LASA); a caller stepping more coarsely must raise it. RK4
+combines four such velocities from different points and is not covered by the Euler argument;
+its behaviour is measured (the certificate). The authors' version instead removes the component
+along ``grad V(x)`` (the gradient before the crossing) and shrinks the speed by ``V / V_next`` up
+to ten times, without a guarantee; transcribed and run through the certificate (rho0 = 1) it
+converged from 16-82% of the starts on six LASA shapes, never better than no safeguard.
 """
 
 import time
