@@ -11,10 +11,10 @@ from robot_app.ds.model import LyapunovDS, LyapunovNet
 from robot_app.ds.nets import SIGMOID_OVER_ONE_PLUS_SOFTPLUS_MAX
 
 CONFIGS = [
-    ModelConfig(beta_goal=3.0, goal_radius=0.3),
+    ModelConfig(),
     ModelConfig(architecture="faithful", center_n=False, blocks=1, smooth_projection=0.0),
     ModelConfig(dynamics="linear"),
-    ModelConfig(dim=3, width=16, m1_bias=True),
+    ModelConfig(dim=3, width=16, m1_bias=False, smooth_projection=0.0),
 ]
 IDS = ["invertible", "faithful", "linear", "invertible-3d"]
 
@@ -62,7 +62,7 @@ def test_analytic_jacobian_matches_autograd_and_finite_differences(cfg):
 
 @pytest.mark.parametrize("cfg", CONFIGS[:2] + CONFIGS[3:], ids=IDS[:2] + IDS[3:])
 def test_energy_decays_at_least_at_rate_beta(cfg):
-    """V_dot = grad V . x_dot <= -beta(x) y^T y, with grad V from autograd (independent of eq. 13)."""
+    """V_dot = grad V . x_dot <= -beta y^T y, with grad V from autograd (independent of eq. 13)."""
     net = make_net(cfg)
     x = random_states(cfg.dim).requires_grad_(True)
     v = net.energy(x)
@@ -70,7 +70,7 @@ def test_energy_decays_at_least_at_rate_beta(cfg):
     x_dot = net(x)
     y, _ = net.transform(x)
     v_dot = torch.sum(grad * x_dot, dim=1).detach().numpy()
-    bound = -(net.decay_rate(x) * torch.sum(y * y, dim=1)).detach().numpy()
+    bound = -cfg.beta * torch.sum(y * y, dim=1).detach().numpy()
     assert np.all(v_dot <= bound + 1e-9 * np.abs(bound))
 
 
@@ -136,7 +136,7 @@ def test_numpy_fast_path_matches_autograd_path(cfg):
     net = make_net(cfg)
     x = random_states(cfg.dim, n=64)
     y, _ = net.transform(x)
-    reference = torch.linalg.solve(autograd_jacobian(net, x), net.y_dot(y, net.decay_rate(x))).detach().numpy()
+    reference = torch.linalg.solve(autograd_jacobian(net, x), net.y_dot(y)).detach().numpy()
     fast = NumpyField.from_net(net)
     assert_allclose(fast.velocity(x.numpy()), reference, rtol=1e-9, atol=1e-9)
     assert_allclose(fast.energy(x.numpy()), net.energy(x).detach().numpy(), rtol=1e-12)

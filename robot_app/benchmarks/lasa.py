@@ -146,7 +146,7 @@ def _write_outputs(out: Path, results, methods, shapes):
 
 def summary_table(means, methods) -> str:
     head = "| method | SEA/demo mm² | SEA sum mm² | Vrmse demo mm/s | Vrmse repro mm/s | DTW mm | final mm | train s | cert ok | min conv % | paper conv. SEA | paper conv. Vrmse |"
-    sep = "|" + "---|" * 13
+    sep = "|" + "---|" * 12
     rows = [head, sep]
     for m in methods:
         a = means[m]

@@ -21,13 +21,10 @@ class ModelConfig:
     n_width: int = 128                # hidden width of n (cheap: it needs no Jacobian)
     n_depth: int = 3                  # layers of n
     n_activation: str = "tanh"        # activation of n: "tanh" (fits sharp turns far better) or "softplus" (the paper)
-    n_init_gain: float = 1.0          # scale of n's first-layer initialisation: larger lets smooth units resolve sharp turns
     blocks: int = 2                   # invertible only: residual blocks x + m1_k(x) composed in stage 1
     m1_bias: bool = True              # invertible only: biases in m1's hidden layers, using m1_k(x) - m1_k(0)
     lipschitz: float = 0.9            # invertible only: bound on each residual branch (< 1), and on stage 2's perturbation
     beta: float = 0.1                 # minimum energy decay: y^T y_dot <= -beta y^T y (1/s)
-    beta_goal: float = 0.0            # extra decay rate near the goal, fading as exp(-|x|^2 / (2 goal_radius^2))
-    goal_radius: float = 0.05         # normalised units (the data span [-1, 1])
     smooth_projection: float = 0.1    # 0: eq. (13)'s ReLU; tau > 0: tau * softplus(./tau) >= ReLU (smooth, never dead), 1/s
     center_n: bool = True             # use n(y) - n(0) so y_dot(0) = 0 (removes the limit cycle at the goal)
 
@@ -43,15 +40,12 @@ class ModelConfig:
                             f"{self.width}, {self.n_width}, {self.depth}, {self.n_depth}, {self.blocks}")
         if self.n_activation not in ("softplus", "tanh"):
             raise UserError(f"n_activation must be softplus or tanh, got '{self.n_activation}'")
-        if self.n_init_gain <= 0:
-            raise UserError(f"n_init_gain must be > 0, got {self.n_init_gain}")
         if not 0.0 < self.lipschitz < 1.0:
             raise UserError(f"lipschitz must be in (0, 1), got {self.lipschitz}")
         if self.smooth_projection < 0.0:
             raise UserError(f"smooth_projection must be >= 0, got {self.smooth_projection}")
-        if self.beta <= 0.0 or self.beta_goal < 0.0 or self.goal_radius <= 0.0:
-            raise UserError(f"need beta > 0, beta_goal >= 0, goal_radius > 0; got "
-                            f"{self.beta}, {self.beta_goal}, {self.goal_radius}")
+        if self.beta <= 0.0:
+            raise UserError(f"beta must be > 0, got {self.beta}")
 
 
 @dataclass

@@ -124,13 +124,12 @@ def _solve_damped_general(jac, rhs):
 class NumpyField:
     """Frozen weights of a `LyapunovNet`; every method takes normalised states (N, d)."""
 
-    def __init__(self, m1, m2, n, invertible: bool, center_n: bool, beta: float, beta_goal: float,
-                 goal_radius: float, smooth_projection: float):
+    def __init__(self, m1, m2, n, invertible: bool, center_n: bool, beta: float, smooth_projection: float):
         self.m1, self.m2, self.n = m1, m2, n
         # m1_k(0) (zero for bias-free blocks), subtracted so that y1(0) = 0
         self.m1_offsets = [run_value(block, np.zeros((1, m1[0][0][1].shape[0])))[0] for block in m1]
         self.invertible = invertible
-        self.beta, self.beta_goal, self.goal_radius = beta, beta_goal, goal_radius
+        self.beta = beta
         self.smooth_projection = smooth_projection
         self.n0 = None
         if n is not None and center_n:
@@ -143,7 +142,7 @@ class NumpyField:
         return cls(
             [_freeze(b) for b in net.m1], _freeze(net.m2),
             None if net.n is None else _freeze(net.n),
-            net.invertible, cfg.center_n, cfg.beta, cfg.beta_goal, cfg.goal_radius, cfg.smooth_projection,
+            net.invertible, cfg.center_n, cfg.beta, cfg.smooth_projection,
         )
 
     def transform(self, x):
@@ -162,12 +161,7 @@ class NumpyField:
         dy = scale * h[:, 1:] + h[:, :1] * dm2      # dy[n, k, i] = dy_i / dx_k
         return y, np.swapaxes(dy, 1, 2)
 
-    def decay_rate(self, x):
-        if self.beta_goal == 0.0:
-            return self.beta
-        return self.beta + self.beta_goal * np.exp(-np.sum(x * x, axis=1) / (2 * self.goal_radius**2))
-
-    def y_dot(self, y, rate):
+    def y_dot(self, y):
         if self.n is None:
             return -y
         nv = run_value(self.n, y)
@@ -175,7 +169,7 @@ class NumpyField:
             nv = nv - self.n0
         yy = np.sum(y * y, axis=1)
         ok = yy > YY_TINY
-        excess = np.where(ok, np.sum(y * nv, axis=1) / np.where(ok, yy, 1.0), 0.0) + rate
+        excess = np.where(ok, np.sum(y * nv, axis=1) / np.where(ok, yy, 1.0), 0.0) + self.beta
         tau = self.smooth_projection
         cut = np.maximum(excess, 0.0) if tau == 0 else tau * _softplus(excess / tau)
         return nv - y * cut[:, None]
@@ -183,7 +177,7 @@ class NumpyField:
     def velocity(self, x):
         """x_dot (N, d) at x (N, d), normalised units."""
         y, jac = self.transform(x)
-        return solve_damped(jac, self.y_dot(y, self.decay_rate(x)))
+        return solve_damped(jac, self.y_dot(y))
 
     def energy(self, x):
         y, _ = self.transform(x)

@@ -22,7 +22,6 @@ function theorem g is a diffeomorphism of R^d with ``g(x) = 0`` only at the goal
 
 Dynamics (eq. 13): ``y_dot = n(y) - y ReLU(y^T n(y) + beta y^T y) / y^T y`` gives
 ``V_dot = y^T y_dot <= -beta y^T y``; with ``center_n`` n is replaced by ``n(y) - n(0)``.
-``beta`` may grow near the goal (``beta_goal``), a floor on the final approach rate.
 With ``smooth_projection = tau > 0`` the ReLU becomes ``tau softplus(. / tau)`` (>= ReLU, so the
 bound holds): the radial part of n then always receives a gradient, whereas under the ReLU a
 network whose n points outward everywhere is stuck at the slowest allowed decay.
@@ -106,10 +105,6 @@ class LyapunovNet(nn.Module):
         self.n = None
         if cfg.dynamics == "learned":
             self.n = MLP(n_sizes, cfg.n_activation, hidden_bias=True, last_bias=True)
-            with torch.no_grad():
-                first = self.n.layers[0]
-                first.weight.mul_(cfg.n_init_gain)
-                first.bias.mul_(cfg.n_init_gain)
 
     @property
     def invertible(self) -> bool:
@@ -134,20 +129,15 @@ class LyapunovNet(nn.Module):
         dy = (1 + m2)[:, None, :] * dy1 + y1[:, None, :] * (torch.sigmoid(z)[:, None, :] * dz)
         return y, dy.transpose(1, 2)
 
-    def decay_rate(self, x: torch.Tensor) -> torch.Tensor:
-        """beta(x) (N,): beta, plus beta_goal fading with the distance from the goal."""
-        c = self.cfg
-        return c.beta + c.beta_goal * torch.exp(-torch.sum(x * x, dim=1) / (2 * c.goal_radius**2))
-
-    def y_dot(self, y: torch.Tensor, rate: torch.Tensor) -> torch.Tensor:
-        """Eq. (13) with the decay rate `rate` (N,) (or -y for the linear ablation)."""
+    def y_dot(self, y: torch.Tensor) -> torch.Tensor:
+        """Eq. (13) (or -y for the linear ablation)."""
         if self.n is None:
             return -y
         n = self.n((y, None))[0]
         if self.cfg.center_n:
             n = n - self.n((torch.zeros_like(y[:1]), None))[0]
         yy = torch.sum(y * y, dim=1)
-        excess = safe_ratio(torch.sum(y * n, dim=1), yy) + rate  # 1/s
+        excess = safe_ratio(torch.sum(y * n, dim=1), yy) + self.cfg.beta  # 1/s
         tau = self.cfg.smooth_projection
         cut = torch.relu(excess) if tau == 0 else tau * nn.functional.softplus(excess / tau)
         return n - y * cut[:, None]
@@ -159,7 +149,7 @@ class LyapunovNet(nn.Module):
     def field(self, x: torch.Tensor):
         """x_dot (N, d) together with y (N, d) and dy/dx (N, d, d) from the same pass."""
         y, jac = self.transform(x)
-        return solve_damped(jac, self.y_dot(y, self.decay_rate(x))), y, jac
+        return solve_damped(jac, self.y_dot(y)), y, jac
 
     def energy(self, x: torch.Tensor) -> torch.Tensor:
         y, _ = self.transform(x, jacobian=False)

@@ -124,12 +124,11 @@ class FrozenG:
         with torch.no_grad():
             self.y, jac = net.transform(data.x)
             self.jac_inv = torch.linalg.inv(jac)
-            self.rate = net.decay_rate(data.x)
         self.v = data.v
 
     def loss(self, net, idx=None) -> torch.Tensor:
-        y, jac_inv, rate, v = ((a if idx is None else a[idx]) for a in (self.y, self.jac_inv, self.rate, self.v))
-        x_dot = (jac_inv @ net.y_dot(y, rate)[:, :, None])[:, :, 0]
+        y, jac_inv, v = ((a if idx is None else a[idx]) for a in (self.y, self.jac_inv, self.v))
+        x_dot = (jac_inv @ net.y_dot(y)[:, :, None])[:, :, 0]
         return _mse(x_dot, v)
 
 
