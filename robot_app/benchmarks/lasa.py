@@ -19,8 +19,11 @@ OUT_DIR = Path("results/lasa")
 # The paper's Table I (mean SEA in mm^2, mean Vrmse in mm/s), quoted for comparison.
 PAPER_TABLE = {"SEDS": (8.18e5, 142.9), "CLF-DM": (5.72e5, 71.8), "proposed (paper)": (4.83e5, 62.3)}
 PAPER_LENGTH_SCALE = 10.0  # the paper's figures fit lengths x10 with SEA summed per shape
+PAPER_ROW = {"seds": "SEDS", "clfdm": "CLF-DM", "tuned": "proposed (paper)", "faithful": "proposed (paper)",
+             "paper": "proposed (paper)"}  # which Table I row each of our methods corresponds to
 
 METRIC_KEYS = ("sea", "vrmse_demo", "vrmse_repro", "dtw", "final_dist")
+LATENCY_CALLS = 2000  # single-state velocity calls timed per method
 
 
 def add_parser(suites):
@@ -33,6 +36,8 @@ def add_parser(suites):
     p.add_argument("--out", default=str(OUT_DIR), help="results folder (default: results/lasa)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override a setting of the Lyapunov presets, e.g. --set model.beta=0.2 (repeatable)")
+    p.add_argument("--report-only", action="store_true",
+                   help="no training: rebuild the table, latencies and figures from --out's results.json and models")
     p.set_defaults(run=main)
 
 
@@ -73,12 +78,32 @@ def main(args):
     for m in methods:  # validate names and overrides before starting any work
         check_method(m, () if m in BASELINES else args.set)
     out = Path(args.out)
+    if args.report_only:
+        results = _read_results(out, methods, shapes)
+        _write_outputs(out, results, methods, shapes)
+        return 0
     (out / "models").mkdir(parents=True, exist_ok=True)
     jobs = [(m, s, args.seed, str(out / "models" / f"{m}_{s}.pt"), [] if m in BASELINES else args.set)
             for m in methods for s in shapes]
     results = _run_all(jobs, args.jobs)
     _write_outputs(out, results, methods, shapes)
     return 0
+
+
+def _read_results(out: Path, methods, shapes) -> list:
+    """The per-shape results of an earlier run, for the chosen methods and shapes."""
+    from robot_app.errors import file_error
+
+    path = out / "results.json"
+    try:
+        per_shape = json.loads(path.read_text())["per_shape"]
+    except (OSError, ValueError, KeyError) as e:
+        raise file_error(path, f"no readable benchmark results ({e})")
+    results = [r for r in per_shape if r["method"] in methods and r["shape"] in shapes]
+    missing = {(m, s) for m in methods for s in shapes} - {(r["method"], r["shape"]) for r in results}
+    if missing:
+        raise file_error(path, f"has no results for {sorted(missing)[:3]}{' ...' if len(missing) > 3 else ''}")
+    return results
 
 
 def _run_all(jobs, n_jobs):
@@ -128,11 +153,37 @@ def method_means(results, method) -> dict:
     return mean
 
 
+def single_state_latency_us(model, state, calls: int = LATENCY_CALLS) -> float:
+    """Median wall time of ``model.velocity`` on one state (1, d), microseconds."""
+    model.velocity(state)
+    times = []
+    for _ in range(calls):
+        t0 = time.perf_counter()
+        model.velocity(state)
+        times.append(time.perf_counter() - t0)
+    return 1e6 * sorted(times)[len(times) // 2]
+
+
+def _latencies(results, methods, model_dir) -> dict:
+    """Single-state velocity latency of each method, on its first shape's model, in this process."""
+    from robot_app.ds import load_model
+    from robot_app.ds.lasa import load_shape
+
+    out = {}
+    for m in methods:
+        r = next(r for r in results if r["method"] == m)
+        state = load_shape(r["shape"])[0].x[:1]
+        out[m] = single_state_latency_us(load_model(model_dir / f"{m}_{r['shape']}.pt"), state)
+    return out
+
+
 def _write_outputs(out: Path, results, methods, shapes):
     from robot_app.io.atomic import write_bytes_atomic, write_json_atomic
 
     results.sort(key=lambda r: (methods.index(r["method"]), shapes.index(r["shape"])))
     means = {m: method_means(results, m) for m in methods}
+    for m, us in _latencies(results, methods, out / "models").items():
+        means[m]["velocity_us"] = us
     write_json_atomic(out / "results.json", {"means": means, "per_shape": results})
     table = markdown_report(results, means, methods)
     write_bytes_atomic(out / "README.md", table.encode())
@@ -145,15 +196,25 @@ def _write_outputs(out: Path, results, methods, shapes):
 
 
 def summary_table(means, methods) -> str:
-    head = "| method | SEA/demo mm² | SEA sum mm² | Vrmse demo mm/s | Vrmse repro mm/s | DTW mm | final mm | train s | cert ok | min conv % | paper conv. SEA | paper conv. Vrmse |"
-    sep = "|" + "---|" * 12
+    head = ("| method | SEA/demo mm² | SEA sum mm² | Vrmse demo mm/s | Vrmse repro mm/s | DTW mm | final mm | "
+            "train s | cert ok | min conv % | velocity µs | paper conv. SEA | paper conv. Vrmse | paper's Table I |")
+    sep = "|" + "---|" * 14
     rows = [head, sep]
     for m in methods:
         a = means[m]
         rows.append(f"| {m} | {a['sea']:.1f} | {a['sea_sum']:.0f} | {a['vrmse_demo']:.2f} | {a['vrmse_repro']:.2f} | "
                     f"{a['dtw']:.0f} | {a['final_dist']:.2f} | {a['train_s']:.1f} | {a['cert_passed']}/{a['shapes']} | "
-                    f"{100 * a['converged_min']:.1f} | {a['paper_sea']:.3g} | {a['paper_vrmse']:.1f} |")
+                    f"{100 * a['converged_min']:.1f} | {a.get('velocity_us', math.nan):.0f} | {a['paper_sea']:.3g} | "
+                    f"{a['paper_vrmse']:.1f} | {_paper_cell(m)} |")
     return "\n".join(rows)
+
+
+def _paper_cell(method: str) -> str:
+    row = PAPER_ROW.get(method)
+    if row is None:
+        return "-"
+    sea, vrmse = PAPER_TABLE[row]
+    return f"{sea:.3g} / {vrmse}"
 
 
 def markdown_report(results, means, methods) -> str:

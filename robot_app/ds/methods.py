@@ -4,6 +4,7 @@ from robot_app.ds import config as cfgmod
 from robot_app.errors import UserError
 
 BASELINES = ("seds", "clfdm")
+ALIASES = {"lyapunov": "tuned"}  # the method name of the Lyapunov DS stands for its default preset
 
 
 def method_names() -> list:
@@ -11,20 +12,27 @@ def method_names() -> list:
     return list(cfgmod.PRESETS) + list(BASELINES)
 
 
+def canonical(name: str) -> str:
+    """'lyapunov' -> 'tuned'; other names unchanged."""
+    return ALIASES.get(name, name)
+
+
 def check_method(name: str, overrides=()) -> None:
     """Raise `UserError` for an unknown method or overrides it cannot take."""
+    name = canonical(name)
     if name in BASELINES:
         if overrides:
             raise UserError(f"--set applies to the Lyapunov presets, not to '{name}'")
         return
     if name not in cfgmod.PRESETS:
-        raise UserError(f"unknown method '{name}'; choose from {', '.join(method_names())}")
+        raise UserError(f"unknown method '{name}'; choose from {', '.join(method_names() + list(ALIASES))}")
     cfgmod.get_preset(name, overrides)
 
 
 def fit(name: str, trajectories, units: str, seed: int = 0, overrides=(), log_path=None,
         progress: bool = True, provenance=None):
     """Fit method `name` to demonstrations; returns a model with the shared interface."""
+    name = canonical(name)
     check_method(name, overrides)
     if name == "seds":
         from robot_app.baselines.seds import fit_seds
