@@ -89,7 +89,7 @@ def test_bad_states_and_files_give_one_line_errors(trained, tmp_path):
         model.velocity(np.zeros((4, 3)))
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a model at all")
-    for path, pattern in ((junk, "not a robot_app model"), (tmp_path / "missing.pt", "no such model file")):
+    for path, pattern in ((junk, "not a readable model file"), (tmp_path / "missing.pt", "no such model file")):
         with pytest.raises(UserError, match=pattern) as e:
             load_model(path)
         assert str(path) in str(e.value) and "\n" not in str(e.value)

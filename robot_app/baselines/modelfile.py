@@ -9,47 +9,30 @@ Layout (schema 1), readable with ``torch.load(path, weights_only=True)``::
 Only tensors, numbers, strings, booleans, None, lists and dicts are stored: no pickled objects.
 """
 
-import io
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from robot_app.errors import file_error
-from robot_app.io.atomic import write_bytes_atomic
+from robot_app.io.models import load_model_dict, save_model_dict
 
 SCHEMA = 1
 
 
-def plain(obj):
-    """Convert NumPy scalars/arrays (recursively, in dicts, lists, tuples) to Python types."""
-    if isinstance(obj, dict):
-        return {str(k): plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
-
-
 def write_model_file(path, *, method, config, params, goal, units, training, certificate, provenance):
     """Save one model atomically (see the module docstring for the layout)."""
-    payload = {
+    save_model_dict(path, {
         "schema": SCHEMA,
         "method": method,
-        "config": plain(config),
+        "config": config,
         "params": {name: torch.as_tensor(np.asarray(value, dtype=np.float64)) for name, value in params.items()},
         "goal": torch.as_tensor(np.asarray(goal, dtype=np.float64)),
         "units": str(units),
-        "training": plain(training),
-        "certificate": plain(certificate),
-        "provenance": plain(provenance),
-    }
-    buf = io.BytesIO()
-    torch.save(payload, buf)
-    write_bytes_atomic(path, buf.getvalue())
+        "training": training,
+        "certificate": certificate,
+        "provenance": provenance,
+    })
 
 
 def read_model_file(path, *, method, param_shapes):
@@ -75,16 +58,7 @@ def read_model_file(path, *, method, param_shapes):
         missing or malformed parameters.
     """
     path = Path(path)
-    if not path.is_file():
-        raise file_error(path, "no such model file")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # torch raises several types for corrupt or foreign files
-        raise file_error(path, f"not a readable model file ({type(e).__name__})") from None
-    if not isinstance(payload, dict) or "schema" not in payload or "method" not in payload:
-        raise file_error(path, "not a robot_app model file (no 'schema' and 'method' entries)")
-    if payload["schema"] != SCHEMA:
-        raise file_error(path, f"model schema {payload['schema']!r} is not supported (expected {SCHEMA})")
+    payload = load_model_dict(path)  # missing, unreadable, foreign, unsupported schema
     if payload["method"] != method:
         raise file_error(path, f"is a '{payload['method']}' model, not '{method}'")
     params = payload.get("params")

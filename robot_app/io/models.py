@@ -53,7 +53,7 @@ def load_model_dict(path) -> dict:
     try:
         d = torch.load(path, map_location="cpu", weights_only=True)
     except (pickle.UnpicklingError, zipfile.BadZipFile, RuntimeError, EOFError, ValueError, OSError) as e:
-        raise file_error(path, f"not a robot_app model file ({str(e).splitlines()[0][:120]})")
+        raise file_error(path, f"not a readable model file ({type(e).__name__}: {str(e).splitlines()[0][:100]})")
     if not isinstance(d, dict) or "method" not in d or "schema" not in d:
         raise file_error(path, "not a robot_app model file (no 'method'/'schema' entries)")
     if d["schema"] not in SUPPORTED_SCHEMAS:
