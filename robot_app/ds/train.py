@@ -9,8 +9,9 @@ early stopping on held-out demo samples, gradient clipping and recovery from div
 2. ``dynamics`` (``iterations``): with ``freeze_g``, n alone on the velocity loss (paper eq. 3),
    with y and (dy/dx)^-1 computed once at the training samples. For an invertible g this loses
    no expressiveness (any field x_dot = f(x) is y_dot = (dy/dx) f in y) and makes each step
-   a small MLP pass. Without ``freeze_g`` (the paper's setting, or the y_dot = -y ablation that
-   has no n) all parameters train jointly on the velocity loss.
+   a small MLP pass. The fit also sees samples scattered around the demos whose velocities pull
+   back onto them (``tube_width``, ``tube_gain``). Without ``freeze_g`` (the paper's setting,
+   or the y_dot = -y ablation that has no n) all parameters train jointly on the velocity loss.
 3. ``finetune`` (``finetune_iterations``): everything jointly at ``finetune_lr``.
 """
 
@@ -33,6 +34,7 @@ from robot_app.io.atomic import write_bytes_atomic
 MIN_IMPROVEMENT = 0.005    # early stopping: relative validation improvement that resets patience
 VALIDATION_POINTS = 1000   # with stride 1, validate on this many of the training points
 MAX_RECOVERIES = 5         # non-finite losses survived (each halves the learning rate) before stopping
+TUBE_COPIES = 2            # scattered copies of each training sample in the dynamics phase
 LOG_HEADER = ["phase", "iteration", "train_loss", "val_loss", "lr", "seconds"]
 
 
@@ -115,6 +117,19 @@ def energy_loss(net, data: Samples) -> torch.Tensor:
     """Mean squared difference between |g(x)| and the remaining path length."""
     y, _ = net.transform(data.x, jacobian=False)
     return torch.mean((torch.sqrt(torch.sum(y * y, dim=1) + 1e-12) - data.s) ** 2)
+
+
+def tube_samples(data: Samples, tc: cfgmod.TrainConfig, copies: int = TUBE_COPIES) -> Samples:
+    """Samples scattered around the demos whose velocity pulls back onto them.
+
+    ``x' = x + delta`` with ``delta ~ N(0, (tube_width)^2)`` (normalised units) and
+    ``v' = v - tube_gain * delta``: the demos become a funnel, so a reproduction that starts
+    at a demo's edge or drifts off it returns instead of taking another branch of the field.
+    """
+    gen = torch.Generator().manual_seed(tc.seed + 1)
+    x = data.x.repeat(copies, 1)
+    delta = tc.tube_width * torch.randn(x.shape, generator=gen, dtype=x.dtype)
+    return Samples(x + delta, data.v.repeat(copies, 1) - tc.tube_gain * delta, data.s.repeat(copies))
 
 
 class FrozenG:
@@ -208,7 +223,6 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
     dtype = getattr(torch, tc.dtype)
     norm = fit_normalisation(trajectories)
     train_set, val_set = split_samples(trajectories, norm, tc.stride, dtype)
-    n_points = len(train_set.x)
 
     torch.manual_seed(tc.seed)
     net = LyapunovNet(mc).to(dtype)
@@ -222,19 +236,22 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
         for phase, iterations in plan:
             if iterations == 0:
                 continue
+            fit_set = train_set
             if phase == "energy":
                 args = (list(net.m1.parameters()) + list(net.m2.parameters()),
                         lambda idx: energy_loss(net, _subset(train_set, idx)),
                         lambda: energy_loss(net, val_set), tc.lr)
             elif phase == "dynamics":
-                fit, check = FrozenG(net, train_set), FrozenG(net, val_set)
+                if tc.tube_width > 0:
+                    fit_set = _concat(train_set, tube_samples(train_set, tc))
+                fit, check = FrozenG(net, fit_set), FrozenG(net, val_set)
                 args = (net.n.parameters(), lambda idx: fit.loss(net, idx), lambda: check.loss(net), tc.lr)
             else:
                 lr0 = tc.finetune_lr if phase == "finetune" else tc.lr
                 args = (net.parameters(), lambda idx: velocity_loss(net, _subset(train_set, idx)),
                         lambda: velocity_loss(net, val_set), lr0)
             params, batch_loss, val_loss, lr0 = args
-            phases[phase] = _optimise(net, params, batch_loss, val_loss, n_points, iterations, lr0, tc,
+            phases[phase] = _optimise(net, params, batch_loss, val_loss, len(fit_set.x), iterations, lr0, tc,
                                       phase, log, bar, start)
     seconds = time.perf_counter() - start
     net = net.double()
@@ -249,12 +266,16 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
         "phases": phases,
         "iterations": sum(p["iterations"] for p in phases.values()),
         "val_rms_velocity": rms_val,
-        "train_points": n_points,
+        "train_points": len(train_set.x),
         "demos": len(trajectories),
         "train_config": cfgmod.to_dict(tc),
         "description": preset.description,
     }
     return LyapunovDS(net, norm.goal, norm.scale, units, training=summary, provenance=provenance)
+
+
+def _concat(a: Samples, b: Samples) -> Samples:
+    return Samples(torch.cat([a.x, b.x]), torch.cat([a.v, b.v]), torch.cat([a.s, b.s]))
 
 
 def _subset(data: Samples, idx) -> Samples:
