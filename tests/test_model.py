@@ -106,9 +106,11 @@ def test_singular_jacobian_gives_finite_velocity():
     _, jac = net.transform(x)
     assert_allclose(torch.linalg.det(jac).detach().numpy(), 0.0, atol=1e-12)
     assert torch.all(torch.isfinite(net(x)))
-    fast = NumpyField.from_net(net).velocity(x.numpy())
+    field = NumpyField.from_net(net)
+    fast = field.velocity(x.numpy())
     assert np.all(np.isfinite(fast))
     assert_allclose(fast, net(x).detach().numpy(), rtol=1e-9)
+    assert_allclose([field.velocity_one(state) for state in x.numpy()], fast, rtol=1e-9)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -140,8 +142,13 @@ def test_numpy_fast_path_matches_autograd_path(cfg):
     fast = NumpyField.from_net(net)
     assert_allclose(fast.velocity(x.numpy()), reference, rtol=1e-9, atol=1e-9)
     assert_allclose(fast.energy(x.numpy()), net.energy(x).detach().numpy(), rtol=1e-12)
-    # One state at a time, as a controller calls it.
-    assert_allclose(fast.velocity(x.numpy()[:1]), reference[:1], rtol=1e-9, atol=1e-9)
+    # One state at a time, as a controller calls it (the single-state path).
+    one = np.array([fast.velocity_one(state) for state in x.numpy()])
+    assert_allclose(one, reference, rtol=1e-9, atol=1e-9)
+    y_one, jac_one = fast.transform_one(x.numpy()[0])
+    y_ref, jac_ref = fast.transform(x.numpy()[:1])
+    assert_allclose(y_one, y_ref[0], rtol=1e-12, atol=1e-12)
+    assert_allclose(jac_one, jac_ref[0], rtol=1e-12, atol=1e-12)
 
 
 def test_physical_units_wrapper_scales_and_shifts():

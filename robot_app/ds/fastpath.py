@@ -1,9 +1,14 @@
 """NumPy evaluation of a trained `LyapunovNet` with its analytic Jacobian.
 
 The same mathematics as `robot_app.ds.model` on frozen float64 weights, with value and
-tangents stacked in one array (N, 1 + d, features) so each layer is one matrix product, without torch's per-call overhead: this is what a 1 kHz controller
-and the rollouts call. `tests/test_model.py` checks it against torch autograd.
+tangents stacked in one array (N, 1 + d, features) so each layer is one matrix product,
+without torch's per-call overhead: this is what the rollouts call. A single state (what a
+1 kHz controller asks for) takes `NumpyField.velocity_one`, the same steps on a (1 + d,
+features) stack with as few NumPy calls as possible, since at that size the call overhead
+is the whole cost. `tests/test_model.py` checks both against torch autograd.
 """
+
+import math
 
 import numpy as np
 from scipy.special import expit
@@ -64,6 +69,26 @@ def run_stack(layers, h):
     return h
 
 
+def run_stack_one(layers, h):
+    """`run_stack` for one state: h (1 + d, in), row 0 the value, rows 1.. its tangents."""
+    for layer in layers:
+        kind = layer[0]
+        if kind == "dense":
+            h = h @ layer[1]
+            if layer[2] is not None:
+                h[0] += layer[2]
+        elif kind == "prelu":
+            h = h * np.where(h[0] > 0, 1.0, layer[1])
+        elif kind == "softplus":
+            h[1:] *= expit(h[0])
+            h[0] = np.logaddexp(0.0, h[0])
+        else:
+            t = np.tanh(h[0])
+            h[1:] *= 1.0 - t * t
+            h[0] = t
+    return h
+
+
 def run_value(layers, h):
     """Apply frozen layers to values only, h (N, in)."""
     for layer in layers:
@@ -106,6 +131,22 @@ def solve_damped(jac, rhs):
             r0, r1 = rhs[:, 0], rhs[:, 1]
             return np.stack([d * r0 - b * r1, a * r1 - c * r0], axis=1) / det[:, None]
     return _solve_damped_general(jac, rhs)
+
+
+def _solve_one(jac, rhs):
+    """`solve_damped` for one system jac (d, d), rhs (d,); closed form in 2-D when undamped."""
+    if jac.shape[0] == 2:
+        (a, b), (c, d) = jac.tolist()
+        det = a * d - b * c
+        frob = a * a + b * b + c * c + d * d
+        if 0.5 * (frob - math.sqrt(max(frob * frob - 4 * det * det, 0.0))) >= SIGMA_DAMP**2:
+            r0, r1 = rhs.tolist()
+            return np.array([d * r0 - b * r1, a * r1 - c * r0]) / det
+    return solve_damped(jac[None], rhs[None])[0]
+
+
+def _softplus_scalar(z: float) -> float:
+    return max(z, 0.0) + math.log1p(math.exp(-abs(z)))
 
 
 def _solve_damped_general(jac, rhs):
@@ -160,6 +201,46 @@ class NumpyField:
         y = scale[:, 0] * h[:, 0]
         dy = scale * h[:, 1:] + h[:, :1] * dm2      # dy[n, k, i] = dy_i / dx_k
         return y, np.swapaxes(dy, 1, 2)
+
+    def transform_one(self, x):
+        """`transform` for one state x (d,): y (d,) and dy/dx (d, d)."""
+        d = x.shape[0]
+        h = np.empty((1 + d, d))
+        h[0] = x
+        h[1:] = np.eye(d)
+        for block, offset in zip(self.m1, self.m1_offsets):
+            h = h + run_stack_one(block, h)
+            h[0] -= offset
+        if self.invertible:
+            y = h[0]
+            r = math.sqrt(y @ y)
+            s = h / (1 + r)
+            if r > 0:
+                s[1:] -= np.outer(h[1:] @ y, y / (r * (1 + r) ** 2))
+        else:
+            s = h
+        z = run_stack_one(self.m2, s)
+        scale = 1 + np.logaddexp(0.0, z[0])             # (d,): 1 + m2
+        dy = scale * h[1:] + expit(z[0]) * z[1:] * h[0]  # dy[k, i] = dy_i / dx_k
+        return scale * h[0], dy.T
+
+    def y_dot_one(self, y):
+        """`y_dot` for one state y (d,) -> (d,)."""
+        if self.n is None:
+            return -y
+        nv = run_value(self.n, y)
+        if self.n0 is not None:
+            nv = nv - self.n0[0]
+        yy = float(y @ y)
+        excess = (float(y @ nv) / yy if yy > YY_TINY else 0.0) + self.beta
+        tau = self.smooth_projection
+        cut = max(excess, 0.0) if tau == 0 else tau * _softplus_scalar(excess / tau)
+        return nv - cut * y
+
+    def velocity_one(self, x):
+        """`velocity` for one normalised state x (d,) -> (d,)."""
+        y, jac = self.transform_one(x)
+        return _solve_one(jac, self.y_dot_one(y))
 
     def y_dot(self, y):
         if self.n is None:

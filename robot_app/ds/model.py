@@ -231,7 +231,10 @@ class LyapunovDS:
 
     def velocity(self, x) -> np.ndarray:
         """Field velocity (N, d) in units/s at states x (N, d) in units."""
-        return self.fast.velocity(self._normalise(x)) * self.scale
+        x_n = self._normalise(x)
+        if x_n.shape[0] == 1:  # one state, as a controller asks: the low-overhead path
+            return (self.fast.velocity_one(x_n[0]) * self.scale)[None]
+        return self.fast.velocity(x_n) * self.scale
 
     def energy(self, x) -> np.ndarray:
         """Lyapunov function V(x) (N,), dimensionless (computed in normalised coordinates)."""
