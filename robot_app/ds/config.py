@@ -52,7 +52,7 @@ class ModelConfig:
 class TrainConfig:
     """Optimisation of the velocity loss (paper eq. 3)."""
 
-    lr: float = 5e-3                  # AdamW learning rate at the start
+    lr: float = 3e-3                  # AdamW learning rate at the start (5e-3 left NShape in a poor minimum)
     weight_decay: float = 0.0         # AdamW decoupled weight decay
     grad_clip: float = 10.0           # clip the gradient's global norm to this
     schedule: str = "cosine"          # learning-rate schedule over `iterations`
