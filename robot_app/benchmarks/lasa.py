@@ -36,6 +36,8 @@ def add_parser(suites):
     p.add_argument("--out", default=str(OUT_DIR), help="results folder (default: results/lasa)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override a setting of the Lyapunov presets, e.g. --set model.beta=0.2 (repeatable)")
+    p.add_argument("--update", action="store_true",
+                   help="keep --out's earlier results of other methods and shapes, replacing only the rows run now")
     p.add_argument("--report-only", action="store_true",
                    help="no training: rebuild the table, latencies and figures from --out's results.json and models")
     p.set_defaults(run=main)
@@ -79,26 +81,45 @@ def main(args):
         check_method(m, () if m in BASELINES else args.set)
     out = Path(args.out)
     if args.report_only:
-        results = _read_results(out, methods, shapes)
+        results = _select(_read_results(out), out, methods, shapes)
         _write_outputs(out, results, methods, shapes)
         return 0
     (out / "models").mkdir(parents=True, exist_ok=True)
     jobs = [(m, s, args.seed, str(out / "models" / f"{m}_{s}.pt"), [] if m in BASELINES else args.set)
             for m in methods for s in shapes]
     results = _run_all(jobs, args.jobs)
+    if args.update and (out / "results.json").exists():
+        results, methods, shapes = _merge(_read_results(out), results)
     _write_outputs(out, results, methods, shapes)
     return 0
 
 
-def _read_results(out: Path, methods, shapes) -> list:
-    """The per-shape results of an earlier run, for the chosen methods and shapes."""
+def _merge(earlier, new):
+    """Rows of `earlier` not rerun in `new`, plus `new`; with the methods and shapes they cover."""
+    rerun = {(r["method"], r["shape"]) for r in new}
+    results = [r for r in earlier if (r["method"], r["shape"]) not in rerun] + new
+    methods = list(dict.fromkeys(r["method"] for r in results))
+    methods.sort(key=lambda m: DEFAULT_METHODS.index(m) if m in DEFAULT_METHODS else len(DEFAULT_METHODS))
+    shapes = list(dict.fromkeys(r["shape"] for r in results))
+    return results, methods, shapes
+
+
+def _read_results(out: Path) -> list:
+    """The per-shape results of an earlier run in `out`."""
     from robot_app.errors import file_error
 
     path = out / "results.json"
     try:
-        per_shape = json.loads(path.read_text())["per_shape"]
+        return json.loads(path.read_text())["per_shape"]
     except (OSError, ValueError, KeyError) as e:
         raise file_error(path, f"no readable benchmark results ({e})")
+
+
+def _select(per_shape, out: Path, methods, shapes) -> list:
+    """The results of the chosen methods and shapes; an error naming the file if some are missing."""
+    from robot_app.errors import file_error
+
+    path = out / "results.json"
     results = [r for r in per_shape if r["method"] in methods and r["shape"] in shapes]
     missing = {(m, s) for m in methods for s in shapes} - {(r["method"], r["shape"]) for r in results}
     if missing:
@@ -203,7 +224,7 @@ def summary_table(means, methods) -> str:
     for m in methods:
         a = means[m]
         rows.append(f"| {m} | {a['sea']:.1f} | {a['sea_sum']:.0f} | {a['vrmse_demo']:.2f} | {a['vrmse_repro']:.2f} | "
-                    f"{a['dtw']:.0f} | {a['final_dist']:.2f} | {a['train_s']:.1f} | {a['cert_passed']}/{a['shapes']} | "
+                    f"{a['dtw']:.0f} | {a['final_dist']:.3f} | {a['train_s']:.1f} | {a['cert_passed']}/{a['shapes']} | "
                     f"{100 * a['converged_min']:.1f} | {a.get('velocity_us', math.nan):.0f} | {a['paper_sea']:.3g} | "
                     f"{a['paper_vrmse']:.1f} | {_paper_cell(m)} |")
     return "\n".join(rows)

@@ -65,6 +65,7 @@ class TrainConfig:
     finetune_lr: float = 5e-4         # phase 3's starting learning rate
     tube_width: float = 0.03          # phase 2: scatter of extra samples around the demos (normalised units; 0: none)
     tube_gain: float = 3.0            # phase 2: their velocity pulls back onto the demo at this rate, 1/s
+    tube_copies: int = 2              # phase 2: scattered copies of each training sample
     batch_size: int = 0               # 0: full batch of the training points; else random mini-batches
     stride: int = 10                  # train on every stride-th demo sample; validate on those offset by stride // 2
     eval_every: int = 25              # iterations between validation checks (and log rows)
@@ -78,8 +79,8 @@ class TrainConfig:
             raise UserError(f"need lr > 0 and iterations >= 1, got {self.lr}, {self.iterations}")
         if self.schedule not in SCHEDULES:
             raise UserError(f"schedule must be one of {SCHEDULES}, got '{self.schedule}'")
-        if self.stride < 1 or self.batch_size < 0 or self.eval_every < 1:
-            raise UserError("need stride >= 1, batch_size >= 0, eval_every >= 1")
+        if self.stride < 1 or self.batch_size < 0 or self.eval_every < 1 or self.tube_copies < 1:
+            raise UserError("need stride >= 1, batch_size >= 0, eval_every >= 1, tube_copies >= 1")
         if self.dtype not in ("float32", "float64"):
             raise UserError(f"dtype must be float32 or float64, got '{self.dtype}'")
 

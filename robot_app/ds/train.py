@@ -34,7 +34,6 @@ from robot_app.io.atomic import write_bytes_atomic
 MIN_IMPROVEMENT = 0.005    # early stopping: relative validation improvement that resets patience
 VALIDATION_POINTS = 1000   # with stride 1, validate on this many of the training points
 MAX_RECOVERIES = 5         # non-finite losses survived (each halves the learning rate) before stopping
-TUBE_COPIES = 2            # scattered copies of each training sample in the dynamics phase
 LOG_HEADER = ["phase", "iteration", "train_loss", "val_loss", "lr", "seconds"]
 
 
@@ -119,7 +118,7 @@ def energy_loss(net, data: Samples) -> torch.Tensor:
     return torch.mean((torch.sqrt(torch.sum(y * y, dim=1) + 1e-12) - data.s) ** 2)
 
 
-def tube_samples(data: Samples, tc: cfgmod.TrainConfig, copies: int = TUBE_COPIES) -> Samples:
+def tube_samples(data: Samples, tc: cfgmod.TrainConfig) -> Samples:
     """Samples scattered around the demos whose velocity pulls back onto them.
 
     ``x' = x + delta`` with ``delta ~ N(0, (tube_width)^2)`` (normalised units) and
@@ -127,6 +126,7 @@ def tube_samples(data: Samples, tc: cfgmod.TrainConfig, copies: int = TUBE_COPIE
     at a demo's edge or drifts off it returns instead of taking another branch of the field.
     """
     gen = torch.Generator().manual_seed(tc.seed + 1)
+    copies = tc.tube_copies
     x = data.x.repeat(copies, 1)
     delta = tc.tube_width * torch.randn(x.shape, generator=gen, dtype=x.dtype)
     return Samples(x + delta, data.v.repeat(copies, 1) - tc.tube_gain * delta, data.s.repeat(copies))
