@@ -65,7 +65,7 @@ class TrainConfig:
     finetune_lr: float = 5e-4         # phase 3's starting learning rate
     tube_width: float = 0.03          # phase 2: scatter of extra samples around the demos (normalised units; 0: none)
     tube_gain: float = 3.0            # phase 2: their velocity pulls back onto the demo at this rate, 1/s
-    tube_copies: int = 2              # phase 2: scattered copies of each training sample
+    tube_copies: int = 1              # phase 2: scattered copies of each training sample (2 measured no better, 14 % slower)
     batch_size: int = 0               # 0: full batch of the training points; else random mini-batches
     stride: int = 10                  # train on every stride-th demo sample; validate on those offset by stride // 2
     eval_every: int = 25              # iterations between validation checks (and log rows)
