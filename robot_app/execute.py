@@ -16,7 +16,6 @@ centre their certificate box (1.5x the demo box) on the board. ``--scale`` and `
 override both.
 """
 
-import io
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -25,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from robot_app.errors import UserError
-from robot_app.io.atomic import write_bytes_atomic, write_json_atomic
+from robot_app.io.atomic import write_json_atomic, write_npz_compressed_atomic
 
 RUN_SCHEMA = "robot_app.run"
 RUN_SCHEMA_VERSION = 1
@@ -215,12 +214,6 @@ def clear_run_folder(folder: Path) -> None:
     for f in [folder / "log.npz", folder / "summary.json", *folder.glob("video*.mp4")]:
         if f.is_file():
             f.unlink()
-
-
-def write_npz_compressed_atomic(path, **arrays) -> None:
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **{k: np.asarray(v) for k, v in arrays.items()})
-    write_bytes_atomic(path, buf.getvalue())
 
 
 # ----- metrics --------------------------------------------------------------------------------

@@ -1,6 +1,5 @@
 """The `show` mode: a PNG of a skill's recorded strokes on the board and a text summary."""
 
-import io
 from pathlib import Path
 
 import numpy as np
@@ -54,7 +53,7 @@ def plot_demos(rows, meta, out_png) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from robot_app.io.atomic import write_bytes_atomic
+    from robot_app.io.atomic import write_png_atomic
 
     size = meta.get("calibration", {}).get("size_m")
     fig, ax = plt.subplots(figsize=(7, 6))
@@ -77,10 +76,7 @@ def plot_demos(rows, meta, out_png) -> None:
     ax.set_title(f"{meta.get('skill', '')}: recorded (solid) vs guide (dashed)")
     ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120)
-    plt.close(fig)
-    write_bytes_atomic(out_png, buf.getvalue())
+    write_png_atomic(out_png, fig, dpi=120)
 
 
 def show(folder, out_png=None) -> str:

@@ -1,7 +1,6 @@
 """`python -m robot_app learn` end to end on a small demo folder, and its one-line errors."""
 
 import numpy as np
-import pytest
 import torch
 
 from robot_app.cli import main

@@ -35,21 +35,14 @@ from robot_app.baselines.clfdm import CLFDMConfig, fit_clfdm
 from robot_app.baselines.optim import on_one_thread
 from robot_app.baselines.seds import SEDSConfig, fit_seds
 from robot_app.ds.lasa import load_shape, shape_names
+from robot_app.ds.metrics import rms_norm
+from robot_app.ds.rollout import rk4_step
+from robot_app.ds.stability import certificate_box
 
 CONVERGED_MM = 1.0
 HORIZON_S = 30.0
-BOX_SCALE = 1.5
 FINE_STEP_S = 0.002  # resolves CLF-DM's fast turning near the goal (see the module docstring)
 COARSE_STEP_S = 0.01
-
-
-def rk4_step(field, x, dt):
-    """One classical Runge-Kutta step of ``xdot = field(x)`` for states x (N, d)."""
-    k1 = field(x)
-    k2 = field(x + 0.5 * dt * k1)
-    k3 = field(x + 0.5 * dt * k2)
-    k4 = field(x + dt * k3)
-    return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 def rk4_rollout(field, x0, dts):
@@ -58,13 +51,6 @@ def rk4_rollout(field, x0, dts):
     for dt in dts:
         xs.append(rk4_step(field, xs[-1], dt))
     return np.stack(xs)
-
-
-def demo_box(trajectories, scale=BOX_SCALE):
-    """Bounding box of all demo points scaled about its centre: (low (d,), high (d,))."""
-    x = np.concatenate([tr.x for tr in trajectories])
-    centre, half = 0.5 * (x.max(0) + x.min(0)), 0.5 * (x.max(0) - x.min(0))
-    return centre - scale * half, centre + scale * half
 
 
 def time_to_reach(field, x0, goal, radius, horizon_s, dt):
@@ -86,7 +72,7 @@ def time_to_reach(field, x0, goal, radius, horizon_s, dt):
 
 def random_starts(trajectories, n_starts, seed):
     """Seeded uniform random starts in the demo bounding box scaled 1.5x, (n_starts, d)."""
-    low, high = demo_box(trajectories)
+    low, high = certificate_box(trajectories)
     return np.random.default_rng(seed).uniform(low, high, size=(n_starts, low.shape[0]))
 
 
@@ -158,7 +144,7 @@ def velocity_rmse(model, trajectories):
     """RMS over all demo points of |f(x_demo) - xdot_demo| (mm/s)."""
     x = np.concatenate([tr.x for tr in trajectories])
     v = np.concatenate([tr.x_dot for tr in trajectories])
-    return float(np.sqrt(np.mean(np.sum((model.velocity(x) - v) ** 2, axis=1))))
+    return rms_norm(model.velocity(x) - v)
 
 
 METHODS = ("seds", "clfdm")

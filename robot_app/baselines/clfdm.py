@@ -65,6 +65,7 @@ from robot_app.baselines.gmm import (
 from robot_app.baselines.modelfile import read_model_file, write_model_file
 from robot_app.baselines.optim import on_one_thread
 from robot_app.baselines.wsaqf import WSAQF, learn_wsaqf
+from robot_app.ds.metrics import rms_norm
 from robot_app.errors import UserError
 
 MM_PER_UNIT = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
@@ -200,9 +201,10 @@ def discrete_safeguard(z, v, V, rho, h, value_and_gradient):
             break
         g = grad_y[over]
         y[over] -= ((V_y[over] - aim[over]) / np.maximum(np.sum(g * g, axis=1), 1e-300))[:, None] * g
-    V_y, _ = value_and_gradient(y)
-    over = V_y > target
-    y[over] *= (target[over] / V_y[over])[:, None]  # V(t y) <= t V(y) for convex V, V(0) = 0
+    else:  # projections used up: scale what is still too high (V(t y) <= t V(y), V convex, V(0) = 0)
+        V_y, _ = value_and_gradient(y)
+        over = V_y > target
+        y[over] *= (target[over] / V_y[over])[:, None]
     return (y - z) / h
 
 
@@ -305,8 +307,9 @@ class CLFDM:
                          provenance=self.provenance)
 
     @classmethod
-    def load(cls, path):
-        payload = read_model_file(path, method=cls.method, param_shapes=cls._PARAM_NDIM)
+    def load(cls, path, payload=None):
+        """Open a model file; `payload`: its contents if already read (`load_model_dict`)."""
+        payload = read_model_file(path, method=cls.method, param_shapes=cls._PARAM_NDIM, payload=payload)
         p = payload["params"]
         try:
             config = CLFDMConfig(**payload["config"])
@@ -388,9 +391,9 @@ def fit_clfdm(trajectories, config: CLFDMConfig | None = None, seed: int = 0, un
         "asymmetric_components": config.n_asymmetric,
         "samples": int(data.z.shape[0]),
         "violation_fraction": info["violation_fraction"],
-        "rms_velocity_error_gmr": float(np.sqrt(np.mean(np.sum(gmr_err ** 2, axis=1)))),
-        "rms_velocity_error_continuous": float(np.sqrt(np.mean(np.sum(continuous_err ** 2, axis=1)))),
-        "rms_velocity_error": float(np.sqrt(np.mean(np.sum(err ** 2, axis=1)))),
+        "rms_velocity_error_gmr": rms_norm(gmr_err),
+        "rms_velocity_error_continuous": rms_norm(continuous_err),
+        "rms_velocity_error": rms_norm(err),
     }
     model.provenance = {"seed": int(seed), "demos": len(trajectories), "samples": int(data.z.shape[0])}
     return model

@@ -35,7 +35,7 @@ def write_model_file(path, *, method, config, params, goal, units, training, cer
     })
 
 
-def read_model_file(path, *, method, param_shapes):
+def read_model_file(path, *, method, param_shapes, payload=None):
     """Load and validate a model file of ``method``.
 
     Parameters
@@ -45,6 +45,8 @@ def read_model_file(path, *, method, param_shapes):
         Expected ``"method"`` entry.
     param_shapes : dict
         Parameter name -> number of dimensions (ndim) that it must have.
+    payload : dict, optional
+        The file's contents if the caller has already read them with `load_model_dict`.
 
     Returns
     -------
@@ -58,7 +60,8 @@ def read_model_file(path, *, method, param_shapes):
         missing or malformed parameters.
     """
     path = Path(path)
-    payload = load_model_dict(path)  # missing, unreadable, foreign, unsupported schema
+    if payload is None:
+        payload = load_model_dict(path)  # missing, unreadable, foreign, unsupported schema
     if payload["method"] != method:
         raise file_error(path, f"is a '{payload['method']}' model, not '{method}'")
     params = payload.get("params")

@@ -32,6 +32,7 @@ from robot_app.baselines.gmm import (
 )
 from robot_app.baselines.modelfile import read_model_file, write_model_file
 from robot_app.baselines.optim import minimize_lbfgs, on_one_thread
+from robot_app.ds.metrics import rms_norm
 from robot_app.errors import UserError
 
 OBJECTIVES = ("mse", "likelihood")
@@ -235,8 +236,9 @@ class SEDS:
         )
 
     @classmethod
-    def load(cls, path):
-        payload = read_model_file(path, method=cls.method, param_shapes=cls._PARAM_NDIM)
+    def load(cls, path, payload=None):
+        """Open a model file; `payload`: its contents if already read (`load_model_dict`)."""
+        payload = read_model_file(path, method=cls.method, param_shapes=cls._PARAM_NDIM, payload=payload)
         p = payload["params"]
         try:
             config = SEDSConfig(**payload["config"])
@@ -307,7 +309,7 @@ def fit_seds(trajectories, config: SEDSConfig | None = None, seed: int = 0, unit
         "optimizer_message": info["message"],
         "components": config.n_components,
         "samples": int(data.z.shape[0]),
-        "rms_velocity_error": float(np.sqrt(np.mean(np.sum(v_err ** 2, axis=1)))),
+        "rms_velocity_error": rms_norm(v_err),
         "max_symmetric_eigenvalue_per_s": float(model.symmetric_eigenvalues().max()),
     }
     model.provenance = {"seed": int(seed), "demos": len(trajectories), "samples": int(data.z.shape[0])}

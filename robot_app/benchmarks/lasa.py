@@ -290,6 +290,7 @@ def _grid_figure(path, results, model_dir):
     from robot_app.ds.lasa import load_shape
     from robot_app.ds.plots import draw_field
     from robot_app.ds.rollout import reproduce
+    from robot_app.io.atomic import write_png_atomic
 
     n = len(results)
     cols = min(6, n)
@@ -302,5 +303,4 @@ def _grid_figure(path, results, model_dir):
         trajectories = load_shape(r["shape"])
         draw_field(ax, model, trajectories, reproduce(model, trajectories), f"{r['shape']} SEA {r['sea']:.0f}")
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    write_png_atomic(path, fig)

@@ -15,8 +15,8 @@ def load_model(path):
         return LyapunovDS.from_dict(d, path)
     if d["method"] == "seds":
         from robot_app.baselines.seds import SEDS
-        return SEDS.load(path)
+        return SEDS.load(path, d)
     if d["method"] == "clfdm":
         from robot_app.baselines.clfdm import CLFDM
-        return CLFDM.load(path)
+        return CLFDM.load(path, d)
     raise file_error(path, f"unknown model method '{d['method']}' (known: {', '.join(MODEL_METHODS)})")

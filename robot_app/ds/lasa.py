@@ -8,7 +8,6 @@ import importlib.util
 from functools import lru_cache
 from pathlib import Path
 
-import numpy as np
 from scipy.io import loadmat
 
 from robot_app.ds.data import Trajectory

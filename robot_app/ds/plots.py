@@ -1,14 +1,12 @@
 """Figures in the style of the paper's Fig. 2: the field with demos and reproductions, and y-space."""
 
-import io
-
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from robot_app.io.atomic import write_bytes_atomic  # noqa: E402
+from robot_app.io.atomic import write_png_atomic  # noqa: E402
 
 GRID_POINTS = 120  # per axis, for streamlines and level sets
 
@@ -69,7 +67,4 @@ def save_model_figure(path, model, trajectories, reproductions, title: str) -> N
     if y_space:
         draw_y_space(axes[0, 1], model, reproductions)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    write_bytes_atomic(path, buf.getvalue())
+    write_png_atomic(path, fig)

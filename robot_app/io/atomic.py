@@ -15,16 +15,23 @@ def _umask() -> int:
     return mask
 
 
-def write_bytes_atomic(path, data: bytes) -> None:
-    """Write `data` to `path` through a temporary file in the same folder and a rename.
+def temporary_sibling(path, suffix: str = ".tmp"):
+    """A new empty hidden file next to `path` (its folder made if needed): (fd, temp path).
 
-    The file gets the usual permissions (0666 minus the umask), not mkstemp's private 0600.
+    The file gets the usual permissions (0666 minus the umask), not mkstemp's private 0600,
+    so that renaming it onto `path` gives an ordinary file.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    os.fchmod(fd, 0o666 & ~_umask())
+    return fd, tmp
+
+
+def write_bytes_atomic(path, data: bytes) -> None:
+    """Write `data` to `path` through a temporary file in the same folder and a rename."""
+    fd, tmp = temporary_sibling(path)
     try:
-        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -41,8 +48,27 @@ def write_json_atomic(path, obj) -> None:
     write_bytes_atomic(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
 
 
+def _npz_bytes(save, arrays) -> bytes:
+    buf = io.BytesIO()
+    save(buf, **{k: np.asarray(v) for k, v in arrays.items()})
+    return buf.getvalue()
+
+
 def write_npz_atomic(path, **arrays) -> None:
     """Write arrays as an uncompressed ``.npz`` (no pickled objects), atomically."""
+    write_bytes_atomic(path, _npz_bytes(np.savez, arrays))
+
+
+def write_npz_compressed_atomic(path, **arrays) -> None:
+    """Write arrays as a compressed ``.npz`` (no pickled objects), atomically."""
+    write_bytes_atomic(path, _npz_bytes(np.savez_compressed, arrays))
+
+
+def write_png_atomic(path, fig, **savefig_kwargs) -> None:
+    """Save a matplotlib figure as PNG, atomically, and close it."""
+    import matplotlib.pyplot as plt
+
     buf = io.BytesIO()
-    np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
+    fig.savefig(buf, format="png", **savefig_kwargs)
+    plt.close(fig)
     write_bytes_atomic(path, buf.getvalue())

@@ -5,13 +5,13 @@ wheels cannot write H.264, so frames go through PyAV's libx264 encoder.
 """
 
 import os
-import tempfile
 from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
 
 from robot_app.errors import file_error
+from robot_app.io.atomic import temporary_sibling
 
 CODEC = "libx264"
 PIX_FMT = "yuv420p"
@@ -43,13 +43,16 @@ class H264Writer:
         if width % 2 or height % 2:
             raise ValueError(f"yuv420p needs an even frame size, got {width}x{height}")
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, self._tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".mp4", dir=self.path.parent)
+        fd, self._tmp = temporary_sibling(self.path, suffix=".mp4")
         os.close(fd)
-        self._container = av.open(self._tmp, mode="w", format="mp4", container_options={"movflags": "+faststart"})
-        self._stream = self._container.add_stream(CODEC, rate=Fraction(int(fps), 1))
-        self._stream.width, self._stream.height, self._stream.pix_fmt = width, height, PIX_FMT
-        self._stream.options = {"crf": CRF, "preset": PRESET}
+        try:
+            self._container = av.open(self._tmp, mode="w", format="mp4", container_options={"movflags": "+faststart"})
+            self._stream = self._container.add_stream(CODEC, rate=Fraction(int(fps), 1))
+            self._stream.width, self._stream.height, self._stream.pix_fmt = width, height, PIX_FMT
+            self._stream.options = {"crf": CRF, "preset": PRESET}
+        except BaseException:
+            os.unlink(self._tmp)
+            raise
         self.frames = 0
         self._av = av
 
