@@ -30,7 +30,7 @@ def test_killed_recording_leaves_readable_files(tmp_path, sig):
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < deadline, "first episode never finished"
         time.sleep(0.02)
-    time.sleep(0.5)  # inside the next episode (each is >= 5 s of sim at ~10x real time)
+    time.sleep(0.1)  # inside the next episode (GShape episodes are >= 4.7 s of sim; recording runs 8-15x real time)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, err
