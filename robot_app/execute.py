@@ -25,10 +25,10 @@ import numpy as np
 
 from robot_app.errors import UserError
 from robot_app.io.atomic import write_json_atomic, write_npz_compressed_atomic
+from robot_app.sim_defaults import LASA_SCALE_M_PER_MM
 
 RUN_SCHEMA = "robot_app.run"
 RUN_SCHEMA_VERSION = 1
-LASA_SCALE_M_PER_MM = 0.004  # the recorder's default (`record --scale`)
 RANDOM_MARGIN_M = 0.02  # random starts keep this far inside the board, m
 RANDOM_MIN_GOAL_DIST_M = 0.05  # ... and at least this far from the goal, m
 RANDOM_CANDIDATES = 8  # candidates drawn per requested random start
@@ -123,11 +123,10 @@ def default_placement(model, scale=None, goal=None):
     prov = getattr(model, "provenance", {}) or {}
     centre = None
     if str(prov.get("source", "")).startswith("lasa:"):
-        from robot_app.ds.lasa import load_shape
+        from robot_app.ds.lasa import bounding_box_centre, load_shape
 
         try:  # the recorder centres the bounding box of all the shape's demos
-            X = np.concatenate([tr.x for tr in load_shape(prov["source"][len("lasa:"):])])
-            centre = (X.min(axis=0) + X.max(axis=0)) / 2
+            centre = bounding_box_centre(load_shape(prov["source"][len("lasa:"):]))
         except UserError:
             centre = None
     cert = getattr(model, "certificate", None) or {}

@@ -8,7 +8,6 @@ integrate the learned field with classical RK4. Units are LASA's (mm, mm/s).
 
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
@@ -134,7 +133,7 @@ def _run_all(jobs, n_jobs):
     if n_jobs > 1:
         import multiprocessing as mp
         ctx = mp.get_context("spawn")
-        with ctx.Pool(n_jobs, initializer=_worker_init) as pool:
+        with ctx.Pool(n_jobs) as pool:
             for r in pool.imap_unordered(run_job, jobs):
                 results.append(r)
                 _progress_line(r, len(results), len(jobs), start)
@@ -143,10 +142,6 @@ def _run_all(jobs, n_jobs):
             results.append(run_job(job))
             _progress_line(results[-1], len(results), len(jobs), start)
     return results
-
-
-def _worker_init():
-    os.environ["OMP_NUM_THREADS"] = "1"
 
 
 def _progress_line(r, done, total, start):

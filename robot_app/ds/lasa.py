@@ -8,6 +8,7 @@ import importlib.util
 from functools import lru_cache
 from pathlib import Path
 
+import numpy as np
 from scipy.io import loadmat
 
 from robot_app.ds.data import Trajectory
@@ -65,3 +66,9 @@ def load_shape(name: str, demos=None) -> list:
         if not 0 <= i < len(raw):
             raise UserError(f"LASA shape '{name}' has demos 0..{len(raw) - 1}, not {i}")
     return [Trajectory(t_s=raw[i][0], x=raw[i][1], x_dot=raw[i][2]) for i in idx]
+
+
+def bounding_box_centre(trajectories) -> np.ndarray:
+    """Centre (d,) of the bounding box of all demo points: where the recorder puts a shape."""
+    X = np.concatenate([tr.x for tr in trajectories])
+    return (X.min(axis=0) + X.max(axis=0)) / 2.0

@@ -176,7 +176,7 @@ class DemoWriter:
         self.folder = Path(folder)
         self.meta_path = self.folder / META_NAME
         self._force_pending = force
-        self.existing = []
+        episodes = []
         if self.folder.exists() and not self.folder.is_dir():
             raise file_error(self.folder, "exists and is not a folder")
         if not force and self.folder.is_dir() and (self.meta_path.exists() or demo_files(self.folder, True)):
@@ -184,9 +184,9 @@ class DemoWriter:
             if old["sample_rate_hz"] != meta["sample_rate_hz"]:
                 raise file_error(self.meta_path, f"skill recorded at {old['sample_rate_hz']:g} Hz, this session at "
                                                  f"{meta['sample_rate_hz']:g} Hz: use another --skill or --force")
-            self.existing = list(old.get("episodes", []))
+            episodes = list(old.get("episodes", []))
             meta = {**meta, "created_utc": old.get("created_utc", meta.get("created_utc"))}
-        self.meta = {**meta, "episodes": self.existing}
+        self.meta = {**meta, "episodes": episodes}
 
     def _next_index(self) -> int:
         used = [int(ANY_DEMO_RE.match(p.name).group(1)) for p in demo_files(self.folder, True)] if self.folder.is_dir() else []

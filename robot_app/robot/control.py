@@ -147,11 +147,11 @@ class PlaneController:
     board : BoardFrame
         The calibrated board (maps the tip to board coordinates and the field back).
     config : ControlConfig, optional
-    R_hold : ndarray (3, 3), optional
-        Pen orientation to hold (see `pen_orientation`); set it with `hold_orientation`.
+
+    The pen orientation to hold is set with `hold_orientation` before the first tick.
     """
 
-    def __init__(self, kin, board, config: ControlConfig = None, R_hold=None):
+    def __init__(self, kin, board, config: ControlConfig = None):
         self.kin = kin
         self.board = board
         self.config = config or ControlConfig()
@@ -159,7 +159,7 @@ class PlaneController:
         self.dq_limit = self.config.joint_speed_fraction * kin.dq_max_rad_s
         self._R = board.R_world_board.copy()
         self._origin = board.origin_world.copy()
-        self.R_hold = None if R_hold is None else np.asarray(R_hold, dtype=float)
+        self.R_hold = None
 
     def hold_orientation(self, R_world_tip) -> None:
         """Hold the pen perpendicular to the board with the roll of `R_world_tip` (3, 3)."""

@@ -108,7 +108,3 @@ class BoardField:
         """Commanded board velocities (N, 2) m/s at board points (N, 2) m (scaled and capped)."""
         v = self._gain * self.model.velocity(self.placement.to_model(p_board_m))
         return cap_speed(v, self.max_speed_m_s)
-
-    def model_velocity(self, p_board_m) -> np.ndarray:
-        """The model's own velocity mapped to the board (N, 2) m/s: no speed scale, no cap."""
-        return self.placement.scale_m_per_unit * self.model.velocity(self.placement.to_model(p_board_m))

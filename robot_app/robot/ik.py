@@ -47,11 +47,6 @@ class IKResult:
         return self.pos_err_m <= 10 * IK_POS_TOL_M and self.axis_err_rad <= 10 * IK_AXIS_TOL_RAD
 
 
-def dls(J: np.ndarray, e: np.ndarray, damping: float) -> np.ndarray:
-    """Damped least-squares solution ``J^T (J J^T + damping^2 I)^-1 e``."""
-    return J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(J.shape[0]), e)
-
-
 def dls_with_posture(J: np.ndarray, e: np.ndarray, damping: float, dq_posture: np.ndarray) -> np.ndarray:
     """``J# e + (I - J# J) dq_posture`` with the damped inverse ``J# = J^T (J J^T + damping^2 I)^-1``.
 

@@ -16,6 +16,7 @@ from robot_app.errors import UserError
 from robot_app.geometry import BoardFrame, transform_from_origin_axes
 from robot_app.io.calibration import Calibration, utc_now
 from robot_app.robot.ik import pose_tracking_velocity, solve_tip_ik
+from robot_app.robot.paths import min_jerk, min_jerk_duration
 from robot_app.sim.scene import PEN_TIP_RADIUS_M
 
 APPROACH_M = 0.03  # start of each touch, in front of the nominal plane, m
@@ -76,16 +77,10 @@ def _move_tip(scene, kin, p_to, axis, peak_speed_m_s) -> None:
     """Move the tip on a straight minimum-jerk line to `p_to` with the pen along `axis`, then settle."""
     q, _ = scene.joint_state()
     p_from = kin.tip_position(q)
-    delta = np.asarray(p_to) - p_from
-    T = max(1.875 * np.linalg.norm(delta) / peak_speed_m_s, 0.05)
+    T = min_jerk_duration(float(np.linalg.norm(np.asarray(p_to) - p_from)), peak_speed_m_s, 0.05)
 
     def path(t):
-        if t > T + SETTLE_S:
-            return None
-        tau = min(t / T, 1.0)
-        s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
-        ds = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / T
-        return p_from + s * delta, ds * delta
+        return None if t > T + SETTLE_S else min_jerk(p_from, p_to, T, t)
 
     _drive(scene, kin, path, axis)
 

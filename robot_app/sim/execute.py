@@ -139,11 +139,10 @@ def plan(kin, board, field, starts, config: ExecuteConfig, skip_infeasible: bool
     starts = np.asarray(starts, dtype=float).reshape(-1, 2)
     skipped = []
 
-    def failed(i, error) -> bool:
+    def failed(i, error) -> None:
         if not skip_infeasible:
             raise error
         skipped.append((i, str(error)))
-        return True
 
     reachable = {}  # start index -> (q on the board, q above it)
     for i, s in enumerate(starts):

@@ -13,8 +13,8 @@ from scipy.interpolate import PchipInterpolator
 
 from robot_app.ds import lasa
 from robot_app.errors import UserError, file_error
+from robot_app.sim_defaults import LASA_SCALE_M_PER_MM
 
-DEFAULT_LASA_SCALE_M_PER_MM = 0.004  # 1 LASA mm -> 4 mm on the board (a 50 mm shape -> 0.2 m)
 DEFAULT_SPEED_M_S = 0.1  # peak speed of an untimed CSV stroke, m/s
 UNTIMED_SAMPLE_S = 0.005  # resampling period of untimed strokes, s
 TREMOR_MM = 0.3  # tremor amplitude at --noise 1, mm on the board
@@ -83,7 +83,7 @@ def parse_source(text: str):
     raise UserError(f"--source {text!r}: expected lasa:<Shape>[:<i>], a .csv path, keyboard or mouse")
 
 
-def lasa_guides(spec: str, scale_m_per_mm=DEFAULT_LASA_SCALE_M_PER_MM, center_board_m=(0.0, 0.0)) -> list:
+def lasa_guides(spec: str, scale_m_per_mm=LASA_SCALE_M_PER_MM, center_board_m=(0.0, 0.0)) -> list:
     """Guides of a LASA shape, ``"GShape"`` (all demos) or ``"GShape:3"`` (one demo).
 
     All demos of the shape share one placement: the bounding box of the whole shape is
@@ -96,8 +96,7 @@ def lasa_guides(spec: str, scale_m_per_mm=DEFAULT_LASA_SCALE_M_PER_MM, center_bo
     demos_all = lasa.load_shape(name)
     chosen = list(range(len(demos_all))) if not index else [int(index)]
     lasa.load_shape(name, chosen)  # validates the index
-    X = np.concatenate([d.x for d in demos_all])
-    mid_mm = (X.min(axis=0) + X.max(axis=0)) / 2.0
+    mid_mm = lasa.bounding_box_centre(demos_all)
     guides = []
     for i in chosen:
         d = demos_all[i]

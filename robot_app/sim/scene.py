@@ -177,7 +177,6 @@ class Scene:
         self.arm_idx = [joints[name] for name in ARM_JOINTS]
         self.finger_idx = [joints[name] for name in FINGER_JOINTS]
         self.tip_link = links[TIP_FRAME]
-        self.hand_link = links[HAND_FRAME]
         self.all_links = sorted(links.values())
         # calculateJacobian / calculateInverseDynamics want every movable joint
         self.movable_idx = [j for j in range(c.getNumJoints(self.robot))

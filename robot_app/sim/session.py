@@ -26,6 +26,7 @@ from robot_app.sim import guide as guides
 from robot_app.sim.calibrate import calibrate_board
 from robot_app.sim.recorder import EpisodeBuffer, RecordConfig, check_guide, record_episode
 from robot_app.sim.scene import ARM_FRICTION_NM_S, Scene, SceneConfig, default_board
+from robot_app.sim_defaults import LASA_SCALE_M_PER_MM
 
 VELOCITY_SOURCE = ("J(q) @ dq: Pinocchio LOCAL_WORLD_ALIGNED pen_tip Jacobian times the measured joint "
                    "velocities, rotated into the calibrated board frame")
@@ -73,7 +74,7 @@ class RecordRequest:
     demos_root: Path = Path("demos")
     calibration_path: Path = calio.DEFAULT_PATH
     rate_hz: float = 100.0
-    scale_m_per_mm: float = guides.DEFAULT_LASA_SCALE_M_PER_MM
+    scale_m_per_mm: float = LASA_SCALE_M_PER_MM
     center_board_m: tuple = (0.0, 0.0)
     speed_m_s: float = guides.DEFAULT_SPEED_M_S
     noise: float = 0.0
