@@ -248,6 +248,12 @@ class NumpyField:
         y, jac = self.transform(x)
         return solve_damped(jac, self.y_dot(y))
 
+    def energy_rate(self, x):
+        """V_dot = y^T (dy/dx) x_dot (N,) at x (N, d), per second, from one pass of g."""
+        y, jac = self.transform(x)
+        grad = np.einsum("ni,nik->nk", y, jac)
+        return np.sum(grad * solve_damped(jac, self.y_dot(y)), axis=1)
+
     def energy(self, x):
         y, _ = self.transform(x)
         return 0.5 * np.sum(y * y, axis=1)

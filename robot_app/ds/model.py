@@ -246,9 +246,7 @@ class LyapunovDS:
 
     def energy_rate(self, x) -> np.ndarray:
         """V_dot = grad V . f at x (N,), per second, from the analytic Jacobian."""
-        y, jac = self.fast.transform(self._normalise(x))
-        grad = np.einsum("ni,nik->nk", y, jac)
-        return np.sum(grad * self.fast.velocity(self._normalise(x)), axis=1)
+        return self.fast.energy_rate(self._normalise(x))
 
     def jacobian_det(self, x) -> np.ndarray:
         """det(dy/dx) (N,) in normalised coordinates."""

@@ -76,14 +76,15 @@ def grid_checks(model, lo, hi) -> dict:
         "vdot_over_v_max": float(np.max(rate[outside_ball] / energy[outside_ball])),
     }
     if hasattr(model, "jacobian_det"):
-        out.update(convergence_time_bound(model, pts))
+        sv_bound = float(model.net.jacobian_singular_value_bound())
+        out.update(convergence_time_bound(model, pts, sv_bound))
         det = model.jacobian_det(pts)
         out.update({
             "det_min": float(np.min(det)),
             "det_max": float(np.max(det)),
             "det_sign_changes": int(min(np.sum(det > 0), np.sum(det < 0))),
             "det_nonfinite": int(np.sum(~np.isfinite(det))),
-            "singular_value_bound": float(model.net.jacobian_singular_value_bound()),
+            "singular_value_bound": sv_bound,
         })
     return out
 
@@ -100,18 +101,19 @@ def sphere_points(centre, radius: float, n: int = 720) -> np.ndarray:
     return centre + radius * dirs
 
 
-def convergence_time_bound(model, pts) -> dict:
+def convergence_time_bound(model, pts, singular_value_bound: float) -> dict:
     """Time within which every grid start is guaranteed to be within `TOL_M` of the goal.
 
     With V_dot <= -2 beta V, |y(t)| <= |y(0)| exp(-beta t). The sublevel set |y| < r_tol, with
     r_tol the least |y| on the tolerance sphere, lies inside that sphere when g is a
     homeomorphism (the invertible architecture), so ``ln(max |y(x0)| / r_tol) / beta`` bounds the
-    time from any grid point. 0 if the architecture gives no such guarantee.
+    time from any grid point; NaN if the architecture gives no such guarantee
+    (`singular_value_bound`, the provable lower bound on dy/dx's singular values, is 0).
     """
     tol = TOL_M / METRES_PER_UNIT.get(model.units, 1.0)
     y_box = float(np.max(np.linalg.norm(model.transform(pts), axis=1)))
     y_tol = float(np.min(np.linalg.norm(model.transform(sphere_points(model.goal, tol)), axis=1)))
-    proven = model.net.jacobian_singular_value_bound() > 0 and model.net.cfg.dynamics == "learned"
+    proven = singular_value_bound > 0 and model.net.cfg.dynamics == "learned"
     bound = float(np.log(y_box / y_tol) / model.net.cfg.beta) if proven else float("nan")
     return {"y_max_on_grid": y_box, "y_min_on_tolerance_sphere": y_tol, "convergence_time_bound_s": bound}
 

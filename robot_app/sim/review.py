@@ -229,20 +229,20 @@ class FrameRenderer:
             self._polyline(layer, px - [x0, y0], drawable_segments(vis, np.zeros(len(px), dtype=bool)), DEMO_RGB, 2)
         roi[:] = cv2.addWeighted(layer, DEMO_ALPHA, roi, 1 - DEMO_ALPHA, 0)
 
-    def _draw_ink(self, img, depth, tick):
+    def _draw_ink(self, img, depth, n):
+        """The first `n` ink points, depth-tested."""
         from robot_app.sim.camera import visible
 
-        n = int(np.searchsorted(self.job.ink_tick, tick, side="right"))
         if n < 2:
             return
         vis = visible(self.ink_px[:n], self.ink_depth[:n], depth, INK_DEPTH_TOL_M)
         self._polyline(img, self.ink_px[:n], drawable_segments(vis, self.job.ink_break[:n]), INK_RGB, 2)
 
-    def _draw_inset(self, img, f, tick):
+    def _draw_inset(self, img, f, n):
+        """The field inset with the first `n` ink points and the pen at frame `f`."""
         import cv2
 
         inset = self.job.inset_rgb.copy()
-        n = int(np.searchsorted(self.job.ink_tick, tick, side="right"))
         if n >= 2:
             runs = drawable_segments(np.ones(n, dtype=bool), self.job.ink_break[:n])
             self._polyline(inset, self.inset_ink[:n], runs, INK_RGB, 1)
@@ -267,12 +267,12 @@ class FrameRenderer:
     def frame(self, f: int) -> np.ndarray:
         """Frame `f` as RGB (H, W, 3) uint8."""
         job = self.job
-        rgb, depth = self.layers.render(job.q_rad[f])
-        img = np.ascontiguousarray(rgb)
+        img, depth = self.layers.render(job.q_rad[f])  # a fresh array, drawn on in place
+        n_ink = int(np.searchsorted(job.ink_tick, job.tick[f], side="right"))
         self._draw_demos(img, depth)
-        self._draw_ink(img, depth, job.tick[f])
+        self._draw_ink(img, depth, n_ink)
         if job.inset_rgb is not None:
-            self._draw_inset(img, f, job.tick[f])
+            self._draw_inset(img, f, n_ink)
         self._draw_caption(img, job.captions[f])
         return img
 

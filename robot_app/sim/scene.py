@@ -181,6 +181,7 @@ class Scene:
         # calculateJacobian / calculateInverseDynamics want every movable joint
         self.movable_idx = [j for j in range(c.getNumJoints(self.robot))
                             if c.getJointInfo(self.robot, j)[2] != p.JOINT_FIXED]
+        self._arm_cols = [self.movable_idx.index(j) for j in self.arm_idx]  # arm joints among the movable ones
 
     def _add_board(self) -> int:
         c, cfg = self.client, self.config
@@ -258,8 +259,7 @@ class Scene:
         q, _ = self._movable_state()
         zeros = [0.0] * len(q)
         Jv, Jw = self.client.calculateJacobian(self.robot, self.tip_link, [0.0, 0.0, 0.0], q, zeros, zeros)
-        arm_cols = [self.movable_idx.index(j) for j in self.arm_idx]
-        return np.vstack([np.array(Jv)[:, arm_cols], np.array(Jw)[:, arm_cols]])
+        return np.vstack([np.array(Jv)[:, self._arm_cols], np.array(Jw)[:, self._arm_cols]])
 
     # ----- control -----------------------------------------------------------------------
     def set_compliant(self, enabled: bool = True) -> None:
@@ -278,8 +278,7 @@ class Scene:
     def _apply_gravity_compensation(self) -> None:
         q, dq = self._movable_state()
         tau = self.client.calculateInverseDynamics(self.robot, q, dq, [0.0] * len(q))
-        arm_cols = [self.movable_idx.index(j) for j in self.arm_idx]
-        torques = np.array(tau)[arm_cols] - ARM_FRICTION_NM_S * np.array(dq)[arm_cols]
+        torques = np.array(tau)[self._arm_cols] - ARM_FRICTION_NM_S * np.array(dq)[self._arm_cols]
         self.client.setJointMotorControlArray(self.robot, self.arm_idx, p.TORQUE_CONTROL, forces=torques.tolist())
 
     def step(self, n: int = 1) -> None:
