@@ -9,7 +9,7 @@ from robot_app import __version__
 from robot_app.ds import methods
 from robot_app.ds.rollout import reproduce
 from robot_app.ds.stability import certify, format_certificate
-from robot_app.errors import UserError
+from robot_app.errors import UserError, file_error
 
 
 def parse_indices(text):
@@ -35,7 +35,7 @@ def load_demonstrations(source_folder=None, lasa_shape=None, demos=None):
     if demos is not None:
         bad = [i for i in demos if not 0 <= i < len(trajectories)]
         if bad:
-            raise UserError(f"{source_folder}: has demos 0..{len(trajectories) - 1}, not {bad}")
+            raise file_error(source_folder, f"has demos 0..{len(trajectories) - 1}, not {bad}")
         trajectories = [trajectories[i] for i in demos]
     return trajectories, "m", {"source": str(source_folder), "demos": demos, "skill_meta": meta}
 
@@ -54,7 +54,7 @@ def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tun
     out = Path(out)
     paths = output_paths(out)
     if out.exists() and not force:
-        raise UserError(f"{out}: exists; pass --force to overwrite it")
+        raise file_error(out, "exists; pass --force to overwrite it")
     methods.check_method(preset_name, overrides)
     trajectories, units, provenance = load_demonstrations(source_folder, lasa_shape, demos)
     torch.set_num_threads(1)

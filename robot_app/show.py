@@ -11,10 +11,7 @@ from robot_app.io import demos as demoio
 def summarize(folder):
     """Per-demo rows and the folder's meta: ``(rows, meta)``; partial demos included."""
     folder = Path(folder)
-    if not folder.is_dir():
-        raise file_error(folder, "demo folder not found")
-    meta = demoio.read_meta(folder)
-    files = demoio.demo_files(folder, include_partial=True)
+    meta, files = demoio.open_demo_folder(folder, include_partial=True)
     if not files:
         raise file_error(folder, "contains no demo_NNN.npz files")
     rate = meta["sample_rate_hz"]

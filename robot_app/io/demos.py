@@ -124,6 +124,14 @@ def demo_files(folder, include_partial: bool = False) -> list:
     return sorted(files, key=lambda p: int(pattern.match(p.name).group(1)))
 
 
+def open_demo_folder(folder, include_partial: bool = False):
+    """A skill folder's ``meta.json`` and its demo files (sorted); one-line error if no folder."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise file_error(folder, "demo folder not found")
+    return read_meta(folder), demo_files(folder, include_partial)
+
+
 def load_trajectories(folder):
     """Every complete demo of a skill folder as board-frame trajectories, plus its metadata.
 
@@ -139,11 +147,7 @@ def load_trajectories(folder):
     meta : dict
         The folder's ``meta.json``.
     """
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise file_error(folder, "demo folder not found")
-    meta = read_meta(folder)
-    files = demo_files(folder)
+    meta, files = open_demo_folder(folder)
     if not files:
         partial = demo_files(folder, include_partial=True)
         hint = f" (only {len(partial)} partial episode(s))" if partial else ""

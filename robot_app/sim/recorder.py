@@ -56,6 +56,14 @@ class EpisodeBuffer:
         for k, v in sample.items():
             self.rows[k].append(v)
 
+    def measure(self, scene, kin, board, t_s: float, guide_board_m) -> None:
+        """Append what the robot measures now: joints, FK tip, its board position and J(q) dq."""
+        q, dq = scene.joint_state()
+        T, J = kin.pose_and_jacobian(q)
+        uvw = board.world_to_board_uvw(T[:3, 3])
+        self.append(t_s=t_s, q_rad=q, dq_rad_s=dq, tip_world_m=T[:3, 3], p_board_m=uvw[:2], w_board_m=uvw[2],
+                    v_board_m_s=board.velocity_world_to_board(J[:3] @ dq), guide_board_m=guide_board_m)
+
     def arrays(self) -> dict:
         """The samples as arrays (see `robot_app.io.demos` for names and shapes)."""
         shapes = {"q_rad": (7,), "dq_rad_s": (7,), "tip_world_m": (3,), "p_board_m": (2,),
@@ -121,12 +129,7 @@ def record_episode(scene, kin, board, guide, config: RecordConfig, q_start, buff
     scene.set_compliant(True)
     scene.grab_pen(config.hand_max_force_n)
     for k in range(n_samples):
-        q, dq = scene.joint_state()
-        T, J = kin.pose_and_jacobian(q)
-        uvw = board.world_to_board_uvw(T[:3, 3])
-        buffer.append(t_s=k / config.rate_hz, q_rad=q, dq_rad_s=dq, tip_world_m=T[:3, 3], p_board_m=uvw[:2],
-                      w_board_m=uvw[2], v_board_m_s=board.velocity_world_to_board(J[:3] @ dq),
-                      guide_board_m=guide.position(k / config.rate_hz))
+        buffer.measure(scene, kin, board, k / config.rate_hz, guide.position(k / config.rate_hz))
         if on_sample is not None:
             on_sample()
         if k == n_samples - 1:

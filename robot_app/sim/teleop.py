@@ -139,12 +139,7 @@ def teleop_loop(scene, kin, board, config, poll_events, on_start, on_stop, q_sta
                     on_stop(buffer)
                     buffer = None
             if buffer is not None:
-                q, dq = scene.joint_state()
-                T, J = kin.pose_and_jacobian(q)
-                uvw = board.world_to_board_uvw(T[:3, 3])
-                buffer.append(t_s=k_episode / config.rate_hz, q_rad=q, dq_rad_s=dq, tip_world_m=T[:3, 3],
-                              p_board_m=uvw[:2], w_board_m=uvw[2],
-                              v_board_m_s=board.velocity_world_to_board(J[:3] @ dq), guide_board_m=previous)
+                buffer.measure(scene, kin, board, k_episode / config.rate_hz, previous)
                 k_episode += 1
             for i in range(1, n_sub + 1):
                 scene.move_hand(board.board_to_world(previous + (state.hand_board_m - previous) * i / n_sub))
