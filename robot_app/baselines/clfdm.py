@@ -60,6 +60,7 @@ from robot_app.baselines.gmm import (
     fit_joint_gmm,
     inverse_cholesky,
     mixture_linear_velocity,
+    regression_gains,
     stack_demos,
 )
 from robot_app.baselines.modelfile import read_model_file, write_model_file
@@ -146,8 +147,8 @@ def gmr_parameters(z, z_dot, n_components, seed, reg_covar):
     d = z.shape[1]
     ls, vs = float(np.max(np.abs(z))), float(np.max(np.abs(z_dot)))
     weights, mu, cov = fit_joint_gmm(np.hstack([z / ls, z_dot / vs]), n_components, seed, reg_covar)
-    cov_xx, cov_dx = cov[:, :d, :d], cov[:, d:, :d]
-    gains_n = np.linalg.solve(cov_xx, cov_dx.transpose(0, 2, 1)).transpose(0, 2, 1)
+    cov_xx = cov[:, :d, :d]
+    gains_n = regression_gains(cov, d)
     offsets_n = mu[:, d:] - np.einsum("kij,kj->ki", gains_n, mu[:, :d])
     return {
         "log_priors": np.log(weights),

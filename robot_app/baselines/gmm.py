@@ -83,6 +83,12 @@ def fit_joint_gmm(data: np.ndarray, n_components: int, seed: int, reg_covar: flo
     return gmm.weights_.copy(), gmm.means_.copy(), gmm.covariances_.copy()
 
 
+def regression_gains(cov: np.ndarray, d: int) -> np.ndarray:
+    """GMR gains ``S_dx S_xx^-1`` (K, d, d) of joint covariances (K, 2d, 2d) over (x, xdot)."""
+    cov_xx, cov_dx = cov[:, :d, :d], cov[:, d:, :d]
+    return np.linalg.solve(cov_xx, cov_dx.transpose(0, 2, 1)).transpose(0, 2, 1)
+
+
 def inverse_cholesky(cov: np.ndarray) -> np.ndarray:
     """Inverse of the lower Cholesky factor of each covariance, (K, d, d) -> (K, d, d).
 

@@ -28,6 +28,7 @@ from robot_app.baselines.gmm import (
     fit_joint_gmm,
     inverse_cholesky,
     mixture_linear_velocity,
+    regression_gains,
     stack_demos,
 )
 from robot_app.baselines.modelfile import read_model_file, write_model_file
@@ -147,13 +148,12 @@ def initial_parameters(z_n, z_dot_n, config, seed, eps):
     d = z_n.shape[1]
     weights, mu, cov = fit_joint_gmm(np.hstack([z_n, z_dot_n]), config.n_components, seed, config.gmm_reg_covar)
     cov_xx, cov_dx, cov_dd = cov[:, :d, :d], cov[:, d:, :d], cov[:, d:, d:]
-    A_gmm = np.linalg.solve(cov_xx, cov_dx.transpose(0, 2, 1)).transpose(0, 2, 1)  # S_dx S_xx^-1
+    A_gmm = regression_gains(cov, d)  # S_dx S_xx^-1
     sym = 0.5 * (A_gmm + A_gmm.transpose(0, 2, 1))
     lam, vec = np.linalg.eigh(sym)
     lam = np.minimum(lam, -2.0 * eps)
     B = vec * np.sqrt(-lam - eps)[:, None, :]
     skew = 0.5 * (A_gmm - A_gmm.transpose(0, 2, 1))
-    cond = cov_dd - cov_dx @ np.linalg.solve(cov_xx, cov_dx.transpose(0, 2, 1))
     theta = {
         "logits": np.log(weights),
         "means": mu[:, :d],
@@ -162,6 +162,7 @@ def initial_parameters(z_n, z_dot_n, config, seed, eps):
         "C": np.tril(skew, -1),
     }
     if config.objective == "likelihood":
+        cond = cov_dd - cov_dx @ A_gmm.transpose(0, 2, 1)  # S_dd - S_dx S_xx^-1 S_xd
         theta["L_cond"] = np.linalg.cholesky(0.5 * (cond + cond.transpose(0, 2, 1)))
     return theta
 
