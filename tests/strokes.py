@@ -3,6 +3,7 @@
 import numpy as np
 
 from robot_app.ds.data import Trajectory
+from robot_app.ds.stability import HORIZON_FACTOR, certificate_box, converge_from
 
 STROKE_MM = 40.0  # size of the synthetic stroke
 
@@ -42,3 +43,21 @@ def arc_demo(radius_mm, phase0_rad, duration_s=2.0, n=200):
 def arc_stroke():
     """Three arcs into GOAL_MM (mm), used by the baseline tests."""
     return [arc_demo(40.0, 0.0), arc_demo(36.0, 0.15), arc_demo(44.0, -0.15)]
+
+
+def assert_reproduces_arc(model, demos, mean_tol_mm: float = 1.0, final_tol_mm: float = 0.5):
+    """Each demo's RK4 reproduction (its own time steps) stays near it and ends at GOAL_MM."""
+    from robot_app.baselines.check_lasa import rk4_rollout
+
+    for tr in demos:
+        xs = rk4_rollout(model.velocity, tr.x[:1], np.diff(tr.t_s))[:, 0]
+        assert np.mean(np.linalg.norm(xs - tr.x, axis=1)) < mean_tol_mm
+        assert np.linalg.norm(xs[-1] - GOAL_MM) < final_tol_mm
+
+
+def assert_random_starts_converge(model, demos, seed: int, n_starts: int = 300):
+    """Every seeded start in the certificate's box reaches 1 mm of the goal under its integrator."""
+    lo, hi = certificate_box(demos)
+    starts = np.random.default_rng(seed).uniform(lo, hi, size=(n_starts, 2))
+    horizon_s = HORIZON_FACTOR * max(tr.t_s[-1] - tr.t_s[0] for tr in demos)
+    assert converge_from(model, starts, 1.0, horizon_s, float(np.max(hi - lo)))["converged_fraction"] == 1.0

@@ -7,13 +7,12 @@ import pytest
 import torch
 from numpy.testing import assert_allclose, assert_array_equal
 
-from robot_app.baselines import check_lasa
 from robot_app.baselines.clfdm import SAFEGUARD_DECREASE_CAP, CLFDM, CLFDMConfig, fit_clfdm
 from robot_app.baselines.wsaqf import WSAQF, _torch_gradient
 from robot_app.ds.data import Trajectory
-from robot_app.ds.stability import certificate_box, converge_from
+from robot_app.ds.stability import converge_from
 from robot_app.errors import UserError
-from strokes import GOAL_MM, arc_stroke
+from strokes import GOAL_MM, arc_stroke, assert_random_starts_converge, assert_reproduces_arc
 
 FD_STEP_MM = 1e-5
 REPRO_MEAN_TOL_MM = 1.0
@@ -169,18 +168,11 @@ def test_safeguard_makes_a_stiff_field_converge_under_the_certificate_integrator
 
 
 def test_random_starts_converge_under_the_certificate_integrator(model, demos):
-    lo, hi = certificate_box(demos)
-    starts = np.random.default_rng(5).uniform(lo, hi, size=(300, 2))
-    horizon_s = 10.0 * max(tr.t_s[-1] - tr.t_s[0] for tr in demos)
-    result = converge_from(model, starts, 1.0, horizon_s, float(np.max(hi - lo)))
-    assert result["converged_fraction"] == 1.0
+    assert_random_starts_converge(model, demos, seed=5)
 
 
 def test_reproduces_the_synthetic_stroke(model, demos):
-    for tr in demos:
-        xs = check_lasa.rk4_rollout(model.velocity, tr.x[:1], np.diff(tr.t_s))[:, 0]
-        assert np.mean(np.linalg.norm(xs - tr.x, axis=1)) < REPRO_MEAN_TOL_MM
-        assert np.linalg.norm(xs[-1] - GOAL_MM) < FINAL_TOL_MM
+    assert_reproduces_arc(model, demos, REPRO_MEAN_TOL_MM, FINAL_TOL_MM)
 
 
 def test_units_only_rescale_the_field(model, demos):

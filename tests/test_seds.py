@@ -7,9 +7,8 @@ from numpy.testing import assert_allclose, assert_array_equal
 
 from robot_app.baselines import check_lasa
 from robot_app.baselines.seds import SEDS, SEDSConfig, fit_seds, seds_velocity_torch
-from robot_app.ds.stability import certificate_box, converge_from
 from robot_app.errors import UserError
-from strokes import GOAL_MM, arc_stroke
+from strokes import GOAL_MM, arc_stroke, assert_random_starts_converge, assert_reproduces_arc
 
 MARGIN_PER_S = SEDSConfig().stability_margin_per_s
 REPRO_MEAN_TOL_MM = 1.0  # mean distance of a reproduction to its 40 mm demo
@@ -65,18 +64,11 @@ def test_single_state_and_far_states(model):
 
 
 def test_reproduces_the_synthetic_stroke(model, demos):
-    for tr in demos:
-        xs = check_lasa.rk4_rollout(model.velocity, tr.x[:1], np.diff(tr.t_s))[:, 0]
-        assert np.mean(np.linalg.norm(xs - tr.x, axis=1)) < REPRO_MEAN_TOL_MM
-        assert np.linalg.norm(xs[-1] - GOAL_MM) < FINAL_TOL_MM
+    assert_reproduces_arc(model, demos, REPRO_MEAN_TOL_MM, FINAL_TOL_MM)
 
 
 def test_random_starts_converge_under_the_certificate_integrator(model, demos):
-    lo, hi = certificate_box(demos)
-    starts = np.random.default_rng(3).uniform(lo, hi, size=(300, 2))
-    horizon_s = 10.0 * max(tr.t_s[-1] - tr.t_s[0] for tr in demos)
-    result = converge_from(model, starts, 1.0, horizon_s, float(np.max(hi - lo)))
-    assert result["converged_fraction"] == 1.0
+    assert_random_starts_converge(model, demos, seed=3)
 
 
 def test_likelihood_objective_is_stable_and_fits(demos):
