@@ -192,6 +192,12 @@ class DemoWriter:
             meta = {**meta, "created_utc": old.get("created_utc", meta.get("created_utc"))}
         self.meta = {**meta, "episodes": episodes}
 
+    def __enter__(self) -> "DemoWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        """End of a recording session (`exc_type` set if it ended by an exception)."""
+
     def _next_index(self) -> int:
         used = [int(ANY_DEMO_RE.match(p.name).group(1)) for p in demo_files(self.folder, True)] if self.folder.is_dir() else []
         used += [int(ANY_DEMO_RE.match(e["file"]).group(1)) for e in self.meta["episodes"] if ANY_DEMO_RE.match(e.get("file", ""))]
