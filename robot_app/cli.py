@@ -234,9 +234,15 @@ def _execute(sub):
     p.add_argument("--name", help="run folder name (default: the model's name, numbered if taken)")
     p.add_argument("--skip-infeasible", action="store_true",
                    help="drop (and report) start points that fail the checks before moving, instead of stopping")
+    p.add_argument("--grid", type=int, metavar="N",
+                   help="convergence map: an N x N grid of starts over the board (unreachable ones skipped), "
+                        "simulated in --workers processes, without video unless --video")
     p.add_argument("--no-video", action="store_true", help="skip the review video")
+    p.add_argument("--video", action="store_true", help="render the review video of a --grid run too")
     p.add_argument("--video-per-start", action="store_true", help="one video file per start")
-    p.add_argument("--workers", type=int, help="render processes (default: CPU count, at most 4)")
+    p.add_argument("--no-report", action="store_true", help="do not write report.html nor refresh the runs' index.html")
+    p.add_argument("--workers", type=int,
+                   help="render processes, and simulation processes of --grid (default: CPU count, at most 4)")
     p.add_argument("--force", action="store_true",
                    help="run a model without a passed stability certificate; replace an existing --name folder")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -251,8 +257,43 @@ def _execute(sub):
             seed=args.seed, goal=args.goal, scale=args.scale, pushes=tuple(args.push),
             calibration_path=Path(args.calibration), runs_root=Path(args.runs_dir), name=args.name,
             force=args.force, speed_scale=args.speed_scale, max_speed_m_s=args.max_speed,
-            time_limit_s=args.time_limit, video=not args.no_video, video_per_start=args.video_per_start,
-            workers=args.workers, skip_infeasible=args.skip_infeasible, progress=not args.quiet))
+            time_limit_s=args.time_limit, video=_wants_video(args), video_per_start=args.video_per_start,
+            workers=args.workers, skip_infeasible=args.skip_infeasible, progress=not args.quiet, grid=args.grid,
+            report=not args.no_report))
+
+    p.set_defaults(run=run)
+
+
+def _wants_video(args) -> bool:
+    """A run renders its video unless --no-video; a --grid run only with --video."""
+    if args.video and args.no_video:
+        raise UserError("--video and --no-video contradict each other")
+    return args.video or (args.grid is None and not args.no_video)
+
+
+@subcommand
+def _report(sub):
+    p = sub.add_parser("report", help="rebuild a run's report.html (and the runs' index.html)")
+    p.add_argument("run_folder", nargs="?", help="a run folder, runs/<name>/")
+    p.add_argument("--index", nargs="?", const="runs", metavar="RUNS_DIR",
+                   help="rebuild RUNS_DIR/index.html (default: runs; with a run folder: its parent)")
+
+    def run(args):
+        from pathlib import Path
+
+        from robot_app.report import write_index, write_report
+
+        if args.run_folder is None and args.index is None:
+            raise UserError("give a run folder (runs/<name>) or --index [RUNS_DIR]")
+        if args.run_folder is not None:
+            folder = Path(args.run_folder)
+            write_report(folder, print_fn=print)
+            write_index(folder.parent if args.index is None else Path(args.index), print_fn=print)
+        else:
+            root = Path(args.index)
+            if not root.is_dir():
+                raise UserError(f"{root}: no such runs folder")
+            write_index(root, print_fn=print)
 
     p.set_defaults(run=run)
 

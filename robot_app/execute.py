@@ -61,6 +61,8 @@ class ExecuteRequest:
     video_per_start: bool = False
     workers: int = None
     progress: bool = True
+    grid: int = None  # run an N x N grid of starts over the board instead (robot_app.grid)
+    report: bool = True  # write report.html and refresh the runs' index.html
 
 
 # ----- model and placement --------------------------------------------------------------------
@@ -333,13 +335,14 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
     import torch
     from tqdm import tqdm
 
-    from robot_app.io.calibration import file_sha256
     from robot_app.robot.field import BoardField
     from robot_app.robot.kinematics import PandaKinematics
-    from robot_app.sim.execute import FIELD, ExecuteConfig, Executor, plan
+    from robot_app.sim.execute import ExecuteConfig, Executor, plan
     from robot_app.sim.scene import Scene
     from robot_app.sim.session import load_calibration_for_sim
 
+    if req.grid is not None:
+        return run_grid(req, print_fn)
     torch.set_num_threads(1)
     model = load_board_model(req.model_path, req.force) if model is None else check_model(model, req.model_path, req.force)
     cal, scene_config = load_calibration_for_sim(req.calibration_path)
@@ -380,29 +383,9 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
     a = ex.log.arrays()
     per_start = [{"index": i, "label": labels[i], "start_board_m": starts[i].tolist(),
                   **start_metrics(a, i, outcomes[i], rollouts[i], field, kin, config)} for i in range(len(starts))]
-    summary = {
-        "schema": RUN_SCHEMA, "schema_version": RUN_SCHEMA_VERSION,
-        "model": {"path": str(req.model_path), "units": model.units, "goal_model": np.asarray(model.goal).tolist(),
-                  "provenance_source": (getattr(model, "provenance", {}) or {}).get("source"),
-                  "certificate_passed": bool((getattr(model, "certificate", None) or {}).get("passed", False))},
-        "placement": {"scale_m_per_unit": placement.scale_m_per_unit, "goal_board_m": placement.goal_board_m.tolist()},
-        "field_options": {"speed_scale": field.speed_scale, "max_speed_m_s": field.max_speed_m_s},
-        "calibration": {"path": str(req.calibration_path), "sha256": file_sha256(req.calibration_path),
-                        "T_base_board": cal.board.T_world_board.tolist()},
-        "config": {"time_limit_s": config.time_limit_s, "goal_tol_mm": config.goal_tol_m * 1e3,
-                   "speed_tol_mm_s": config.speed_tol_m_s * 1e3, "control_hz": scene_config.sim_hz,
-                   "control": {k: getattr(config.control, k) for k in config.control.__dataclass_fields__}},
-        "pushes": [vars(ps) for ps in pushes],
-        "skipped_starts": [{"index_requested": i, "start_board_m": requested[i].tolist(), "reason": why}
-                           for i, why in skipped],
-        "all_converged": all(s["converged"] for s in per_start),
-        "max_final_error_mm": max(s["final_error_mm"] for s in per_start),
-        "max_deviation_from_rollout_mm": max((s["max_deviation_from_rollout_mm"] or 0.0) for s in per_start),
-        "max_off_plane_mm": max((s["max_off_plane_mm"] or 0.0) for s in per_start),
-        "control_step": _timing(a, a["phase"] == FIELD),
-        "simulated_s": sim_s, "control_loop_wall_s": loop_wall,
-        "starts": per_start,
-    }
+    skipped_list = [{"index_requested": i, "start_board_m": requested[i].tolist(), "reason": why} for i, why in skipped]
+    summary = run_summary(req, model, cal, scene_config, field, config, pushes, skipped_list, per_start, a, sim_s,
+                          loop_wall)
     clear_run_folder(folder)
     write_npz_compressed_atomic(folder / "log.npz", **a, starts_board_m=starts, goal_board_m=field.goal_board_m,
                                 **{f"rollout_{i:02d}_board_m": r for i, r in enumerate(rollouts)})
@@ -413,6 +396,141 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
         write_json_atomic(folder / "summary.json", summary)
     summary["folder"] = str(folder)
     print_fn(format_summary(summary))
+    if req.report:
+        write_reports(folder, model, print_fn)
+    return summary
+
+
+def write_reports(folder: Path, model, print_fn) -> None:
+    """The run's ``report.html`` and the refreshed ``index.html`` of its runs folder."""
+    from robot_app.report import write_index, write_report
+
+    write_report(folder, model=model, print_fn=print_fn)
+    write_index(folder.parent, print_fn=print_fn)
+
+
+def run_grid(req: ExecuteRequest, print_fn=print) -> dict:
+    """``execute --grid N``: an N x N grid of starts over the board, simulated in parallel processes."""
+    from robot_app.grid import GridSettings, grid_points, grid_run_parts, merge_logs, model_file, run_grid_jobs
+    from robot_app.robot.field import BoardField
+    from robot_app.robot.kinematics import PandaKinematics
+    from robot_app.sim.execute import ExecuteConfig, check_point
+    from robot_app.sim.session import load_calibration_for_sim
+
+    if req.starts or req.from_demos or req.random:
+        raise UserError("--grid N replaces the start points: drop --start, --from-demos and --random")
+    if any(ps.start is not None for ps in req.pushes):
+        raise UserError("--grid N: a push applies to every grid start (--push T,DU,DV without a start index)")
+    model = load_board_model(model_file(req.model_path), req.force)
+    cal, scene_config = load_calibration_for_sim(req.calibration_path)
+    placement = default_placement(model, req.scale, req.goal)
+    field = BoardField(model, placement, req.speed_scale, req.max_speed_m_s)
+    config = ExecuteConfig(time_limit_s=req.time_limit_s, rest_s=0.0)
+    starts = grid_points(req.grid, cal.board.size_m)
+    check_point(PandaKinematics(pen_offset_m=cal.pen_offset_m), cal.board, field.goal_board_m, "the goal")
+    folder = run_folder(req.runs_root, req.name, req.model_path, req.force)
+    settings = GridSettings(scale=placement.scale_m_per_unit, goal_board_m=tuple(placement.goal_board_m.tolist()),
+                            speed_scale=req.speed_scale, max_speed_m_s=req.max_speed_m_s,
+                            time_limit_s=req.time_limit_s, pushes=tuple(req.pushes))
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    results = run_grid_jobs(req.model_path, req.calibration_path, starts, settings, req.workers, req.progress)
+    wall_s = time.perf_counter() - wall0
+    kept, metrics, logs, rollouts, skipped = grid_run_parts(starts, results)
+    if not kept:
+        raise UserError(f"--grid {req.grid}: every start failed the reach checks")
+    a = merge_logs(logs)
+    per_start = [{"index": j, "label": f"grid {i}", "start_board_m": starts[i].tolist(), **m}
+                 for j, (i, m) in enumerate(zip(kept, metrics))]
+    skipped_list = [{"index_requested": i, "start_board_m": starts[i].tolist(), "reason": why} for i, why in skipped]
+    summary = run_summary(req, model, cal, scene_config, field, config, req.pushes, skipped_list, per_start, a,
+                          sum(r.get("simulated_s", 0.0) for r in results), wall_s)
+    summary["grid"] = {"n": req.grid, "requested": len(starts), "executed": len(kept), "skipped": len(skipped),
+                       "converged": sum(m["converged"] for m in metrics), "workers": req.workers,
+                       "wall_s": wall_s, "cpu_s_workers": sum(r["cpu_s"] for r in results),
+                       "cpu_s_parent": time.process_time() - cpu0, "log_stride_ticks": settings.log_stride}
+    summary["control_step_note"] = f"from every {settings.log_stride}th logged tick; per-start figures use every tick"
+    clear_run_folder(folder)
+    kept_starts = starts[kept]
+    write_npz_compressed_atomic(folder / "log.npz", **a, starts_board_m=kept_starts, goal_board_m=field.goal_board_m,
+                                **{f"rollout_{i:02d}_board_m": r for i, r in enumerate(rollouts)})
+    write_json_atomic(folder / "summary.json", summary)
+    if req.video:
+        demos_board = [placement.to_board(d) for d in model_demos(model)]
+        summary["video"] = build_video(folder, a, kept_starts, [f"grid {i}" for i in kept], field, demos_board,
+                                       cal.board, scene_config, Path(req.model_path).name, req.video_per_start,
+                                       req.workers, req.progress)
+        write_json_atomic(folder / "summary.json", summary)
+    summary["folder"] = str(folder)
+    print_fn(format_summary(summary))
+    g = summary["grid"]
+    print_fn(f"grid {req.grid}x{req.grid}: {g['executed']} executed ({g['converged']} converged), {g['skipped']} "
+             f"skipped; {wall_s:.1f} s wall, {g['cpu_s_workers']:.1f} s CPU in the simulation processes")
+    if req.report:
+        write_reports(folder, model, print_fn)
+    return summary
+
+
+CERTIFICATE_KEYS = ("passed", "det_min", "det_max", "converged_fraction", "starts", "tolerance", "units",
+                    "convergence_time_bound_s")  # the model certificate's entries a run summary repeats
+
+
+def model_info(model, path) -> dict:
+    """The model's entry of a run summary: file, method, preset, units, goal, source, certificate."""
+    prov = getattr(model, "provenance", {}) or {}
+    cert = getattr(model, "certificate", None)
+    return {"path": str(path), "method": getattr(model, "method", None), "preset": prov.get("preset"),
+            "units": model.units, "goal_model": np.asarray(model.goal).tolist(), "provenance_source": prov.get("source"),
+            "certificate_passed": bool((cert or {}).get("passed", False)),
+            "certificate": {k: cert[k] for k in CERTIFICATE_KEYS if k in cert} if isinstance(cert, dict) else None}
+
+
+def run_info() -> dict:
+    """How and when the run was made: the command line, the UTC date, software versions."""
+    import platform
+    import shlex
+    from importlib.metadata import PackageNotFoundError, version
+
+    from robot_app import __version__
+
+    versions = {"robot_app": __version__, "python": platform.python_version()}
+    for dist in ("numpy", "torch", "pybullet", "pin", "matplotlib"):
+        try:
+            versions[dist] = version(dist)
+        except PackageNotFoundError:
+            pass
+    return {"command": "python -m robot_app " + shlex.join(sys.argv[1:]) if sys.argv[0].endswith("__main__.py")
+            else shlex.join(sys.argv), "date_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()),
+            "versions": versions}
+
+
+def run_summary(req, model, cal, scene_config, field, config, pushes, skipped_list, per_start, a, sim_s,
+                loop_wall) -> dict:
+    """The ``summary.json`` of a run (see the README's execute section)."""
+    from robot_app.io.calibration import file_sha256
+    from robot_app.sim.execute import FIELD
+
+    summary = {
+        "schema": RUN_SCHEMA, "schema_version": RUN_SCHEMA_VERSION,
+        "model": model_info(model, req.model_path),
+        "placement": {"scale_m_per_unit": field.placement.scale_m_per_unit,
+                      "goal_board_m": field.placement.goal_board_m.tolist()},
+        "field_options": {"speed_scale": field.speed_scale, "max_speed_m_s": field.max_speed_m_s},
+        "calibration": {"path": str(req.calibration_path), "sha256": file_sha256(req.calibration_path),
+                        "T_base_board": cal.board.T_world_board.tolist(), "board_size_m": list(cal.board.size_m)},
+        "config": {"time_limit_s": config.time_limit_s, "goal_tol_mm": config.goal_tol_m * 1e3,
+                   "speed_tol_mm_s": config.speed_tol_m_s * 1e3, "control_hz": scene_config.sim_hz,
+                   "control": {k: getattr(config.control, k) for k in config.control.__dataclass_fields__}},
+        "pushes": [vars(ps) for ps in pushes],
+        "skipped_starts": skipped_list,
+        "all_converged": all(s["converged"] for s in per_start),
+        "max_final_error_mm": max(s["final_error_mm"] for s in per_start),
+        "max_deviation_from_rollout_mm": max((s["max_deviation_from_rollout_mm"] or 0.0) for s in per_start),
+        "max_off_plane_mm": max((s["max_off_plane_mm"] or 0.0) for s in per_start),
+        "control_step": _timing(a, a["phase"] == FIELD),
+        "simulated_s": sim_s, "control_loop_wall_s": loop_wall,
+        "starts": per_start,
+        "run": run_info(),
+    }
     return summary
 
 

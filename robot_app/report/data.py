@@ -1,0 +1,159 @@
+"""A run folder as plain arrays: its summary, its log split per start, V along each path.
+
+Pure NumPy (no plotting, no simulator): what the figures and the page show is computed here,
+so it can be tested on small synthetic logs.
+"""
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from robot_app.errors import file_error
+
+# phases of the log (robot_app.sim.execute; repeated here so the report never imports the simulator)
+APPROACH, FIELD, PUSH, REST = 0, 1, 2, 3
+V_RISE_REL_TOL = 1e-3  # a rise of V smaller than this fraction of V where it began is numerical noise
+V_MIN_DIST_M = 1e-3  # inside this distance of the goal (the convergence tolerance) V is not checked, m
+
+
+@dataclass
+class Run:
+    """One run folder, read.
+
+    Attributes
+    ----------
+    folder : Path
+    summary : dict
+        ``summary.json``.
+    log : dict of ndarray
+        ``log.npz`` (per tick: ``t_s (T,)``, ``start (T,)``, ``phase (T,)``, ``p_board_m (T, 2)``, ...).
+    rollouts : list of ndarray (K_s, 2)
+        Each executed start's field RK4 rollout, board m.
+    """
+
+    folder: Path
+    summary: dict
+    log: dict
+    rollouts: list
+
+    @property
+    def starts(self) -> list:
+        return self.summary["starts"]
+
+    @property
+    def goal_board_m(self) -> np.ndarray:
+        return np.asarray(self.summary["placement"]["goal_board_m"], dtype=float)
+
+
+def load_run(folder) -> Run:
+    """Read ``summary.json`` and ``log.npz`` of a run folder (a clear error if either is missing or bad)."""
+    folder = Path(folder)
+    spath, lpath = folder / "summary.json", folder / "log.npz"
+    for p in (spath, lpath):
+        if not p.is_file():
+            raise file_error(p, "not found; is this a run folder written by `execute`?")
+    try:
+        summary = json.loads(spath.read_text())
+    except (OSError, ValueError) as e:
+        raise file_error(spath, f"not readable JSON ({e})")
+    if not isinstance(summary, dict) or summary.get("schema") != "robot_app.run" or "starts" not in summary:
+        raise file_error(spath, "not a robot_app run summary")
+    try:
+        with np.load(lpath, allow_pickle=False) as z:
+            log = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as e:
+        raise file_error(lpath, f"not a readable .npz ({e})")
+    for k in ("t_s", "start", "phase", "p_board_m", "w_board_m", "dq_rad_s"):
+        if k not in log:
+            raise file_error(lpath, f"has no array {k!r}")
+    rollouts = [log[k] for k in sorted(k for k in log if k.startswith("rollout_"))]
+    return Run(folder, summary, log, rollouts)
+
+
+def start_ticks(log, i: int) -> np.ndarray:
+    """Log indices of start `i` from its field phase on (field and push ticks, in order)."""
+    mine = (log["start"] == i) & ((log["phase"] == FIELD) | (log["phase"] == PUSH))
+    return np.flatnonzero(mine)
+
+
+def video_seek_s(log) -> np.ndarray:
+    """Video time (s) at which each start's ticks begin (the video starts at the first tick)."""
+    n = int(log["start"].max()) + 1 if len(log["start"]) else 0
+    t0 = log["t_s"][0]
+    return np.array([log["t_s"][np.flatnonzero(log["start"] == i)[0]] - t0 for i in range(n)])
+
+
+def series(log, i: int, dq_max_rad_s) -> dict:
+    """Start `i` against time since its field phase began.
+
+    Returns
+    -------
+    dict
+        ``t_s (K,)``, ``p_board_m (K, 2)``, ``push (K,)`` bool, ``distance_m (K,)`` to the goal,
+        ``speed_m_s (K,)`` of the pen on the board, ``height_m (K,)`` above the plane and
+        ``joint_ratio (K,)``: the largest ``|dq_j| / dq_max_j``.
+    """
+    k = start_ticks(log, i)
+    t = log["t_s"][k] - log["t_s"][k[0]] if len(k) else np.zeros(0)
+    p = log["p_board_m"][k]
+    goal = np.asarray(log["goal_board_m"], dtype=float) if "goal_board_m" in log else np.zeros(2)
+    speed = np.linalg.norm(np.gradient(p, t, axis=0), axis=1) if len(k) > 2 else np.zeros(len(k))
+    return {"t_s": t, "p_board_m": p, "push": log["phase"][k] == PUSH,
+            "distance_m": np.linalg.norm(p - goal, axis=1), "speed_m_s": speed, "height_m": log["w_board_m"][k],
+            "joint_ratio": np.max(np.abs(log["dq_rad_s"][k]) / np.asarray(dq_max_rad_s), axis=1)}
+
+
+def push_segments(log, i: int) -> list:
+    """Each push of start `i` as (from (2,), to (2,)) board points: where the hand took and left the pen."""
+    k = np.flatnonzero((log["start"] == i) & (log["phase"] == PUSH))
+    if not len(k):
+        return []
+    runs = np.split(k, np.flatnonzero(np.diff(k) > 1) + 1)
+    p = log["p_board_m"]
+    return [(p[r[0]], p[r[-1]]) for r in runs]
+
+
+def v_rises(t_s, V, push, distance_m, rel_tol: float = V_RISE_REL_TOL, min_dist_m: float = V_MIN_DIST_M) -> list:
+    """Where V rose along a path outside pushes.
+
+    A rise is a run of consecutive field-phase samples (not broken by a push) over which V
+    increases, farther than `min_dist_m` from the goal, by more than `rel_tol` of V where it
+    began.
+
+    Parameters
+    ----------
+    t_s, V, distance_m : ndarray (K,)
+        Time, V and distance to the goal at each sample.
+    push : ndarray (K,) bool
+        Samples during a push (V may rise there: the hand moves the pen).
+
+    Returns
+    -------
+    list of dict
+        ``t_from_s``, ``t_to_s``, ``rise_rel`` (``V_to / V_from - 1``) per rise, in time order.
+    """
+    V = np.asarray(V, dtype=float)
+    ok = ~np.asarray(push, dtype=bool) & (np.asarray(distance_m) > min_dist_m)
+    up = ok[1:] & ok[:-1] & (np.diff(V) > 0)  # step k -> k+1 rises
+    out = []
+    if not up.any():
+        return out
+    edges = np.diff(np.concatenate([[0], up.astype(np.int8), [0]]))
+    for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
+        rel = V[b] / V[a] - 1.0 if V[a] > 0 else np.inf
+        if rel > rel_tol:
+            out.append({"t_from_s": float(t_s[a]), "t_to_s": float(t_s[b]), "rise_rel": float(rel)})
+    return out
+
+
+def energy_along(run: Run, model, placement, dq_max_rad_s) -> list:
+    """V (model's energy at the executed pen positions) and its rises, per start: list of dict."""
+    out = []
+    for i in range(len(run.starts)):
+        s = series(run.log, i, dq_max_rad_s)
+        V = model.energy(placement.to_model(s["p_board_m"])) if len(s["t_s"]) else np.zeros(0)
+        out.append({"t_s": s["t_s"], "V": V, "push": s["push"],
+                    "rises": v_rises(s["t_s"], V, s["push"], s["distance_m"])})
+    return out
