@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from robot_app.io.atomic import write_bytes_atomic, write_png_atomic
+from robot_app.io.atomic import write_bytes_atomic
+from robot_app.io.atomic import write_png_atomic
 from robot_app.report import data, figures, page
 from robot_app.sim_defaults import BOARD_SIZE_M
 
@@ -21,6 +22,11 @@ DEVIATION_LIMIT_MM = 1.0  # a start whose path leaves its rollout by more than t
 OFF_PLANE_LIMIT_MM = 0.5  # ... or that leaves the plane by more than this, mm
 JOINT_MARGIN_MIN_RAD = 0.1  # ... or that comes closer than this to a joint limit (the planning margin), rad
 RATIO_TOL = 1e-6  # a joint-speed ratio this far above the controller's cap still counts as at the cap
+
+
+def save_figure(path, fig) -> None:
+    """A figure as PNG, cropped to its content."""
+    write_png_atomic(path, fig, bbox_inches="tight", pad_inches=0.08)
 
 
 # ----- inputs ----------------------------------------------------------------------------------
@@ -112,7 +118,9 @@ def energy_html(energies, summary) -> str:
 def meta_items(summary: dict, folder: Path) -> list:
     m, cal, run = summary["model"], summary["calibration"], summary.get("run", {})
     cert = m.get("certificate") or {}
-    if "passed" in cert or "certificate_passed" in m:
+    if "certificate" in m and m["certificate"] is None:
+        cert_html = "none (the model has no stability certificate; run with --force)"
+    elif "passed" in cert or "certificate_passed" in m:
         passed = bool(cert.get("passed", m.get("certificate_passed")))
         parts = [page.badge(passed)]
         if "det_min" in cert:
@@ -186,17 +194,17 @@ def write_report(folder, model=None, print_fn=None) -> Path:
     figdir = folder / FIG_DIR
     starts = np.array([st["start_board_m"] for st in s["starts"]], dtype=float).reshape(-1, 2)
     pushes = [data.push_segments(run.log, i) for i in range(n)]
-    write_png_atomic(figdir / "overview.png", figures.overview_figure(
+    save_figure(figdir / "overview.png", figures.overview_figure(
         board_size, run.goal_board_m, [x["p_board_m"] for x in series], run.rollouts, starts,
         [st["label"] for st in s["starts"]], [st["converged"] for st in s["starts"]], pushes, demos_board))
-    write_png_atomic(figdir / "time.png", figures.time_figure(
+    save_figure(figdir / "time.png", figures.time_figure(
         series, s["config"]["goal_tol_mm"] * 1e-3, s["config"].get("control", {}).get("joint_speed_fraction", 0.9)))
     fld = run.log["phase"] == data.FIELD
     us = {k: run.log[k][fld] * 1e6 for k in ("step_s", "field_s", "kinematics_s", "solve_s") if k in run.log}
-    write_png_atomic(figdir / "timing.png", figures.timing_figure(
+    save_figure(figdir / "timing.png", figures.timing_figure(
         us.get("step_s", []), us.get("field_s", []), us.get("kinematics_s", []), us.get("solve_s", [])))
     if energies is not None:
-        write_png_atomic(figdir / "energy.png", figures.energy_figure(energies))
+        save_figure(figdir / "energy.png", figures.energy_figure(energies))
     grid_html = ""
     if "grid" in s:
         grid_html = _grid(s, model, placement, board_size, run.goal_board_m, starts, demos_board, figdir)
@@ -244,7 +252,7 @@ def _grid(s, model, placement, board_size, goal, starts, demos_board, figdir) ->
     skipped = np.array([k["start_board_m"] for k in s.get("skipped_starts", [])], dtype=float).reshape(-1, 2)
     t = np.array([np.nan if st["time_to_converge_s"] is None else st["time_to_converge_s"] for st in s["starts"]])
     conv = np.array([st["converged"] for st in s["starts"]], dtype=bool)
-    write_png_atomic(figdir / "grid_map.png", figures.grid_map_figure(
+    save_figure(figdir / "grid_map.png", figures.grid_map_figure(
         board_size, goal, None if field is None else field.velocity, energy, starts, t, conv, skipped, demos_board))
     g = s["grid"]
     note = (f"{g['n']} x {g['n']} starts over the board (cell centres): {int(conv.sum())} converged, "

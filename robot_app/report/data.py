@@ -16,6 +16,7 @@ from robot_app.errors import file_error
 APPROACH, FIELD, PUSH, REST = 0, 1, 2, 3
 V_RISE_REL_TOL = 1e-3  # a rise of V smaller than this fraction of V where it began is numerical noise
 V_MIN_DIST_M = 1e-3  # inside this distance of the goal (the convergence tolerance) V is not checked, m
+SPEED_WINDOW_S = 0.01  # pen speed: central difference over this time (the 1 kHz positions are noisy), s
 
 
 @dataclass
@@ -99,10 +100,23 @@ def series(log, i: int, dq_max_rad_s) -> dict:
     t = log["t_s"][k] - log["t_s"][k[0]] if len(k) else np.zeros(0)
     p = log["p_board_m"][k]
     goal = np.asarray(log["goal_board_m"], dtype=float) if "goal_board_m" in log else np.zeros(2)
-    speed = np.linalg.norm(np.gradient(p, t, axis=0), axis=1) if len(k) > 2 else np.zeros(len(k))
+    speed = windowed_speed(t, p, SPEED_WINDOW_S)
     return {"t_s": t, "p_board_m": p, "push": log["phase"][k] == PUSH,
             "distance_m": np.linalg.norm(p - goal, axis=1), "speed_m_s": speed, "height_m": log["w_board_m"][k],
             "joint_ratio": np.max(np.abs(log["dq_rad_s"][k]) / np.asarray(dq_max_rad_s), axis=1)}
+
+
+def windowed_speed(t_s, p, window_s: float) -> np.ndarray:
+    """Speed (K,) of a path p (K, d) sampled at t_s (K,): ``|p(t + w/2) - p(t - w/2)| / w`` (one-sided at the ends)."""
+    t_s = np.asarray(t_s, dtype=float)
+    if len(t_s) < 2:
+        return np.zeros(len(t_s))
+    lo = np.clip(np.searchsorted(t_s, t_s - window_s / 2), 0, len(t_s) - 1)
+    hi = np.clip(np.searchsorted(t_s, t_s + window_s / 2, side="right") - 1, 0, len(t_s) - 1)
+    same = hi == lo
+    hi[same] = np.minimum(lo[same] + 1, len(t_s) - 1)
+    lo[same] = hi[same] - 1
+    return np.linalg.norm(p[hi] - p[lo], axis=1) / (t_s[hi] - t_s[lo])
 
 
 def push_segments(log, i: int) -> list:

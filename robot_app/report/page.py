@@ -41,7 +41,7 @@ figure { margin:0; } figure img { max-width:100%; height:auto; display:block; ma
 .figrow { display:flex; flex-wrap:wrap; gap:12px; justify-content:center; }
 table { border-collapse:collapse; width:100%; font-variant-numeric:tabular-nums; font-size:13px; }
 th, td { padding:4px 8px; border-bottom:1px solid var(--line); text-align:right; white-space:nowrap; }
-th { background:#f3f5f8; position:sticky; top:0; font-weight:600; }
+th { background:#f3f5f8; position:sticky; top:0; font-weight:600; white-space:normal; vertical-align:bottom; }
 td.l, th.l { text-align:left; }
 td.bad { background:var(--bad); color:var(--badink); font-weight:600; }
 .tablewrap { max-height:520px; overflow:auto; border:1px solid var(--line); border-radius:6px; }

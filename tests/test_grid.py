@@ -1,0 +1,102 @@
+"""The convergence map: ``execute --grid N`` on a small real model, checked against single-start runs."""
+
+import json
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from report_fixtures import SPEED_SCALE, tiny_model_file
+from sim_fixtures import write_default_calibration
+
+from robot_app.cli import main
+from robot_app.errors import UserError
+from robot_app.execute import ExecuteRequest, default_placement, load_board_model, run_execute
+from robot_app.grid import (GridSettings, close_contexts, decimate_log, grid_points, grid_run_parts, merge_logs,
+                            run_grid_start)
+
+BOARD_M = (0.5, 0.4)
+TIME_LIMIT_S = 4.0
+
+
+def test_grid_points_are_the_cell_centres():
+    p = grid_points(4, BOARD_M)
+    assert p.shape == (16, 2)
+    assert_allclose(np.unique(p[:, 0]), [-0.1875, -0.0625, 0.0625, 0.1875])
+    assert_allclose(np.unique(p[:, 1]), [-0.15, -0.05, 0.05, 0.15])
+    assert_allclose(p.mean(axis=0), 0.0, atol=1e-12)
+    assert_allclose(grid_points(1, BOARD_M), [[0.0, 0.0]])
+    with pytest.raises(UserError, match="--grid 0"):
+        grid_points(0, BOARD_M)
+
+
+def test_decimate_and_merge_logs():
+    a = {"t_s": np.arange(25) * 1e-3, "start": np.zeros(25, dtype=np.int32), "x": np.arange(25.0)}
+    d = decimate_log(a, 10)
+    assert_allclose(d["x"], [0, 10, 20, 24])
+    m = merge_logs([d, d])
+    assert_allclose(m["start"], [0, 0, 0, 0, 1, 1, 1, 1])
+    assert np.all(np.diff(m["t_s"]) > 0)
+    kept, metrics, logs, rollouts, skipped = grid_run_parts(
+        np.zeros((3, 2)), [{"metrics": 1, "log": d, "rollout": 0}, {"skipped": "why", "cpu_s": 0.0},
+                           {"metrics": 2, "log": d, "rollout": 0}])
+    assert kept == [0, 2] and metrics == [1, 2] and skipped == [(1, "why")]
+
+
+@pytest.fixture(scope="module")
+def cell(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("grid")
+    return tmp, write_default_calibration(tmp / "board.json"), tiny_model_file(tmp / "tiny.pt")
+
+
+def test_a_start_off_the_board_is_skipped_with_its_reason(cell):
+    tmp, cal, model = cell
+    placement = default_placement(load_board_model(model, force=True))
+    settings = GridSettings(scale=placement.scale_m_per_unit, goal_board_m=tuple(placement.goal_board_m))
+    try:
+        r = run_grid_start(model, cal, (0.3, 0.0), settings)
+    finally:
+        close_contexts()
+    assert set(r) == {"skipped", "cpu_s"} and "outside" in r["skipped"] and "board" in r["skipped"]
+
+
+def test_grid_run_in_two_processes_matches_single_start_runs(cell, capsys):
+    tmp, cal, model = cell
+    code = main(["execute", str(model), "--grid", "2", "--calibration", str(cal), "--runs-dir", str(tmp / "runs"),
+                 "--name", "grid", "--force", "--time-limit", str(TIME_LIMIT_S), "--speed-scale", str(SPEED_SCALE),
+                 "--workers", "2", "--quiet"])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    folder = tmp / "runs" / "grid"
+    s = json.loads((folder / "summary.json").read_text())
+    g = s["grid"]
+    assert g["n"] == 2 and g["requested"] == 4 and g["executed"] + g["skipped"] == 4
+    assert len(s["starts"]) == g["executed"] and len(s["skipped_starts"]) == g["skipped"]
+    assert g["wall_s"] > 0 and g["cpu_s_workers"] > 0
+    assert not list(folder.glob("*.mp4")), "no video by default"
+    html = (folder / "report.html").read_text()
+    assert 'src="report/grid_map.png"' in html and (folder / "report" / "grid_map.png").stat().st_size > 10_000
+    assert "grid" in (tmp / "runs" / "index.html").read_text()
+    # y_dot = -y converges from every start on the board
+    assert all(st["converged"] for st in s["starts"])
+    # the grid's first start, run on its own by the ordinary execute: the same outcome
+    first = s["starts"][0]
+    alone = run_execute(ExecuteRequest(model_path=model, starts=(tuple(first["start_board_m"]),), calibration_path=cal,
+                                       runs_root=tmp / "runs", name="alone", force=True, video=False, report=False,
+                                       progress=False, time_limit_s=TIME_LIMIT_S, speed_scale=SPEED_SCALE),
+                        print_fn=lambda *_: None)["starts"][0]
+    for key in ("converged", "time_to_converge_s", "final_error_mm", "max_deviation_from_rollout_mm",
+                "max_off_plane_mm", "peak_joint_speed_ratio"):
+        assert first[key] == pytest.approx(alone[key], rel=1e-6, abs=1e-9), key
+    # the decimated log still holds every start from its field phase on
+    with np.load(folder / "log.npz") as z:
+        assert sorted(set(z["start"].tolist())) == list(range(g["executed"]))
+        assert np.all(np.diff(z["t_s"]) > 0)
+
+
+def test_grid_refuses_explicit_starts(cell, capsys):
+    tmp, cal, model = cell
+    code = main(["execute", str(model), "--grid", "2", "--start", "0.1,0.1", "--calibration", str(cal),
+                 "--runs-dir", str(tmp / "runs2"), "--force", "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.startswith("error: --grid") and "\n" not in err
+    assert not (tmp / "runs2").exists()
