@@ -411,7 +411,8 @@ def write_reports(folder: Path, model, print_fn) -> None:
 
 def run_grid(req: ExecuteRequest, print_fn=print) -> dict:
     """``execute --grid N``: an N x N grid of starts over the board, simulated in parallel processes."""
-    from robot_app.grid import GridSettings, grid_points, grid_run_parts, merge_logs, model_file, run_grid_jobs
+    from robot_app.grid import (GridSettings, default_workers, grid_points, grid_run_parts, merge_logs, model_file,
+                                rollouts, run_grid_jobs)
     from robot_app.robot.field import BoardField
     from robot_app.robot.kinematics import PandaKinematics
     from robot_app.sim.execute import ExecuteConfig, check_point
@@ -433,7 +434,9 @@ def run_grid(req: ExecuteRequest, print_fn=print) -> dict:
                             speed_scale=req.speed_scale, max_speed_m_s=req.max_speed_m_s,
                             time_limit_s=req.time_limit_s, pushes=tuple(req.pushes))
     wall0, cpu0 = time.perf_counter(), time.process_time()
-    results = run_grid_jobs(req.model_path, req.calibration_path, starts, settings, req.workers, req.progress)
+    workers = default_workers() if req.workers is None else req.workers
+    paths = rollouts(field, starts, settings)
+    results = run_grid_jobs(req.model_path, req.calibration_path, starts, settings, workers, req.progress, paths)
     wall_s = time.perf_counter() - wall0
     kept, metrics, logs, rollouts, skipped = grid_run_parts(starts, results)
     if not kept:
@@ -445,7 +448,7 @@ def run_grid(req: ExecuteRequest, print_fn=print) -> dict:
     summary = run_summary(req, model, cal, scene_config, field, config, req.pushes, skipped_list, per_start, a,
                           sum(r.get("simulated_s", 0.0) for r in results), wall_s)
     summary["grid"] = {"n": req.grid, "requested": len(starts), "executed": len(kept), "skipped": len(skipped),
-                       "converged": sum(m["converged"] for m in metrics), "workers": req.workers,
+                       "converged": sum(m["converged"] for m in metrics), "workers": workers,
                        "wall_s": wall_s, "cpu_s_workers": sum(r["cpu_s"] for r in results),
                        "cpu_s_parent": time.process_time() - cpu0, "log_stride_ticks": settings.log_stride}
     summary["control_step_note"] = f"from every {settings.log_stride}th logged tick; per-start figures use every tick"

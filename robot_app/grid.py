@@ -10,6 +10,7 @@ Starts that fail the reach checks are skipped (listed in ``summary.json`` with t
 never fatal: a grid over the whole board always has some.
 """
 
+import atexit
 import multiprocessing as mp
 import os
 import sys
@@ -96,8 +97,11 @@ def decimate_log(a: dict, stride: int) -> dict:
     return {k: v[keep] for k, v in a.items()}
 
 
-def run_grid_start(model_path, calibration_path, start_board_m, settings: GridSettings) -> dict:
+def run_grid_start(model_path, calibration_path, start_board_m, settings: GridSettings, rollout=None) -> dict:
     """Plan and execute one grid start in this process.
+
+    `rollout` (K, 2) is the field's own RK4 path from the start (`rollouts` below), if the
+    caller computed it; else it is computed here.
 
     Returns
     -------
@@ -113,7 +117,8 @@ def run_grid_start(model_path, calibration_path, start_board_m, settings: GridSe
     ctx = _context(model_path, calibration_path, settings)
     kin, board, field, config = ctx["kin"], ctx["cal"].board, ctx["field"], ctx["config"]
     start = np.asarray(start_board_m, dtype=float).reshape(1, 2)
-    kept, q_hover, rollouts, skipped = plan(kin, board, field, start, config, skip_infeasible=True)
+    kept, q_hover, rollouts, skipped = plan(kin, board, field, start, config, skip_infeasible=True,
+                                            rollouts=None if rollout is None else [np.asarray(rollout, dtype=float)])
     if not kept:
         return {"skipped": skipped[0][1].replace("start 0", "the start"), "cpu_s": time.process_time() - cpu0}
     scene = ctx["scene"]
@@ -127,13 +132,34 @@ def run_grid_start(model_path, calibration_path, start_board_m, settings: GridSe
 
 
 # ----- the pool (runs in the parent) --------------------------------------------------------------
+def rollouts(field, starts, settings: GridSettings) -> list:
+    """The field's RK4 paths from all starts (S, 2) at once: list of (K_s, 2), board m.
+
+    One batched integration instead of one per job: for a 10 x 10 grid this is most of the
+    planning time saved (a single-state field call costs about as much as a 100-state one).
+    """
+    from robot_app.robot.paths import rollout_to_goal
+    from robot_app.sim.execute import ROLLOUT_DT_S, ExecuteConfig
+
+    config = ExecuteConfig(time_limit_s=settings.time_limit_s)
+    return rollout_to_goal(field.velocity, np.asarray(starts, dtype=float), field.goal_board_m, ROLLOUT_DT_S,
+                           config.time_limit_s, config.goal_tol_m)
+
+
+def _init_worker() -> None:
+    atexit.register(close_contexts)  # close the scene before the interpreter tears PyBullet down
+
+
 def default_workers() -> int:
     return max(1, min(os.cpu_count() or 1, 4))
 
 
 def run_grid_jobs(model_path, calibration_path, starts, settings: GridSettings, workers: int = None,
-                  progress: bool = True) -> list:
-    """`run_grid_start` for every start (S, 2), in `workers` processes (0: in this one); results in order."""
+                  progress: bool = True, paths=None) -> list:
+    """`run_grid_start` for every start (S, 2), in `workers` processes (0: in this one); results in order.
+
+    `paths` are the starts' rollouts (`rollouts`), passed on to the jobs.
+    """
     from tqdm import tqdm
 
     workers = default_workers() if workers is None else int(workers)
@@ -142,13 +168,15 @@ def run_grid_jobs(model_path, calibration_path, starts, settings: GridSettings, 
     try:
         if workers == 0:
             for i, s in enumerate(starts):
-                results[i] = run_grid_start(model_path, calibration_path, tuple(s), settings)
+                results[i] = run_grid_start(model_path, calibration_path, tuple(s), settings,
+                                            None if paths is None else paths[i])
                 bar.update()
             close_contexts()
             return results
-        with ProcessPoolExecutor(min(workers, len(starts)), mp_context=mp.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(min(workers, len(starts)), mp_context=mp.get_context("spawn"),
+                                 initializer=_init_worker) as pool:
             futures = {pool.submit(run_grid_start, str(model_path), str(calibration_path), tuple(map(float, s)),
-                                   settings): i for i, s in enumerate(starts)}
+                                   settings, None if paths is None else paths[i]): i for i, s in enumerate(starts)}
             try:
                 for f in as_completed(futures):
                     results[futures[f]] = f.result()

@@ -29,6 +29,12 @@ def thin(n: int, most: int = PLOT_POINTS) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, most).round().astype(int))
 
 
+def spans(t, mask) -> list:
+    """(t_from, t_to) of each run of consecutive True samples of `mask` (K,) over times `t` (K,)."""
+    edges = np.diff(np.concatenate([[0], np.asarray(mask, dtype=np.int8), [0]]))
+    return [(t[a], t[b - 1]) for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1))]
+
+
 def start_colours(n: int) -> list:
     """One colour per start: tab10 for a few, a continuous map for a grid."""
     if n <= 10:
@@ -120,6 +126,9 @@ def time_figure(series_list, goal_tol_m: float, joint_limit_ratio: float):
         axes[0, 1].plot(t, s["speed_m_s"][k] * 1e3, **kw)
         axes[1, 0].plot(t, s["height_m"][k] * 1e3, **kw)
         axes[1, 1].plot(t, s["joint_ratio"][k], **kw)
+        for a, b in spans(s["t_s"], s["push"]) if few else ():
+            for ax in axes.ravel():
+                ax.axvspan(a, b, color=cols[i], alpha=0.12, lw=0)
     axes[0, 0].axhline(goal_tol_m * 1e3, color="#444444", ls=":", lw=1)
     axes[0, 0].set_ylabel("distance to goal (mm)")
     axes[0, 1].set_ylabel("pen speed (mm/s)")
@@ -150,9 +159,8 @@ def energy_figure(energies):
         k = thin(len(v))
         ax.semilogy(e["t_s"][k], np.maximum(v[k], 1e-12), color=cols[i], lw=1.2 if few else 0.6,
                     label=f"{i + 1}" if few else None)
-        if e["push"].any():
-            t = e["t_s"][e["push"]]
-            ax.axvspan(t.min(), t.max(), color="#999999", alpha=0.15, lw=0)
+        for a, b in spans(e["t_s"], e["push"]):
+            ax.axvspan(a, b, color="#999999", alpha=0.15, lw=0)
         for r in e["rises"]:
             sel = (e["t_s"] >= r["t_from_s"]) & (e["t_s"] <= r["t_to_s"])
             ax.semilogy(e["t_s"][sel], np.maximum(v[sel], 1e-12), color=FAIL_RGB, lw=3.0, alpha=0.8)

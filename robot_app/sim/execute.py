@@ -114,13 +114,15 @@ def check_path(kin, board, path_board, label: str, q_init) -> None:
         q = check_point(kin, board, path_board[k], f"the field's path from {label} at", q_init=q)
 
 
-def plan(kin, board, field, starts, config: ExecuteConfig, skip_infeasible: bool = False):
+def plan(kin, board, field, starts, config: ExecuteConfig, skip_infeasible: bool = False, rollouts=None):
     """Check every start and the field's path from it; returns the hover postures and the rollouts.
 
     Parameters
     ----------
     skip_infeasible : bool
         Drop a start that fails a check (its reason is returned) instead of raising.
+    rollouts : list of ndarray (K_s, 2), optional
+        The field's paths from the starts as `rollout_to_goal` returns them, if already computed.
 
     Returns
     -------
@@ -152,8 +154,13 @@ def plan(kin, board, field, starts, config: ExecuteConfig, skip_infeasible: bool
         except UserError as e:
             failed(i, e)
     idx = sorted(reachable)
-    rollouts = rollout_to_goal(field.velocity, starts[idx], goal, ROLLOUT_DT_S, config.time_limit_s,
-                               config.goal_tol_m) if idx else []
+    if rollouts is not None:
+        rollouts = [rollouts[i] for i in idx]
+    elif idx:
+        rollouts = rollout_to_goal(field.velocity, starts[idx], goal, ROLLOUT_DT_S, config.time_limit_s,
+                                   config.goal_tol_m)
+    else:
+        rollouts = []
     kept, q_hover, paths = [], [], []
     for i, path in zip(idx, rollouts):
         try:
