@@ -100,3 +100,21 @@ def test_grid_refuses_explicit_starts(cell, capsys):
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.startswith("error: --grid") and "\n" not in err
     assert not (tmp / "runs2").exists()
+
+
+def test_batched_rollouts_equal_one_start_at_a_time():
+    """The grid integrates all starts' rollouts at once; converged ones stop, slow ones go on."""
+    from robot_app.robot.paths import rollout_to_goal
+
+    A = np.array([[1.0, -0.5], [0.5, 1.0]])
+
+    def field(x):  # a spiral sink, 20x slower where |u| > 0.15
+        return -x @ A.T * np.where(np.abs(x[:, :1]) > 0.15, 0.05, 1.0)
+
+    x0 = np.random.default_rng(0).uniform(-0.2, 0.2, size=(12, 2))
+    batch = rollout_to_goal(field, x0, np.zeros(2), 0.005, 30.0, 1e-3)
+    for x, path in zip(x0, batch):
+        alone = rollout_to_goal(field, x[None], np.zeros(2), 0.005, 30.0, 1e-3)[0]
+        assert_allclose(path, alone, rtol=0, atol=1e-15)
+        assert np.linalg.norm(path[-1]) <= 1e-3 < np.linalg.norm(path[-2])
+    assert len({len(p) for p in batch}) > 3

@@ -191,7 +191,7 @@ def test_index_lists_runs_newest_first_and_report_rebuilds(short_run, capsys):
     assert main(["report", "--index", str(root)]) == 0
     page = _parse(root / "index.html")
     assert [x for x in page.links if x.endswith("report.html")][::2] == ["short/report.html", "older/report.html"]
-    assert page.imgs == ["short/report/overview.png", "older/report/overview.png"]
+    assert page.imgs == ["short/report/thumb.png", "older/report/thumb.png"]
     assert ("bad", "1 / 2") in page.cells
     shutil.rmtree(older)
     assert main(["report", "--index", str(root)]) == 0

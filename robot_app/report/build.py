@@ -197,6 +197,8 @@ def write_report(folder, model=None, print_fn=None) -> Path:
     save_figure(figdir / "overview.png", figures.overview_figure(
         board_size, run.goal_board_m, [x["p_board_m"] for x in series], run.rollouts, starts,
         [st["label"] for st in s["starts"]], [st["converged"] for st in s["starts"]], pushes, demos_board))
+    write_png_atomic(figdir / "thumb.png", figures.thumbnail_figure(
+        board_size, run.goal_board_m, [x["p_board_m"] for x in series], starts, [st["converged"] for st in s["starts"]]))
     save_figure(figdir / "time.png", figures.time_figure(
         series, s["config"]["goal_tol_mm"] * 1e-3, s["config"].get("control", {}).get("joint_speed_fraction", 0.9)))
     fld = run.log["phase"] == data.FIELD
@@ -278,10 +280,13 @@ def _run_row(folder: Path):
     name = page.esc(folder.name)
     report = (folder / "report.html").is_file()
     link = f'<a href="{name}/report.html">{name}</a>' if report else name
-    thumb = (f'<a href="{name}/report.html"><img class="thumb" src="{name}/{FIG_DIR}/overview.png" '
-             f'alt="board overview of {name}"></a>' if (folder / FIG_DIR / "overview.png").is_file() else "–")
+    thumb = (f'<a href="{name}/report.html"><img class="thumb" src="{name}/{FIG_DIR}/thumb.png" '
+             f'alt="board overview of {name}"></a>' if (folder / FIG_DIR / "thumb.png").is_file() else "–")
     worst = s.get("max_final_error_mm")
-    row = (f'<tr><td class="l">{link}{" · grid" if "grid" in s else ""}</td>'
+    kind = f'{s["grid"]["n"]} x {s["grid"]["n"]} grid' if "grid" in s else f'{len(starts)} start{"s" * (len(starts) != 1)}'
+    skipped = len(s.get("skipped_starts", []))
+    kind += f", {skipped} skipped" if skipped else ""
+    row = (f'<tr><td class="l"><strong>{link}</strong><br><span class="muted">{page.esc(kind)}</span></td>'
            f'<td class="l"><code>{page.esc(Path(s.get("model", {}).get("path", "?")).name)}</code></td>'
            f'<td class="l">{page.esc(date)}</td><td class="{"" if ok else "bad"}">{conv} / {len(starts)}</td>'
            f'<td>{_fmt(worst, ".3f")}</td><td class="l">{thumb}</td></tr>')

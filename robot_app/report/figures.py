@@ -112,6 +112,26 @@ def overview_figure(board_size_m, goal, paths, rollouts, starts, labels, converg
     return fig
 
 
+def thumbnail_figure(board_size_m, goal, paths, starts, converged):
+    """A small picture of the board for the index: paths, starts, goal and failures, no text."""
+    w, h = board_size_m
+    fig = plt.figure(figsize=(2.4, 2.4 * h / w), dpi=100)
+    ax = fig.add_axes([0, 0, 1, 1])
+    ax.add_patch(Rectangle((-w / 2, -h / 2), w, h, facecolor=BOARD_RGB, edgecolor="#666666", lw=1.5))
+    cols = start_colours(len(paths))
+    for i, p in enumerate(paths):
+        p = p[thin(len(p), 400)]
+        ax.plot(p[:, 0], p[:, 1], color=cols[i], lw=1.2 if len(paths) <= LINE_MAX_STARTS else 0.6)
+        ax.plot(starts[i][0], starts[i][1], "o", color=cols[i], ms=3.5, mec="black", mew=0.4)
+        if not converged[i] and len(p):
+            ax.plot(p[-1, 0], p[-1, 1], "x", color=FAIL_RGB, ms=7, mew=2)
+    ax.plot(goal[0], goal[1], marker="*", color="#111111", ms=9, mec="white", mew=0.6)
+    ax.set_xlim(-w / 2, w / 2)
+    ax.set_ylim(-h / 2, h / 2)
+    ax.set_axis_off()
+    return fig
+
+
 def time_figure(series_list, goal_tol_m: float, joint_limit_ratio: float):
     """Distance to goal (log), pen speed, height above the plane and joint speed / limit against time."""
     fig, axes = plt.subplots(2, 2, figsize=(9.6, 6.0), dpi=DPI, sharex=True)

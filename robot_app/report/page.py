@@ -46,7 +46,9 @@ td.l, th.l { text-align:left; }
 td.bad { background:var(--bad); color:var(--badink); font-weight:600; }
 .tablewrap { max-height:520px; overflow:auto; border:1px solid var(--line); border-radius:6px; }
 ul.findings { margin:6px 0 0 18px; padding:0; }
-img.thumb { width:180px; height:auto; border:1px solid var(--line); border-radius:4px; display:block; }
+.muted { color:var(--muted); font-size:12px; }
+header.top code { background:#2c3446; color:#e6e9f0; }
+img.thumb { width:220px; height:auto; border:1px solid var(--line); border-radius:4px; display:block; }
 footer { color:var(--muted); font-size:12px; text-align:center; margin-top:10px; }
 """
 
@@ -101,7 +103,7 @@ INDEX = Template("""<!DOCTYPE html>
 <header class="top"><h1>Runs</h1><div class="sub">$count in <code>$root</code>, newest first</div></header>
 <main><section><div class="tablewrap" style="max-height:none"><table>
 <tr><th class="l">run</th><th class="l">model</th><th class="l">date (UTC)</th><th>converged</th>
-<th>worst final error (mm)</th><th class="l">board overview</th></tr>
+<th>worst final error (mm)</th><th class="l">on the board</th></tr>
 $rows
 </table></div></section>
 <footer>refreshed by every <code>execute</code> and by <code>python -m robot_app report --index $root</code></footer>

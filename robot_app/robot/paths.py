@@ -28,24 +28,28 @@ def min_jerk_duration(distance_m: float, peak_speed_m_s: float, min_s: float) ->
 def rollout_to_goal(field, x0, goal, dt_s: float, t_max_s: float, tol: float) -> list:
     """RK4 rollouts of ``field`` from starts (S, 2) until within `tol` of `goal` or `t_max_s`.
 
+    Integrated in chunks of `ROLLOUT_CHUNK_S`; a start that has converged is not integrated
+    further (one slow start does not keep the others running to the horizon).
+
     Returns a list of S arrays (K_s, 2), each cut at its first sample within `tol` of the goal
     (inclusive) or at the horizon.
     """
     x0 = np.asarray(x0, dtype=float)
     steps = max(1, int(round(ROLLOUT_CHUNK_S / dt_s)))
-    chunks, x, t = [x0[:, None, :]], x0, 0.0
-    while t < t_max_s - 1e-12:
+    chunks, x, t = [[p[None]] for p in x0], x0.copy(), 0.0
+    active = np.arange(len(x0))
+    while active.size and t < t_max_s - 1e-12:
         n = min(steps, int(round((t_max_s - t) / dt_s)))
         if n < 1:
             break
-        path = rollout(field, x, dt_s, n + 1)[:, 1:]
-        chunks.append(path)
-        x, t = path[:, -1], t + n * dt_s
-        if np.all(np.linalg.norm(x - goal, axis=1) <= tol):
-            break
-    paths = np.concatenate(chunks, axis=1)
+        path = rollout(field, x[active], dt_s, n + 1)[:, 1:]
+        for j, i in enumerate(active):
+            chunks[i].append(path[j])
+        x[active], t = path[:, -1], t + n * dt_s
+        active = active[np.linalg.norm(x[active] - goal, axis=1) > tol]
     out = []
-    for p in paths:
+    for c in chunks:
+        p = np.concatenate(c)
         inside = np.nonzero(np.linalg.norm(p - goal, axis=1) <= tol)[0]
         out.append(p[: inside[0] + 1] if len(inside) else p)
     return out
