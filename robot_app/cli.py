@@ -131,7 +131,8 @@ def _record(sub):
     p = sub.add_parser("record", help="record demonstrations by dragging the compliant arm's pen along a guide")
     p.add_argument("--source", required=True,
                    help="lasa:<Shape> (all its demos), lasa:<Shape>:<i>, a path.csv (t_s,u_m,v_m or u_m,v_m), "
-                        "keyboard or mouse (interactive, with --gui)")
+                        "keyboard or mouse (teleop in the PyBullet window, with --gui) or browser (a drawing "
+                        "pad served on --host:--port)")
     p.add_argument("--skill", help="skill name = folder under --demos-dir (default: from the source)")
     p.add_argument("--demos-dir", default="demos", help="root of the skill folders (default: %(default)s)")
     p.add_argument("--calibration", default="calibration/board.json", help="board calibration (default: %(default)s)")
@@ -146,18 +147,32 @@ def _record(sub):
     p.add_argument("--seed", type=int, default=0, help="seed of the noise (default: 0)")
     p.add_argument("--force", action="store_true", help="replace the skill's existing demos instead of extending")
     p.add_argument("--gui", action="store_true", help="show the PyBullet GUI (needs a display)")
+    p.add_argument("--teleop-speed", type=float, default=0.08, metavar="M_S",
+                   help="teleop: pen speed while an arrow/WASD key is held, m/s (default: %(default)s)")
+    p.add_argument("--host", default="127.0.0.1", help="browser pad: interface to bind (default: %(default)s)")
+    p.add_argument("--port", type=int, default=0, help="browser pad: port (default: 0 = any free port)")
+    p.add_argument("--trace", help="teleop: write a timing trace (JSON) of ticks and inputs here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     def run(args):
         from pathlib import Path
 
+        from robot_app.teleop.core import INTERACTIVE_SOURCES
+
+        views = None
+        if args.source in INTERACTIVE_SOURCES:  # the window opens while the simulator loads
+            from robot_app.teleop.run import start_views
+
+            views = start_views(args.source, args.gui)
         from robot_app.sim.session import RecordRequest, run_record
 
         req = RecordRequest(source=args.source, skill=args.skill, demos_root=Path(args.demos_dir),
                             calibration_path=Path(args.calibration), rate_hz=args.rate_hz, scale_m_per_mm=args.scale,
                             center_board_m=args.center, speed_m_s=args.speed, noise=args.noise, seed=args.seed,
-                            force=args.force, gui=args.gui, progress=not args.quiet)
-        out = run_record(req)
+                            force=args.force, gui=args.gui, progress=not args.quiet,
+                            teleop_speed_m_s=args.teleop_speed, host=args.host, port=args.port,
+                            trace=Path(args.trace) if args.trace else None)
+        out = run_record(req, views=views)
         timing = ""
         if out["wall_s"]:
             timing = f" (simulated {out['sim_s']:.1f} s in {out['wall_s']:.1f} s wall, " \

@@ -164,3 +164,56 @@ def point_to_polyline_distance(points, polyline, chunk: int = 2048) -> np.ndarra
         t = np.clip(np.einsum("nmd,md->nm", AP, AB) / L2, 0.0, 1.0)
         out[s : s + chunk] = np.sqrt(np.min(np.sum((AP - t[..., None] * AB) ** 2, axis=-1), axis=1))
     return out
+
+
+# ----- camera rays --------------------------------------------------------------------------
+def pixel_ray(width: int, height: int, view, projection, x: float, y: float):
+    """World ray ``(near point (3,), far point (3,))`` through pixel (x, y) of an OpenGL camera.
+
+    `view` and `projection` are PyBullet's column-major 16-float matrices (as returned by
+    ``getDebugVisualizerCamera`` or ``computeViewMatrix``); pixel (0, 0) is the top left.
+    """
+    V = np.asarray(view, dtype=float).reshape(4, 4).T
+    P = np.asarray(projection, dtype=float).reshape(4, 4).T
+    inv = np.linalg.inv(P @ V)
+    ndc_x, ndc_y = 2.0 * x / width - 1.0, 1.0 - 2.0 * y / height
+    ends = []
+    for z in (-1.0, 1.0):
+        h = inv @ np.array([ndc_x, ndc_y, z, 1.0])
+        ends.append(h[:3] / h[3])
+    return ends[0], ends[1]
+
+
+def ray_board_point(board, ray_from, ray_to):
+    """Board point (u, v) where a world ray meets the board plane, or None (parallel/behind)."""
+    o, d = np.asarray(ray_from, dtype=float), np.asarray(ray_to, dtype=float) - ray_from
+    n = board.normal_world
+    denom = d @ n
+    if abs(denom) < 1e-12:
+        return None
+    s = ((board.origin_world - o) @ n) / denom
+    if s < 0:
+        return None
+    return tuple(board.world_to_board(o + s * d))
+
+
+def camera_yaw_pitch_deg(view_dir_world) -> tuple:
+    """PyBullet debug-camera (yaw, pitch) in degrees whose eye lies along `view_dir_world` from the target.
+
+    PyBullet puts the eye at ``target + d (sin y cos p, -cos y cos p, -sin p)`` for yaw y and
+    pitch p (measured in its GUI); this inverts that for a unit direction (3,).
+    """
+    n = np.asarray(view_dir_world, dtype=float)
+    n = n / np.linalg.norm(n)
+    return float(np.degrees(np.arctan2(n[0], -n[1]))), float(-np.degrees(np.arcsin(np.clip(n[2], -1, 1))))
+
+
+def fit_distance_m(size_m, projection, fill: float) -> float:
+    """Camera distance at which a rectangle `size_m` (w, h) spans `fill` of the view in its tighter axis.
+
+    `projection` is the camera's column-major OpenGL matrix (16 floats); its focal terms give
+    the visible half-extent per metre of distance.
+    """
+    P = np.asarray(projection, dtype=float).reshape(4, 4).T
+    w, h = np.asarray(size_m, dtype=float) / 2 / fill
+    return float(max(w * P[0, 0], h * P[1, 1]))

@@ -9,11 +9,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.interpolate import PchipInterpolator
 
 from robot_app.ds import lasa
 from robot_app.errors import UserError, file_error
 from robot_app.sim_defaults import LASA_SCALE_M_PER_MM
+from robot_app.teleop.core import INTERACTIVE_SOURCES
 
 DEFAULT_SPEED_M_S = 0.1  # peak speed of an untimed CSV stroke, m/s
 UNTIMED_SAMPLE_S = 0.005  # resampling period of untimed strokes, s
@@ -39,7 +39,7 @@ class Guide:
     source: str
     t_s: np.ndarray
     p_board_m: np.ndarray
-    _interp: PchipInterpolator = field(init=False, repr=False, compare=False)
+    _interp: object = field(init=False, repr=False, compare=False)  # scipy PchipInterpolator
 
     def __post_init__(self):
         t = np.asarray(self.t_s, dtype=float)
@@ -53,6 +53,8 @@ class Guide:
         t = t - t[0]
         object.__setattr__(self, "t_s", t)
         object.__setattr__(self, "p_board_m", x)
+        from scipy.interpolate import PchipInterpolator  # imported here: 2 s that interactive sources do not need
+
         object.__setattr__(self, "_interp", PchipInterpolator(t, x, axis=0))
 
     @property
@@ -73,14 +75,14 @@ class Guide:
 
 # ----- sources ------------------------------------------------------------------------------
 def parse_source(text: str):
-    """Split a ``--source`` value into ``(kind, arg)``: lasa, path, keyboard or mouse."""
-    if text in ("keyboard", "mouse"):
+    """Split a ``--source`` value into ``(kind, arg)``: lasa, path, keyboard, mouse or browser."""
+    if text in INTERACTIVE_SOURCES:
         return text, None
     if text.startswith("lasa:"):
         return "lasa", text[len("lasa:"):]
     if text.lower().endswith(".csv"):
         return "path", text
-    raise UserError(f"--source {text!r}: expected lasa:<Shape>[:<i>], a .csv path, keyboard or mouse")
+    raise UserError(f"--source {text!r}: expected lasa:<Shape>[:<i>], a .csv path, keyboard, mouse or browser")
 
 
 def lasa_guides(spec: str, scale_m_per_mm=LASA_SCALE_M_PER_MM, center_board_m=(0.0, 0.0)) -> list:

@@ -32,6 +32,7 @@ with quiet_c_output():
 from robot_app.errors import UserError
 from robot_app.geometry import BoardFrame, upright_board_transform
 from robot_app.io.atomic import write_bytes_atomic
+from robot_app.sim.bodies import add_board
 from robot_app.sim_defaults import BOARD_CENTER_M, BOARD_SIZE_M, BOARD_TILT_DEG
 from robot_app.robot.kinematics import (
     ARM_JOINTS,
@@ -76,10 +77,17 @@ class SceneConfig:
             raise ValueError(f"pen_offset_m {self.pen_offset_m} outside 0.05..0.5 m")
 
 
-def _pen_urdf_text(pen_offset_m: float) -> str:
-    """pybullet_data's Panda URDF plus a pen link rigidly fixed to panda_hand."""
+def _pen_urdf_text(pen_offset_m: float, light: bool = False) -> str:
+    """pybullet_data's Panda URDF plus a pen link rigidly fixed to panda_hand.
+
+    `light` draws every link with its (25x smaller) collision mesh: a window loads it in
+    0.5 s instead of 4-9 s, which is what a live view needs; the physics never uses it.
+    """
     meshes = Path(pybullet_data.getDataPath()) / "franka_panda" / "meshes"
-    text = panda_urdf_path().read_text().replace("package://meshes/", f"{meshes}/")
+    text = panda_urdf_path().read_text()
+    if light:
+        text = text.replace("package://meshes/visual/", "package://meshes/collision/")
+    text = text.replace("package://meshes/", f"{meshes}/")
     r, L = PEN_TIP_RADIUS_M, PEN_LENGTH_M
     pen = f"""
   <link name="{TIP_FRAME}">
@@ -100,9 +108,9 @@ def _pen_urdf_text(pen_offset_m: float) -> str:
     return text.replace("</robot>", pen, 1)
 
 
-def pen_urdf_path(pen_offset_m: float = PEN_OFFSET_M) -> Path:
-    """Write (once) and return the Panda-with-pen URDF in the temp folder."""
-    text = _pen_urdf_text(pen_offset_m)
+def pen_urdf_path(pen_offset_m: float = PEN_OFFSET_M, light: bool = False) -> Path:
+    """Write (once) and return the Panda-with-pen URDF in the temp folder (`light`: see `_pen_urdf_text`)."""
+    text = _pen_urdf_text(pen_offset_m, light)
     digest = hashlib.sha256(text.encode()).hexdigest()[:12]
     path = Path(tempfile.gettempdir()) / "robot_app" / f"panda_pen_{digest}.urdf"
     if not path.is_file():
@@ -119,6 +127,16 @@ def matrix_from_quat(quat) -> np.ndarray:
     """Rotation matrix (3, 3) of a PyBullet quaternion (x, y, z, w)."""
     return np.array(p.getMatrixFromQuaternion(quat)).reshape(3, 3)
 
+
+def board_box(board: BoardFrame, thickness_m: float) -> dict:
+    """Where the whiteboard's box goes: half extents (3,), centre (3,) and quaternion, as plain lists.
+
+    The box's front face is the board plane; `robot_app.sim.bodies.add_board` builds it.
+    """
+    center = board.origin_world - board.normal_world * thickness_m / 2
+    return {"half_extents": [board.size_m[0] / 2, board.size_m[1] / 2, thickness_m / 2],
+            "center": center.tolist(), "quat": quat_from_matrix(board.R_world_board),
+            "back": (center - board.R_world_board[:, 2] * thickness_m).tolist()}
 
 class Scene:
     """The PyBullet world of one cell; call `reset` at the start of every episode.
@@ -159,7 +177,7 @@ class Scene:
         self.robot = c.loadURDF(str(self.urdf_path), [0.0, 0.0, 0.0], useFixedBase=True,
                                 flags=p.URDF_USE_INERTIA_FROM_FILE)
         self._map_joints()
-        self.board_body = self._add_board()
+        self.board_body = add_board(c, board_box(self.config.board, self.config.board_thickness_m))
         self.hand_constraint = None
         self.compliant = False
         self.step_count = 0
@@ -182,27 +200,6 @@ class Scene:
         self.movable_idx = [j for j in range(c.getNumJoints(self.robot))
                             if c.getJointInfo(self.robot, j)[2] != p.JOINT_FIXED]
         self._arm_cols = [self.movable_idx.index(j) for j in self.arm_idx]  # arm joints among the movable ones
-
-    def _add_board(self) -> int:
-        c, cfg = self.client, self.config
-        board = cfg.board
-        half = [board.size_m[0] / 2, board.size_m[1] / 2, cfg.board_thickness_m / 2]
-        center = board.origin_world - board.normal_world * cfg.board_thickness_m / 2
-        col = c.createCollisionShape(p.GEOM_BOX, halfExtents=half)
-        vis = c.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=[0.97, 0.97, 0.95, 1.0])
-        body = c.createMultiBody(0.0, col, vis, basePosition=center.tolist(),
-                                 baseOrientation=quat_from_matrix(board.R_world_board))
-        self._add_board_stand(center - board.R_world_board[:, 2] * cfg.board_thickness_m)
-        return body
-
-    def _add_board_stand(self, back_world) -> None:
-        """A visual-only post from the floor to the back of the board (no collision, no physics)."""
-        height = float(back_world[2])
-        if height <= 0.05:
-            return
-        vis = self.client.createVisualShape(p.GEOM_BOX, halfExtents=[0.02, 0.02, height / 2],
-                                            rgbaColor=[0.35, 0.35, 0.38, 1.0])
-        self.client.createMultiBody(0.0, -1, vis, basePosition=[float(back_world[0]), float(back_world[1]), height / 2])
 
     def close(self) -> None:
         """Disconnect from the physics server."""

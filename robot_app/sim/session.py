@@ -82,6 +82,10 @@ class RecordRequest:
     force: bool = False
     gui: bool = False
     progress: bool = True
+    teleop_speed_m_s: float = 0.08  # teleop: hand speed of held keys, m/s
+    host: str = "127.0.0.1"  # browser pad: interface to bind
+    port: int = 0  # browser pad: port (0: a free one)
+    trace: Path = None  # teleop: write a timing trace (JSON) here, for benchmark teleop
 
 
 def default_skill_name(source: str) -> str:
@@ -102,7 +106,7 @@ def build_guides(req: RecordRequest) -> list:
     elif kind == "path":
         base = [guides.csv_guide(arg, req.speed_m_s)]
     else:
-        raise UserError(f"--source {kind} is interactive and needs --gui")
+        raise UserError(f"--source {kind} is interactive")
     if req.noise < 0:
         raise UserError(f"--noise {req.noise:g} must be >= 0")
     return [guides.add_noise(g, req.noise, np.random.default_rng([req.seed, i])) for i, g in enumerate(base)]
@@ -167,8 +171,12 @@ def save_buffer(writer, buffer: EpisodeBuffer, info: dict, partial: bool):
     return writer.write_episode(buffer.arrays(), info, partial=partial)
 
 
-def run_record(req: RecordRequest) -> dict:
-    """Record a skill from `req.source`; returns a summary dict (folder, files, timing)."""
+def run_record(req: RecordRequest, views=None) -> dict:
+    """Record a skill from `req.source`; returns a summary dict (folder, files, timing).
+
+    `views`: for an interactive source, its view processes if already started
+    (`robot_app.teleop.run.start_views`).
+    """
     cal, scene_config = load_calibration_for_sim(req.calibration_path)
     config = RecordConfig(rate_hz=req.rate_hz, sim_hz=scene_config.sim_hz)
     skill = req.skill or default_skill_name(req.source)
@@ -177,10 +185,13 @@ def run_record(req: RecordRequest) -> dict:
     folder = Path(req.demos_root) / skill
     kind, _ = guides.parse_source(req.source)
     kin = PandaKinematics(pen_offset_m=cal.pen_offset_m)
-    if kind in ("keyboard", "mouse"):
-        from robot_app.sim.teleop import run_teleop_session
+    if kind in guides.INTERACTIVE_SOURCES:
+        from robot_app.teleop.run import run_teleop_session
 
-        return run_teleop_session(req, kind, skill, folder, cal, scene_config, config, kin)
+        cal_sha = calio.file_sha256(req.calibration_path)
+        return run_teleop_session(req, kind, folder, cal, scene_config, config, kin,
+                                  session_meta(req, skill, cal, config, kin), lambda: episode_info(kind, req, cal_sha),
+                                  views=views)
     all_guides = build_guides(req)
     q_starts = [check_guide(kin, cal.board, g) for g in all_guides]
     scene_config = replace(scene_config, gui=req.gui)
