@@ -37,7 +37,8 @@ INK_LIFT_M = 0.002  # ink drawn this far in front of the board plane (no z-fight
 INK_RGB = (0.1, 0.2, 0.85)
 ARM_RGBA = (0.75, 0.75, 0.78, 0.35)  # the arm is see-through so the board stays visible behind it
 TEXT_HZ = 2.0  # the overlay text is redrawn at most this often (each redraw costs 10-200 ms), Hz
-INK_HZ = 10.0  # new ink is drawn in batches at most this often (one call each), Hz
+INK_HZ = 5.0  # new ink is drawn in batches at most this often (one call each), Hz
+HELP_BELOW_M = 0.035  # the key help sits this far below the board's lower edge, m
 VIEW_NICENESS = 5  # views run at lower CPU priority than the paced physics
 WARM_UP_MAX_S = 5.0  # longest wait for the window's first frames, s
 WARM_FRAME_S = 0.1  # frames faster than this count as warmed up, s
@@ -115,8 +116,7 @@ class Window:
         self.held, self.gesture, self.dragging = set(), False, False
         self.ink_id, self.ink_pending, self.ink_t = None, [], 0.0
         self.text_ids, self.text, self.text_t = {}, {}, 0.0
-        self._write("help", core.HELP_TEXT, self.board.board_to_world([-self.board.size_m[0] / 2,
-                                                                       -self.board.size_m[1] / 2 - 0.035]))
+        self._write_help()
         self.status_at = self.board.board_to_world([-self.board.size_m[0] / 2, self.board.size_m[1] / 2 + 0.02])
 
     def _arm_joints(self, arm_joints) -> list:
@@ -142,14 +142,19 @@ class Window:
         self.text[key] = text
 
     # ----- drawing -------------------------------------------------------------------------
-    def draw(self, view: dict, ink_new) -> None:
-        """Show a view message: joints, new ink points (K, 2) m, the status line."""
+    def draw(self, view: dict, ink_new, pump) -> None:
+        """Show a view message: joints, new ink points (K, 2) m, the status line.
+
+        Debug items (ink, text) cost 10-200 ms each in the GUI (they wait for its render
+        thread); `pump()` is called after each so that input is read between them.
+        """
         self.set_joints(view["q"])
         if view["episode_id"] != self.ink_id:
             self.client.removeAllUserDebugItems()
+            pump()
             self.text_ids, self.text = {}, {}
-            self._write("help", core.HELP_TEXT, self.board.board_to_world([-self.board.size_m[0] / 2,
-                                                                           -self.board.size_m[1] / 2 - 0.035]))
+            self._write_help()
+            pump()
             self.ink_id, self.ink_pending = view["episode_id"], []
         self.ink_pending.extend(np.asarray(ink_new).reshape(-1, 2).tolist())
         now = time.monotonic()
@@ -158,10 +163,16 @@ class Window:
             lifted = self.board.board_to_world(np.asarray(self.ink_pending)) + self.board.normal_world * INK_LIFT_M
             self.client.addUserDebugPoints(lifted.tolist(), [list(INK_RGB)] * len(lifted), pointSize=4)
             self.ink_pending = [self.ink_pending[-1]]
+            pump()
         if now - self.text_t >= 1.0 / TEXT_HZ:
             self.text_t = now
             rgb = (0.85, 0.05, 0.05) if view.get("recording") else (0.05, 0.45, 0.1)
             self._write("status", f"{_status_text(view)}   {view.get('status', '')}", self.status_at, rgb)
+            pump()
+
+    def _write_help(self) -> None:
+        w, h = self.board.size_m
+        self._write("help", core.HELP_TEXT, self.board.board_to_world([-w / 2, -h / 2 - HELP_BELOW_M]))
 
     # ----- input ---------------------------------------------------------------------------
     def events(self) -> list:
@@ -236,17 +247,20 @@ def window_main(conn, options: dict) -> None:
         _warm_up(window)
         conn.send(("ready", {}))
         period = 1.0 / options["display_hz"]
+        def pump():
+            events = window.events()
+            if events:
+                conn.send(("events", events, time.time()))
+
         while window.client.isConnected():
             t0 = time.monotonic()
             view, ink, close = _drain(conn)
             if close:
                 break
             if view is not None:
-                window.draw(view, ink)
+                window.draw(view, ink, pump)
             window.render()
-            events = window.events()
-            if events:
-                conn.send(("events", events, time.time()))
+            pump()
             time.sleep(max(0.0, period - (time.monotonic() - t0)))
     except (p.error, EOFError, BrokenPipeError, OSError):
         pass  # the window was closed (or the session ended): report it below

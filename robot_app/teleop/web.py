@@ -15,6 +15,7 @@ import hmac
 import json
 import queue
 import secrets
+import string
 import threading
 import time
 from importlib import resources
@@ -123,7 +124,10 @@ class WebPad:
             return _response(200, frame, "image/jpeg") if frame else _response(503, b"no frame yet\n")
         if route in STATIC:
             name, kind = STATIC[route]
-            return _response(200, resources.files("robot_app.teleop").joinpath("static", name).read_bytes(), kind)
+            body = resources.files("robot_app.teleop").joinpath("static", name).read_text()
+            if name.endswith(".html"):  # its own links carry the token too
+                body = string.Template(body).substitute(token=self.token)
+            return _response(200, body.encode(), kind)
         return _response(404, b"not found\n")
 
     # ----- WebSocket ---------------------------------------------------------------------------
