@@ -6,9 +6,6 @@ import os
 import re
 import shutil
 import signal
-import subprocess
-import sys
-import threading
 import time
 import urllib.error
 import urllib.request
@@ -16,15 +13,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from browser import chromium, missing
 from sim_fixtures import write_default_calibration
 
+from robot_app.benchmarks.harness import Recorder, chromium, missing_browser
 from robot_app.geometry import point_to_polyline_distance
 from robot_app.io.demos import read_demo
 from robot_app.teleop.core import Command, PointerEvent
 from robot_app.teleop.web import WebPad, parse_message
 
-REPO = Path(__file__).resolve().parents[1]
 BOARD = (0.5, 0.4)
 
 
@@ -92,21 +88,14 @@ def test_pointer_points_off_the_board_or_malformed_count_as_off_the_board(u, v):
 
 
 # ----- the whole mode in a real browser -------------------------------------------------------
-def _start_recorder(tmp_path, *extra):
+def _start_recorder(tmp_path):
     cal = write_default_calibration(tmp_path / "board.json")
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    proc = subprocess.Popen([sys.executable, "-m", "robot_app", "record", "--source", "browser", "--skill", "pad",
-                             "--calibration", str(cal), "--demos-dir", str(tmp_path / "demos"), *extra],
-                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    lines = []
-    threading.Thread(target=lambda: lines.extend(iter(proc.stderr.readline, "")), daemon=True).start()
-    url = proc.stdout.readline().strip()
-    assert re.fullmatch(r"open http://127\.0\.0\.1:\d+/\?token=\S+", url), (url, lines)
-    return proc, url.split(" ", 1)[1], lines
+    rec = Recorder("browser", ["--skill", "pad", "--calibration", cal, "--demos-dir", tmp_path / "demos"], tmp_path)
+    assert re.fullmatch(r"http://127\.0\.0\.1:\d+/\?token=\S+", rec.url), (rec.url, rec.stderr)
+    return rec
 
 
-@pytest.mark.skipif(bool(missing()), reason=missing() or "")
+@pytest.mark.skipif(bool(missing_browser()), reason=missing_browser() or "")
 def test_a_pen_stroke_drawn_in_chromium_is_recorded_by_the_robot(tmp_path):
     from selenium.webdriver.common.actions import interaction
     from selenium.webdriver.common.actions.action_builder import ActionBuilder
@@ -114,10 +103,10 @@ def test_a_pen_stroke_drawn_in_chromium_is_recorded_by_the_robot(tmp_path):
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import WebDriverWait
 
-    proc, url, lines = _start_recorder(tmp_path)
+    rec = _start_recorder(tmp_path)
     driver = chromium()
     try:
-        driver.get(url)
+        driver.get(rec.url)
         status = driver.find_element(By.ID, "status")
         WebDriverWait(driver, 30).until(lambda d: status.text == "ready")
         driver.find_element(By.ID, "start").click()
@@ -144,14 +133,12 @@ def test_a_pen_stroke_drawn_in_chromium_is_recorded_by_the_robot(tmp_path):
         WebDriverWait(driver, 10).until(lambda d: status.text.startswith("saved demo_"))
         frame_w = driver.execute_script("return document.getElementById('view').naturalWidth")
         driver.find_element(By.ID, "quit").click()
-        proc.wait(timeout=30)
+        code, err = rec.finish()
         console = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
     finally:
         driver.quit()
-        if proc.poll() is None:
-            proc.kill()
-    err = "".join(lines)
-    assert proc.returncode == 0, err
+        rec.kill()
+    assert code == 0, err
     assert console == []
     assert frame_w == 320  # a JPEG of the arm arrived from the simulation's camera
     # the page maps its whole drawing area onto the board, aspect kept and centred
@@ -172,8 +159,8 @@ def test_a_pen_stroke_drawn_in_chromium_is_recorded_by_the_robot(tmp_path):
 def test_ctrl_c_in_the_terminal_keeps_the_episode_in_progress(tmp_path):
     from websockets.sync.client import connect
 
-    proc, url, lines = _start_recorder(tmp_path)
-    port, token = re.match(r"http://127\.0\.0\.1:(\d+)/\?token=(\S+)", url).groups()
+    rec = _start_recorder(tmp_path)
+    port, token = re.match(r"http://127\.0\.0\.1:(\d+)/\?token=(\S+)", rec.url).groups()
     try:
         with connect(f"ws://127.0.0.1:{port}/ws?token={token}", origin=f"http://127.0.0.1:{port}") as ws:
             ws.send(json.dumps({"type": "command", "name": "start"}))
@@ -185,13 +172,12 @@ def test_ctrl_c_in_the_terminal_keeps_the_episode_in_progress(tmp_path):
                     state = json.loads(msg)
                     if state["recording"] and np.linalg.norm(np.subtract(state["pen"], [-0.05, 0.03])) < 2e-3:
                         break
-            proc.send_signal(signal.SIGINT)
-            proc.wait(timeout=30)
+            rec.proc.send_signal(signal.SIGINT)
+            code, err = rec.finish()
     finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 130, "".join(lines)
-    assert "Traceback" not in "".join(lines)
+        rec.kill()
+    assert code == 130, err
+    assert "Traceback" not in err
     demo = read_demo(tmp_path / "demos" / "pad" / "demo_000_partial.npz", 100.0)
     np.testing.assert_allclose(demo["p_board_m"][-1], [-0.05, 0.03], atol=2e-3)
 

@@ -1,0 +1,152 @@
+"""Driving the interactive front ends as a person does, for tests and `benchmark teleop`.
+
+- `xvfb`: a private virtual X display; `xdo` sends real X events (xdotool) to it;
+  `screenshot` grabs it.
+- `chromium`: Debian's headless Chromium under Selenium.
+- `Recorder`: a ``record`` process of an interactive source, its terminal lines collected
+  and its ``ready`` line awaited (the launch-to-ready time measured).
+"""
+
+import contextlib
+import importlib.util
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+SCREEN = "1280x800x24"
+X_START_TIMEOUT_S = 10.0
+READY_TIMEOUT_S = 60.0
+CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
+CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                  "--window-size=1280,900")
+REPO = Path(__file__).resolve().parents[2]
+
+
+# ----- X -------------------------------------------------------------------------------------
+def missing_x_tools() -> list:
+    return [t for t in ("Xvfb", "xdotool", "xdpyinfo", "import") if shutil.which(t) is None]
+
+
+def _free_display() -> int:
+    for n in range(90, 200):
+        if not Path(f"/tmp/.X{n}-lock").exists() and not Path(f"/tmp/.X11-unix/X{n}").exists():
+            return n
+    raise RuntimeError("no free X display number")
+
+
+@contextlib.contextmanager
+def xvfb():
+    """Start Xvfb on a free display; yields its DISPLAY string; stops it afterwards."""
+    n = _free_display()
+    proc = subprocess.Popen(["Xvfb", f":{n}", "-screen", "0", SCREEN, "-nolisten", "tcp"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    display = f":{n}"
+    deadline = time.monotonic() + X_START_TIMEOUT_S
+    while subprocess.run(["xdpyinfo", "-display", display], capture_output=True).returncode != 0:
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            raise RuntimeError(f"Xvfb {display} did not start")
+        time.sleep(0.1)
+    try:
+        yield display
+    finally:
+        proc.terminate()
+        proc.wait(timeout=5)
+
+
+def xdo(display: str, *args) -> str:
+    """Run one xdotool command on `display`; its stdout."""
+    out = subprocess.run(["xdotool", *args], env={**os.environ, "DISPLAY": display}, capture_output=True, text=True,
+                         timeout=30)
+    if out.returncode != 0:
+        raise RuntimeError(f"xdotool {' '.join(args)}: {out.stderr.strip()}")
+    return out.stdout.strip()
+
+
+def screenshot(display: str, path, scale_percent: int = 100) -> None:
+    """The whole screen as PNG (ImageMagick's import), optionally scaled down."""
+    subprocess.run(["import", "-display", display, "-window", "root", "-resize", f"{scale_percent}%", str(path)],
+                   check=True, timeout=30)
+
+
+# ----- the browser ---------------------------------------------------------------------------
+def missing_browser() -> str:
+    """Why no browser can be driven here, or '' if one can."""
+    for tool in (CHROMIUM, CHROMEDRIVER):
+        if shutil.which(tool) is None:
+            return f"{tool} not installed (Debian: chromium, chromium-driver)"
+    if importlib.util.find_spec("selenium") is None:
+        return "selenium not installed"
+    return ""
+
+
+def chromium():
+    """A new headless Chromium (its own empty profile) with console logs kept."""
+    from selenium import webdriver
+    from selenium.webdriver.chrome.options import Options
+    from selenium.webdriver.chrome.service import Service
+
+    options = Options()
+    for flag in CHROMIUM_FLAGS:
+        options.add_argument(flag)
+    options.add_argument(f"--user-data-dir={tempfile.mkdtemp(prefix='robot_app_chromium_')}")
+    options.binary_location = CHROMIUM
+    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    return webdriver.Chrome(options=options, service=Service(CHROMEDRIVER))
+
+
+# ----- a recording process -------------------------------------------------------------------
+class Recorder:
+    """``python -m robot_app record --source SOURCE ...`` run as a user runs it.
+
+    Its stderr lines are collected in `lines`; the constructor returns once a line contains
+    ``ready`` (`ready_s` = seconds since launch); for the browser, `url` is the printed link.
+    """
+
+    def __init__(self, source: str, args, cwd, display: str = None):
+        env = {**os.environ, "PYTHONPATH": str(REPO)}
+        if display:
+            env["DISPLAY"] = display
+        self.launch = time.monotonic()
+        self.proc = subprocess.Popen([sys.executable, "-m", "robot_app", "record", "--source", source, *map(str, args)],
+                                     cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        self.lines, self.url = [], None
+        self._reader = threading.Thread(target=lambda: self.lines.extend(iter(self.proc.stderr.readline, "")),
+                                        daemon=True)
+        self._reader.start()
+        if source == "browser":
+            self.url = self.proc.stdout.readline().strip().partition("open ")[2]
+        self.ready_s = self._wait_ready()
+
+    def _wait_ready(self) -> float:
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        while not any("ready" in line for line in self.lines):
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"record exited with {self.proc.returncode}: {''.join(self.lines)}")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"no 'ready' line within {READY_TIMEOUT_S} s: {''.join(self.lines)}")
+            time.sleep(0.02)
+        return time.monotonic() - self.launch
+
+    @property
+    def stderr(self) -> str:
+        return "".join(self.lines)
+
+    def finish(self, timeout_s: float = 30.0):
+        """Wait for the exit; ``(exit code, all stderr)``."""
+        self.proc.wait(timeout=timeout_s)
+        self._reader.join(timeout=5)
+        return self.proc.returncode, self.stderr
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
