@@ -197,7 +197,7 @@ def _show(sub):
 
 
 BENCHMARK_SUITES = {"lasa": "robot_app.benchmarks.lasa", "record": "robot_app.benchmarks.record",
-                    "execute": "robot_app.benchmarks.execute"}
+                    "execute": "robot_app.benchmarks.execute", "teleop": "robot_app.benchmarks.teleop"}
 
 
 @subcommand

@@ -164,7 +164,8 @@ class Window:
             self.client.addUserDebugPoints(lifted.tolist(), [list(INK_RGB)] * len(lifted), pointSize=4)
             self.ink_pending = [self.ink_pending[-1]]
             pump()
-        if now - self.text_t >= 1.0 / TEXT_HZ:
+        input_active = self.held or self.dragging  # text costs most: it waits while keys are held or a drag is on
+        if now - self.text_t >= 1.0 / TEXT_HZ and not input_active:
             self.text_t = now
             rgb = (0.85, 0.05, 0.05) if view.get("recording") else (0.05, 0.45, 0.1)
             self._write("status", f"{_status_text(view)}   {view.get('status', '')}", self.status_at, rgb)
@@ -254,13 +255,13 @@ def window_main(conn, options: dict) -> None:
 
         while window.client.isConnected():
             t0 = time.monotonic()
+            pump()
             view, ink, close = _drain(conn)
             if close:
                 break
             if view is not None:
                 window.draw(view, ink, pump)
             window.render()
-            pump()
             time.sleep(max(0.0, period - (time.monotonic() - t0)))
     except (p.error, EOFError, BrokenPipeError, OSError):
         pass  # the window was closed (or the session ended): report it below

@@ -1,0 +1,291 @@
+"""Teleop benchmark: both front ends driven as a person drives them, measured from their traces.
+
+``python -m robot_app benchmark teleop [--out results/teleop] [--holds 5] [--taps 20]``
+
+For the PyBullet window (Xvfb + xdotool) and the browser pad (headless Chromium + Selenium),
+each in a real ``record`` process with ``--trace``:
+
+- launch to ready: from starting the process to its ``ready`` line;
+- real-time factor of the paced physics over the whole session (simulated / wall time);
+- key holds (window): SPACE, Right held 1.0 s, SPACE, repeated; the pen's measured
+  displacement in each saved demo against 1.0 s x the teleop speed;
+- lost taps: taps of SPACE (window) or clicks of Start/Stop (page) sent, against those the
+  session received;
+- a drawn stroke (a mouse drag in the window, a pen stroke on the page) at ~0.1 m/s:
+  pointer-to-pen lag = for every pointer sample, the time from when it was sent (xdotool's
+  call, the page's event timestamp) until the measured pen is within `REACHED_M` of it;
+  path error = the largest distance from the recorded pen path to the pointer's polyline.
+
+Targets (issue 9): real-time factor 1.00 +- 0.05, hold error <= 10 %, 0 lost taps of >= 20,
+ready <= 5 s.
+"""
+
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+OUT_DIR = Path("results/teleop")
+TELEOP_SPEED_M_S = 0.08
+HOLD_S = 1.0
+REACHED_M = 1e-3  # the pen "reached" a pointer sample when within this distance, m
+TAP_GAP_S = 0.35  # between taps, s
+TARGETS = {"rtf": 0.05, "hold_rel": 0.10, "ready_s": 5.0}
+
+
+def add_parser(suites):
+    p = suites.add_parser("teleop", help="both teleop front ends driven as a person would: timing, holds, taps, lag")
+    p.add_argument("--out", default=str(OUT_DIR), help="results folder (default: results/teleop)")
+    p.add_argument("--holds", type=int, default=5, help="1 s key holds in the window (default: 5)")
+    p.add_argument("--taps", type=int, default=20, help="taps / clicks per front end (default: 20)")
+    p.set_defaults(run=main)
+
+
+# ----- measures from a trace -------------------------------------------------------------------
+def pointer_lag_s(sent_epoch_s, points_m, tick_epoch_s, pen_m, reached_m: float = REACHED_M) -> np.ndarray:
+    """For every pointer sample, the time until the measured pen came within `reached_m` of it, s.
+
+    Parameters
+    ----------
+    sent_epoch_s : array (N,)
+        When each pointer sample was produced, epoch s.
+    points_m : array (N, 2)
+        Its board point, m.
+    tick_epoch_s : array (T,)
+        Tick times of the session, epoch s.
+    pen_m : array (T, 2)
+        The measured pen at each tick, m.
+
+    Returns
+    -------
+    array (M,)
+        Lags of the samples the pen reached (M <= N).
+    """
+    lags = []
+    for t0, p in zip(sent_epoch_s, points_m):
+        after = tick_epoch_s >= t0
+        close = np.linalg.norm(pen_m - p, axis=1) < reached_m
+        hit = np.flatnonzero(after & close)
+        if len(hit):
+            lags.append(tick_epoch_s[hit[0]] - t0)
+    return np.asarray(lags)
+
+
+def _trace(path) -> dict:
+    t = json.loads(Path(path).read_text())
+    t["tick_epoch_s"] = np.asarray(t["ticks"]["epoch_s"])
+    t["pen_m"] = np.asarray(t["ticks"]["pen_board_m"]).reshape(-1, 2)
+    return t
+
+
+def _stroke_numbers(sent_s, points_m, trace, demo_path) -> dict:
+    from robot_app.geometry import point_to_polyline_distance
+    from robot_app.io.demos import read_demo
+
+    lags = pointer_lag_s(np.asarray(sent_s), np.asarray(points_m), trace["tick_epoch_s"], trace["pen_m"])
+    p = read_demo(demo_path)["p_board_m"]
+    moving = np.linalg.norm(p - p[0], axis=1) > REACHED_M
+    path_err = point_to_polyline_distance(p[moving], np.asarray(points_m)).max()
+    return {"lag_median_ms": float(np.median(lags) * 1e3), "lag_p95_ms": float(np.percentile(lags, 95) * 1e3),
+            "lag_samples": f"{len(lags)}/{len(sent_s)}", "path_error_mm": float(path_err * 1e3)}
+
+
+# ----- the window ----------------------------------------------------------------------------
+def _window_run(work: Path, holds: int, taps: int, shot: Path) -> dict:
+    from robot_app.benchmarks.harness import Recorder, screenshot, xdo, xvfb
+    from robot_app.io.demos import read_demo
+    from robot_app.teleop.run import WINDOW_SIZE_PX
+
+    trace = work / "window_trace.json"
+    with xvfb() as display:
+        rec = Recorder("keyboard", ["--gui", "--skill", "kb", "--calibration", work / "board.json", "--demos-dir",
+                                    work / "demos", "--trace", trace], work, display)
+        try:
+            window = xdo(display, "search", "--sync", "--name", "Bullet").split()[-1]
+            xdo(display, "windowfocus", "--sync", window)
+            for _ in range(holds):
+                xdo(display, "key", "space")
+                time.sleep(0.3)
+                xdo(display, "keydown", "Right")
+                time.sleep(HOLD_S)
+                xdo(display, "keyup", "Right")
+                time.sleep(0.4)
+                xdo(display, "key", "space")
+                time.sleep(0.3)
+                xdo(display, "keydown", "Left")  # back, unrecorded, so the next hold has room
+                time.sleep(HOLD_S)
+                xdo(display, "keyup", "Left")
+                time.sleep(0.3)
+            tap_from = time.time()
+            for _ in range(taps):
+                xdo(display, "key", "space")
+                time.sleep(TAP_GAP_S)
+            tap_to = time.time() + 1.0
+            time.sleep(1.0)
+            sent = _window_stroke(display, window, WINDOW_SIZE_PX, shot)
+            xdo(display, "key", "q")
+            code, err = rec.finish()
+        finally:
+            rec.kill()
+    if code != 0:
+        raise RuntimeError(f"window session exited {code}: {err}")
+    t = _trace(trace)
+    files = sorted((work / "demos" / "kb").glob("demo_*.npz"))
+    du = [read_demo(f)["p_board_m"][:, 0] for f in files[:holds]]
+    du = np.array([u[-1] - u[0] for u in du])
+    received = [i for i in t["inputs"] if i.get("key") == "space" and tap_from <= i["epoch_s"] <= tap_to]
+    pointer = [i for i in t["inputs"] if i["event"] == "PointerEvent" and i["kind"] in ("down", "move")]
+    right = [i["epoch_s"] for i in t["inputs"] if i.get("key") == "right"]
+    row = {"front end": "PyBullet window (Xvfb, xdotool)", "ready_s": rec.ready_s, "rtf": t["realtime_factor"],
+           "overruns": t["overruns"], "holds": len(du),
+           "hold_error_pct_mean": float(np.mean(np.abs(du / (TELEOP_SPEED_M_S * HOLD_S) - 1)) * 100),
+           "hold_error_pct_max": float(np.max(np.abs(du / (TELEOP_SPEED_M_S * HOLD_S) - 1)) * 100),
+           "hold_seen_s": np.diff(right)[::2].tolist(), "taps_sent": taps, "taps_lost": taps - len(received)}
+    if len(pointer) == len(sent):  # one X motion event per xdotool move: match them in order
+        row.update(_stroke_numbers([s for s, _ in sent], [i["p_board_m"] for i in pointer], t, files[-1]))
+        row["lag_from"] = "xdotool call"
+    else:
+        row.update(_stroke_numbers([i["epoch_s"] for i in pointer], [i["p_board_m"] for i in pointer], t, files[-1]))
+        row["lag_from"] = f"window poll ({len(pointer)} events for {len(sent)} moves)"
+    return row
+
+
+def _window_stroke(display, window, size_px, shot):
+    """A drag along an arc from the window centre at ~0.1 m/s; returns [(send epoch s, px)]."""
+    from robot_app.benchmarks.harness import screenshot, xdo
+
+    cx, cy = size_px[0] // 2, size_px[1] // 2
+    xdo(display, "key", "space")
+    time.sleep(0.3)
+    xdo(display, "mousemove", "--window", window, str(cx), str(cy))
+    sent = [(time.time(), (cx, cy))]
+    xdo(display, "mousedown", "1")
+    time.sleep(0.5)
+    for a in np.linspace(0, np.pi, 40)[1:]:  # ~1535 px/m: 0.15 x 0.12 m, ~0.4 m in ~4.5 s
+        px = (int(cx + 230 * np.sin(a)), int(cy - 90 * (1 - np.cos(a))))  # stays 2 cm inside the board
+        sent.append((time.time(), px))
+        xdo(display, "mousemove", "--window", window, *map(str, px))
+        time.sleep(0.08)
+    time.sleep(1.0)
+    screenshot(display, shot, scale_percent=60)
+    xdo(display, "mouseup", "1")
+    xdo(display, "key", "space")
+    time.sleep(0.5)
+    return sent
+
+
+# ----- the browser pad -------------------------------------------------------------------------
+def _pad_run(work: Path, taps: int, shot: Path) -> dict:
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    from robot_app.benchmarks.harness import Recorder, chromium
+
+    trace = work / "pad_trace.json"
+    rec = Recorder("browser", ["--skill", "pad", "--calibration", work / "board.json", "--demos-dir",
+                               work / "demos", "--trace", trace], work)
+    driver = chromium()
+    try:
+        driver.get(rec.url)
+        status = driver.find_element(By.ID, "status")
+        WebDriverWait(driver, 30).until(lambda d: status.text == "ready")
+        for k in range(taps):
+            driver.find_element(By.ID, "start" if k % 2 == 0 else "stop").click()
+            time.sleep(TAP_GAP_S)
+        time.sleep(1.0)
+        driver.find_element(By.ID, "start").click()
+        time.sleep(0.5)
+        _pad_stroke(driver)
+        time.sleep(1.0)
+        driver.save_screenshot(str(shot))
+        driver.find_element(By.ID, "stop").click()
+        WebDriverWait(driver, 10).until(lambda d: status.text.startswith("saved demo_"))
+        driver.find_element(By.ID, "quit").click()
+        code, err = rec.finish()
+    finally:
+        driver.quit()
+        rec.kill()
+    if code != 0:
+        raise RuntimeError(f"pad session exited {code}: {err}")
+    t = _trace(trace)
+    commands = [i for i in t["inputs"] if i["event"] == "Command"]
+    pointer = [i for i in t["inputs"] if i["event"] == "PointerEvent" and i["kind"] in ("down", "move")
+               and i["p_board_m"]]
+    demo = sorted((work / "demos" / "pad").glob("demo_*.npz"))[-1]
+    row = {"front end": "browser pad (headless Chromium)", "ready_s": rec.ready_s, "rtf": t["realtime_factor"],
+           "overruns": t["overruns"], "holds": 0, "hold_error_pct_mean": None, "hold_error_pct_max": None,
+           "taps_sent": taps, "taps_lost": taps - (len(commands) - 3)}  # minus the stroke's start, stop, quit
+    row.update(_stroke_numbers([i["page_epoch_s"] for i in pointer], [i["p_board_m"] for i in pointer], t, demo))
+    row["lag_from"] = "page event timestamp"
+    return row
+
+
+def _pad_stroke(driver):
+    """A pen stroke along an arc from the board centre at ~0.1 m/s."""
+    from selenium.webdriver.common.actions import interaction
+    from selenium.webdriver.common.actions.action_builder import ActionBuilder
+    from selenium.webdriver.common.actions.pointer_input import PointerInput
+    from selenium.webdriver.common.by import By
+
+    board = driver.find_element(By.ID, "board")
+    pen = PointerInput(interaction.POINTER_PEN, "pen")
+    actions = ActionBuilder(driver, mouse=pen, duration=80)
+    actions.pointer_action.move_to(board, 0, 0)
+    actions.pointer_action.pointer_down()
+    for a in np.linspace(0, np.pi, 40)[1:]:
+        actions.pointer_action.move_to(board, int(240 * np.sin(a)), int(-90 * (1 - np.cos(a))))  # inside the board
+    actions.pointer_action.pointer_up()
+    actions.perform()
+
+
+# ----- table ---------------------------------------------------------------------------------
+def _fmt(v, spec):
+    return "—" if v is None else format(v, spec)
+
+
+def format_table(rows) -> str:
+    head = ("| front end | launch to ready s | real-time factor | hold error mean / max % | lost taps | "
+            "pointer-to-pen lag median / p95 ms | stroke path error mm | lag measured from |")
+    lines = [head, "|" + "---|" * 8]
+    for r in rows:
+        lines.append(f"| {r['front end']} | {r['ready_s']:.1f} | {r['rtf']:.3f} ({r['overruns']} overruns) | "
+                     f"{_fmt(r['hold_error_pct_mean'], '.1f')} / {_fmt(r['hold_error_pct_max'], '.1f')} "
+                     f"({r['holds']} holds) | {r['taps_lost']} of {r['taps_sent']} | "
+                     f"{r['lag_median_ms']:.0f} / {r['lag_p95_ms']:.0f} ({r['lag_samples']}) | "
+                     f"{r['path_error_mm']:.2f} | {r['lag_from']} |")
+    return "\n".join(lines)
+
+
+def main(args):
+    import os
+
+    from robot_app.benchmarks.harness import missing_browser, missing_x_tools
+    from robot_app.errors import UserError
+    from robot_app.io.atomic import write_bytes_atomic, write_json_atomic
+    from robot_app.io.calibration import save_calibration
+    from robot_app.sim.calibrate import calibrate_board
+    from robot_app.robot.kinematics import PandaKinematics
+    from robot_app.sim.scene import Scene, default_board
+
+    if missing_x_tools() or missing_browser():
+        raise UserError(f"benchmark teleop needs {missing_x_tools() or missing_browser()}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="robot_app_teleop_") as tmp:
+        work = Path(tmp)
+        with Scene() as scene:
+            save_calibration(work / "board.json", calibrate_board(scene, PandaKinematics(), default_board()))
+        print("window: holds, taps, a drag ...", file=sys.stderr)
+        rows = [_window_run(work, args.holds, args.taps, out / "window.png")]
+        print("browser pad: clicks, a pen stroke ...", file=sys.stderr)
+        rows.append(_pad_run(work, args.taps, out / "pad.png"))
+    table = format_table(rows)
+    print(table)
+    load = os.getloadavg()
+    write_json_atomic(out / "results.json", {"rows": rows, "load_average_1_5_15": load, "targets": TARGETS})
+    write_bytes_atomic(out / "table.md", (f"Measured {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
+                                          f"load average {load[0]:.2f} at the end.\n\n{table}\n").encode())
+    print(f"wrote {out / 'results.json'}, {out / 'table.md'} and the screenshots window.png, pad.png")
