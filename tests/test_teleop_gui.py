@@ -1,0 +1,119 @@
+"""The PyBullet teleop window used as a person uses it: real key presses and mouse drags
+sent with xdotool to the real window on a virtual X display, then the demo files checked."""
+
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+
+import pytest
+from sim_fixtures import write_default_calibration
+
+from robot_app.benchmarks.harness import Recorder, missing_x_tools, screenshot, xdo, xvfb
+from robot_app.io.demos import read_demo
+from robot_app.teleop.run import WINDOW_SIZE_PX
+
+WINDOW_W, WINDOW_H = WINDOW_SIZE_PX
+
+pytestmark = pytest.mark.skipif(bool(missing_x_tools()), reason=f"needs {', '.join(missing_x_tools())} (Debian: "
+                                                                   "xvfb, xdotool, x11-utils, imagemagick)")
+
+
+class Window:
+    """A `record --source keyboard --gui` process on a display, its window found and focused."""
+
+    def __init__(self, tmp_path, display):
+        self.display, self.folder = display, tmp_path / "demos" / "kb"
+        cal = write_default_calibration(tmp_path / "board.json")
+        self.rec = Recorder("keyboard", ["--gui", "--skill", "kb", "--calibration", cal, "--demos-dir",
+                                         tmp_path / "demos"], tmp_path, display)
+        self.window = xdo(display, "search", "--sync", "--name", "Bullet").split()[-1]
+        xdo(display, "windowfocus", "--sync", self.window)
+
+    def key(self, name, hold_s=None):
+        if hold_s is None:
+            xdo(self.display, "key", name)
+        else:
+            xdo(self.display, "keydown", name)
+            time.sleep(hold_s)
+            xdo(self.display, "keyup", name)
+        time.sleep(0.3)
+
+    def drag(self, start_px, end_px, steps=20, modifier=None):
+        if modifier:
+            xdo(self.display, "keydown", modifier)
+        xdo(self.display, "mousemove", "--window", self.window, *map(str, start_px))
+        xdo(self.display, "mousedown", "1")
+        for k in range(1, steps + 1):
+            x = start_px[0] + (end_px[0] - start_px[0]) * k / steps
+            y = start_px[1] + (end_px[1] - start_px[1]) * k / steps
+            xdo(self.display, "mousemove", "--window", self.window, str(int(x)), str(int(y)))
+            time.sleep(0.05)
+        xdo(self.display, "mouseup", "1")
+        if modifier:
+            xdo(self.display, "keyup", modifier)
+        time.sleep(0.5)
+
+
+def _displacement(path):
+    p = read_demo(path, 100.0)["p_board_m"]
+    return p[-1] - p[0], p
+
+
+def test_keys_and_drags_in_the_real_window_record_what_was_done(tmp_path):
+    with xvfb() as display:
+        win = Window(tmp_path, display)
+        try:
+            # episode 1: a 1.0 s hold of Right then 0.5 s of Up, started and stopped by SPACE taps
+            win.key("space")
+            win.key("Right", hold_s=1.0)
+            win.key("Up", hold_s=0.5)
+            win.key("space")
+            # episode 2: a mouse drag on the board, from the window centre (the board centre) right and down
+            win.key("space")
+            cx, cy = WINDOW_W // 2, WINDOW_H // 2
+            win.drag((cx, cy), (cx + 150, cy + 100))
+            shot = tmp_path / "window.png"
+            screenshot(display, shot)
+            win.key("space")
+            # episode 3: a press on the floor and a Ctrl-drag (camera) must not move the pen: not saved
+            win.key("space")
+            win.drag((20, WINDOW_H - 20), (200, WINDOW_H - 60))
+            win.drag((cx, cy), (cx - 120, cy - 80), modifier="ctrl")
+            win.key("space")
+            win.key("q")
+            code, err = win.rec.finish()
+        finally:
+            win.rec.kill()
+    assert code == 0, err
+    assert "Traceback" not in err
+    assert win.rec.ready_s < 30.0  # the 5 s target is measured by `benchmark teleop` on an idle machine
+    files = sorted(p.name for p in win.folder.glob("demo_*.npz"))
+    assert files == ["demo_000.npz", "demo_001.npz"], err  # no tap lost: 3 starts, 3 stops, 2 episodes saved
+    d1, _ = _displacement(win.folder / "demo_000.npz")
+    assert d1[0] == pytest.approx(0.08, rel=0.10), d1  # Right = +u, 1.0 s at 0.08 m/s
+    assert 0.02 < d1[1] < 0.06, d1  # Up = +v (a 0.5 s hold: the direction; speed is checked on Right)
+    _, p2 = _displacement(win.folder / "demo_001.npz")
+    assert 0.06 < p2[-1, 0] < 0.14 and -0.10 < p2[-1, 1] < -0.03, p2[-1]  # right and down on screen
+    assert "not saved: the pen moved only" in err  # episode 3: nothing moved the pen
+    meta = json.loads((win.folder / "meta.json").read_text())
+    assert [e["source"] for e in meta["episodes"]] == ["keyboard", "keyboard"]
+    if os.environ.get("ROBOT_APP_SCREENSHOTS"):
+        shutil.copy(shot, Path(os.environ["ROBOT_APP_SCREENSHOTS"]) / "teleop_window.png")
+
+
+def test_closing_the_window_keeps_the_episode_in_progress(tmp_path):
+    with xvfb() as display:
+        win = Window(tmp_path, display)
+        try:
+            win.key("space")
+            win.key("Left", hold_s=0.6)
+            xdo(display, "windowkill", win.window)
+            code, err = win.rec.finish()
+        finally:
+            win.rec.kill()
+    assert code == 0, err
+    assert "Traceback" not in err
+    d, _ = _displacement(win.folder / "demo_000_partial.npz")
+    assert d[0] < -0.03
