@@ -22,42 +22,6 @@ def tiny_model_file(path, seed: int = 0):
     return path
 
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMEDRIVER = "/usr/bin/chromedriver"
-CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                  "--autoplay-policy=no-user-gesture-required", "--hide-scrollbars")
-
-
-def chromium_missing() -> str:
-    """Why a headless Chromium cannot be driven here ("" if it can)."""
-    import shutil
-
-    for exe in (CHROMIUM, CHROMEDRIVER):
-        if shutil.which(exe) is None:
-            return f"{exe} not installed (apt-get install chromium chromium-driver)"
-    try:
-        import selenium  # noqa: F401
-    except ImportError:
-        return "selenium not installed (pip install 'selenium<4.52')"
-    return ""
-
-
-def chromium(user_data_dir, width: int = 1280, height: int = 900):
-    """A headless Chromium under Selenium with the browser console log enabled."""
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = CHROMIUM
-    for flag in CHROMIUM_FLAGS:
-        opts.add_argument(flag)
-    opts.add_argument(f"--user-data-dir={user_data_dir}")
-    opts.add_argument(f"--window-size={width},{height}")
-    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
-    return webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
-
-
 def full_page_screenshot(driver, path, width: int = 1280) -> None:
     """Resize the window to the page's height and save a PNG of the whole page."""
     height = int(driver.execute_script("return document.documentElement.scrollHeight"))

@@ -15,9 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
-from report_fixtures import SPEED_SCALE, chromium, chromium_missing, full_page_screenshot, tiny_model_file
+from report_fixtures import SPEED_SCALE, full_page_screenshot, tiny_model_file
 from sim_fixtures import write_default_calibration
 
+from robot_app.benchmarks.harness import chromium, missing_browser
 from robot_app.cli import main
 from robot_app.ds import load_model
 from robot_app.execute import ExecuteRequest, run_execute
@@ -205,7 +206,7 @@ def test_report_of_a_folder_that_is_not_a_run(tmp_path, capsys):
 
 
 # ----- in a real browser ----------------------------------------------------------------------
-MISSING = chromium_missing()
+MISSING = missing_browser()
 if MISSING:
     print(f"skipping the browser tests: {MISSING}")
 needs_chromium = pytest.mark.skipif(bool(MISSING), reason=MISSING or "chromium available")
@@ -215,8 +216,8 @@ SEEK_TOL_S = 1e-3  # currentTime after a seek is the requested time
 
 
 @pytest.fixture(scope="module")
-def browser(tmp_path_factory):
-    driver = chromium(tmp_path_factory.mktemp("chromium-profile"))
+def browser():
+    driver = chromium()
     driver.set_page_load_timeout(LOAD_TIMEOUT_S)
     yield driver
     driver.quit()

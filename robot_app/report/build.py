@@ -115,7 +115,7 @@ def energy_html(energies, summary) -> str:
             f'<figure><img src="{FIG_DIR}/energy.png" alt="V along the executed paths"></figure>')
 
 
-def meta_items(summary: dict, folder: Path) -> list:
+def meta_items(summary: dict) -> list:
     m, cal, run = summary["model"], summary["calibration"], summary.get("run", {})
     cert = m.get("certificate") or {}
     if "certificate" in m and m["certificate"] is None:
@@ -196,7 +196,7 @@ def write_report(folder, model=None, print_fn=None) -> Path:
     pushes = [data.push_segments(run.log, i) for i in range(n)]
     save_figure(figdir / "overview.png", figures.overview_figure(
         board_size, run.goal_board_m, [x["p_board_m"] for x in series], run.rollouts, starts,
-        [st["label"] for st in s["starts"]], [st["converged"] for st in s["starts"]], pushes, demos_board))
+        [st["converged"] for st in s["starts"]], pushes, demos_board))
     write_png_atomic(figdir / "thumb.png", figures.thumbnail_figure(
         board_size, run.goal_board_m, [x["p_board_m"] for x in series], starts, [st["converged"] for st in s["starts"]]))
     save_figure(figdir / "time.png", figures.time_figure(
@@ -231,7 +231,7 @@ def write_report(folder, model=None, print_fn=None) -> Path:
         title=page.esc(title), style=page.STYLE, script=page.SEEK_SCRIPT, version=page.esc(__version__),
         subtitle=page.esc(f"{sum(st['converged'] for st in s['starts'])}/{n} starts converged · "
                           f"{s.get('run', {}).get('date_utc', '')}"),
-        meta=page.meta_list(meta_items(s, folder)), video=video_html, grid=grid_html,
+        meta=page.meta_list(meta_items(s)), video=video_html, grid=grid_html,
         table_note=(f'<p class="note">{page.esc(note)}</p>' if note else "") +
         f'<p class="note">Highlighted: not converged, final error above {s["config"]["goal_tol_mm"]:g} mm, deviation from '
         f'the rollout above {DEVIATION_LIMIT_MM:g} mm, off the plane by more than {OFF_PLANE_LIMIT_MM:g} mm, a joint '

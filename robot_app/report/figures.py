@@ -61,7 +61,7 @@ def _goal(ax, goal):
             label="goal")
 
 
-def overview_figure(board_size_m, goal, paths, rollouts, starts, labels, converged, pushes, demos_board=()):
+def overview_figure(board_size_m, goal, paths, rollouts, starts, converged, pushes, demos_board=()):
     """The board seen from the front: demos faintly, executed paths and rollouts, starts, goal, pushes.
 
     Parameters
@@ -73,7 +73,6 @@ def overview_figure(board_size_m, goal, paths, rollouts, starts, labels, converg
     rollouts : list of ndarray (R_s, 2)
         The field's own RK4 path from each start (dashed).
     starts : ndarray (S, 2)
-    labels : list of str
     converged : list of bool
     pushes : list of list of (from (2,), to (2,))
         Per start, where each push took the pen and left it.
