@@ -19,6 +19,7 @@ SKIP_RGB = "#888888"
 LINE_MAX_STARTS = 12  # above this many starts, paths are drawn thin and unlabelled
 STREAM_POINTS = 60  # per axis: streamlines and level sets
 V_LEVELS = 10
+TIMING_TOP_PERCENTILE = 99.9  # the histogram spans up to twice this percentile; slower steps go in the last bin
 PLOT_POINTS = 1500  # lines are drawn through at most this many samples per start (the log has 1 kHz)
 
 
@@ -203,11 +204,16 @@ def timing_figure(step_us, field_us, kinematics_us, solve_us):
     if not len(allv):
         ax.text(0.5, 0.5, "no control-step timing in the log", ha="center", transform=ax.transAxes)
         return fig
-    bins = np.geomspace(allv.min(), allv.max() * 1.001, 70)
+    top = min(allv.max(), np.percentile(allv, TIMING_TOP_PERCENTILE) * 2.0)
+    bins = np.geomspace(allv.min(), top * 1.001, 70)
     for name, v, c in parts:
         v = np.asarray(v)[np.isfinite(v)]
-        ax.hist(v, bins=bins, histtype="step" if name == "whole step" else "stepfilled", color=c,
+        ax.hist(np.minimum(v, top), bins=bins, histtype="step" if name == "whole step" else "stepfilled", color=c,
                 alpha=1.0 if name == "whole step" else 0.45, lw=1.3, label=f"{name} (median {np.median(v):.0f} µs)")
+    over = int(np.sum(np.asarray(parts[0][1]) > top))
+    if over:
+        ax.text(0.99, 0.62, f"{over} step(s) over {top / 1e3:.0f} ms (max {allv.max() / 1e3:.0f} ms)\nshown in the last bin",
+                ha="right", va="top", transform=ax.transAxes, fontsize=7, color="#555555")
     ax.set_xscale("log")
     ax.set_xlabel("time per 1 kHz control step (µs)")
     ax.set_ylabel("ticks")
