@@ -46,9 +46,6 @@ class Script:
     def show(self, view):
         self.views.append(view)
 
-    def say(self, text):
-        self.said.append(text)
-
 
 def _session(tmp_path, front_end, clock):
     from robot_app.robot.ik import solve_tip_ik
@@ -65,7 +62,7 @@ def _session(tmp_path, front_end, clock):
     meta = {"schema": "robot_app.demos", "schema_version": 1, "sample_rate_hz": 100.0}
     writer = DemoWriter(tmp_path / "skill", meta)
     session = TeleopSession(scene, kin, cal.board, config, RealtimeConfig(), writer, lambda: {"source": "test"},
-                            [front_end], clock=clock, sleep=clock.sleep, log=lambda text: None)
+                            [front_end], clock=clock, sleep=clock.sleep, log=front_end.said.append)
     return scene, session
 
 

@@ -35,8 +35,9 @@ with quiet_c_output():
 BOARD_FILL = 0.8  # share of the window's tighter axis that the board spans
 INK_LIFT_M = 0.002  # ink drawn this far in front of the board plane (no z-fighting), m
 INK_RGB = (0.1, 0.2, 0.85)
-ARM_RGBA = (0.75, 0.75, 0.78, 0.35)  # the arm is see-through so the board stays visible behind it
+ARM_RGBA = (0.72, 0.72, 0.76, 0.5)  # the arm is see-through so the board stays visible behind it
 TEXT_HZ = 2.0  # the overlay text is redrawn at most this often (each redraw costs 10-200 ms), Hz
+TEXT_BUSY_HZ = 0.5  # ... and this often while a key is held or a drag is on, Hz
 INK_HZ = 5.0  # new ink is drawn in batches at most this often (one call each), Hz
 HELP_BELOW_M = 0.035  # the key help sits this far below the board's lower edge, m
 VIEW_NICENESS = 5  # views run at lower CPU priority than the paced physics
@@ -155,7 +156,7 @@ class Window:
             self.text_ids, self.text = {}, {}
             self._write_help()
             pump()
-            self.ink_id, self.ink_pending = view["episode_id"], []
+            self.ink_id, self.ink_pending, self.text_t = view["episode_id"], [], 0.0  # status at once
         self.ink_pending.extend(np.asarray(ink_new).reshape(-1, 2).tolist())
         now = time.monotonic()
         if self.ink_pending and now - self.ink_t >= 1.0 / INK_HZ:
@@ -164,8 +165,10 @@ class Window:
             self.client.addUserDebugPoints(lifted.tolist(), [list(INK_RGB)] * len(lifted), pointSize=4)
             self.ink_pending = [self.ink_pending[-1]]
             pump()
-        input_active = self.held or self.dragging  # text costs most: it waits while keys are held or a drag is on
-        if now - self.text_t >= 1.0 / TEXT_HZ and not input_active:
+        # text costs most (~60 ms idle): while keys are held or a drag is on it is redrawn less
+        # often, so that input is read at an even pace
+        rate_hz = TEXT_BUSY_HZ if (self.held or self.dragging) else TEXT_HZ
+        if now - self.text_t >= 1.0 / rate_hz:
             self.text_t = now
             rgb = (0.85, 0.05, 0.05) if view.get("recording") else (0.05, 0.45, 0.1)
             self._write("status", f"{_status_text(view)}   {view.get('status', '')}", self.status_at, rgb)

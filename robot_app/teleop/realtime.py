@@ -89,7 +89,7 @@ class TeleopSession:
     episode_info : callable () -> dict
         Metadata of an episode (source, calibration, ...), called when it is saved.
     front_ends : list
-        Objects with ``poll() -> list of events``, ``show(LiveView)`` and ``say(str)``.
+        Objects with ``poll() -> list of events`` and ``show(LiveView)``.
     clock, sleep : callables
         The wall clock (s) and a sleep (s); injectable for tests.
     """
@@ -118,10 +118,9 @@ class TeleopSession:
                         episode_id=self.episode_id, ink_board_m=ink, saved=len(self.result.files), status=self.status)
 
     def _say(self, text: str) -> None:
+        """Tell the user: on the terminal now, on the front ends with the next LiveView."""
         self.status = text
         self.log(text)
-        for fe in self.front_ends:
-            fe.say(text)
 
     # ----- episodes ------------------------------------------------------------------------
     def _act(self, action: str) -> None:

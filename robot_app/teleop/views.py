@@ -122,9 +122,6 @@ class ViewProcess:
             except (BrokenPipeError, OSError, ValueError):
                 return
 
-    def say(self, text: str) -> None:
-        """Messages reach the view with the next LiveView's status."""
-
     def close(self) -> None:
         """Ask the view to exit; terminate it if it does not."""
         self.closed = True

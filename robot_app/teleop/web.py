@@ -211,9 +211,6 @@ class WebPad:
         if self.camera is not None:
             self.camera.show(view)
 
-    def say(self, text: str) -> None:
-        """Messages reach the page with the next state (`LiveView.status`)."""
-
     def close(self) -> None:
         self.server.shutdown()
         self.thread.join(timeout=2.0)
