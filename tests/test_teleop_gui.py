@@ -81,6 +81,8 @@ def test_keys_and_drags_in_the_real_window_record_what_was_done(tmp_path):
             win.key("space")
             win.drag((20, WINDOW_H - 20), (200, WINDOW_H - 60))
             win.drag((cx, cy), (cx - 120, cy - 80), modifier="ctrl")
+            xdo(display, "click", "4")  # the wheel zooms the camera only
+            xdo(display, "click", "5")
             win.key("space")
             win.key("q")
             code, err = win.rec.finish()

@@ -33,6 +33,7 @@ TELEOP_SPEED_M_S = 0.08
 HOLD_S = 1.0
 REACHED_M = 1e-3  # the pen "reached" a pointer sample when within this distance, m
 TAP_GAP_S = 0.35  # between taps, s
+RATE_WINDOW_S = 3.0  # the page's message rates are counted over this long, s
 TARGETS = {"rtf": 0.05, "hold_rel": 0.10, "ready_s": 5.0}
 
 
@@ -192,6 +193,7 @@ def _pad_run(work: Path, taps: int, shot: Path) -> dict:
         driver.get(rec.url)
         status = driver.find_element(By.ID, "status")
         WebDriverWait(driver, 30).until(lambda d: status.text == "ready")
+        rates = _page_rates(driver)
         for k in range(taps):
             driver.find_element(By.ID, "start" if k % 2 == 0 else "stop").click()
             time.sleep(TAP_GAP_S)
@@ -219,8 +221,17 @@ def _pad_run(work: Path, taps: int, shot: Path) -> dict:
            "overruns": t["overruns"], "holds": 0, "hold_error_pct_mean": None, "hold_error_pct_max": None,
            "taps_sent": taps, "taps_lost": taps - (len(commands) - 3)}  # minus the stroke's start, stop, quit
     row.update(_stroke_numbers([i["page_epoch_s"] for i in pointer], [i["p_board_m"] for i in pointer], t, demo))
-    row["lag_from"] = "page event timestamp"
+    row.update(rates, lag_from="page event timestamp")
     return row
+
+
+def _page_rates(driver, seconds: float = RATE_WINDOW_S) -> dict:
+    """Pen states and camera frames the page received per second, over `seconds`."""
+    before = driver.execute_script("return Object.assign({}, window.padStats)")
+    time.sleep(seconds)
+    after = driver.execute_script("return Object.assign({}, window.padStats)")
+    return {"page_states_hz": (after["states"] - before["states"]) / seconds,
+            "page_frames_hz": (after["frames"] - before["frames"]) / seconds}
 
 
 def _pad_stroke(driver):
@@ -246,16 +257,22 @@ def _fmt(v, spec):
     return "—" if v is None else format(v, spec)
 
 
+def _rates(row) -> str:
+    if "page_states_hz" not in row:
+        return "— (the window draws at up to 30 Hz)"
+    return f"{row['page_states_hz']:.1f} / {row['page_frames_hz']:.1f}"
+
+
 def format_table(rows) -> str:
     head = ("| front end | launch to ready s | real-time factor | hold error mean / max % | lost taps | "
-            "pointer-to-pen lag median / p95 ms | stroke path error mm | lag measured from |")
-    lines = [head, "|" + "---|" * 8]
+            "pointer-to-pen lag median / p95 ms | stroke path error mm | lag measured from | live pen / camera Hz |")
+    lines = [head, "|" + "---|" * 9]
     for r in rows:
         lines.append(f"| {r['front end']} | {r['ready_s']:.1f} | {r['rtf']:.3f} ({r['overruns']} overruns) | "
                      f"{_fmt(r['hold_error_pct_mean'], '.1f')} / {_fmt(r['hold_error_pct_max'], '.1f')} "
                      f"({r['holds']} holds) | {r['taps_lost']} of {r['taps_sent']} | "
                      f"{r['lag_median_ms']:.0f} / {r['lag_p95_ms']:.0f} ({r['lag_samples']}) | "
-                     f"{r['path_error_mm']:.2f} | {r['lag_from']} |")
+                     f"{r['path_error_mm']:.2f} | {r['lag_from']} | {_rates(r)} |")
     return "\n".join(lines)
 
 

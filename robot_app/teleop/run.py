@@ -129,7 +129,7 @@ def _record(req, kind, folder, cal, scene_config, config, kin, writer_meta, epis
 
     with sigterm_as_interrupt(), Scene(scene_config) as scene, \
             demoio.DemoWriter(folder, writer_meta, force=req.force) as writer:
-        scene.reset(q_start)
+        scene.set_joint_state(q_start)  # the world was built once, by Scene()
         scene.set_pen_board_collision(False)
         scene.set_compliant(True)
         scene.grab_pen(config.hand_max_force_n)

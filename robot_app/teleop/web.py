@@ -30,7 +30,7 @@ from robot_app.errors import UserError
 from robot_app.teleop import core
 
 TAB_GONE_S = 10.0  # an episode in progress with no page connected this long is saved as a partial, s
-SEND_HZ = 30.0  # state messages per second to each page
+SEND_HZ = 40.0  # state checks per second per page; a state is sent when the view changed (33 Hz)
 STATIC = {"/": ("pad.html", "text/html; charset=utf-8"), "/pad.js": ("pad.js", "text/javascript; charset=utf-8"),
           "/pad.css": ("pad.css", "text/css; charset=utf-8")}
 COMMANDS = ("start", "stop", "discard", "quit")
@@ -134,7 +134,7 @@ class WebPad:
     def _session(self, ws) -> None:
         with self.lock:
             self.clients += 1
-        sent_ink, sent_frame, period = (None, 0), None, 1.0 / SEND_HZ
+        sent_ink, sent_frame, period = (None, 0, None), None, 1.0 / SEND_HZ
         try:
             ws.send(json.dumps({"type": "hello", "board_size_m": self.board_size_m}))
             next_send = time.monotonic()
@@ -173,16 +173,16 @@ class WebPad:
     def _send_state(self, ws, sent_ink):
         with self.lock:
             view = self.view
-        if view is None:
+        if view is None or view is sent_ink[2]:
             return sent_ink
-        episode, n = sent_ink
+        episode, n, _ = sent_ink
         if episode != view.episode_id:
             n = 0
         msg = {"type": "state", "t_s": view.t_s, "pen": view.pen_board_m.tolist(), "hand": view.hand_board_m.tolist(),
                "recording": view.recording, "episode_s": view.episode_s, "episode_id": view.episode_id,
                "ink_from": n, "ink": view.ink_board_m[n:].tolist(), "saved": view.saved, "status": view.status}
         ws.send(json.dumps(msg))
-        return view.episode_id, len(view.ink_board_m)
+        return view.episode_id, len(view.ink_board_m), view
 
     # ----- front-end protocol ----------------------------------------------------------------
     def poll(self) -> list:

@@ -11,6 +11,7 @@ let board = null;            // [W, H] m
 let ink = [];                // measured pen positions of the episode in progress, [[u, v], ...]
 let episode = null, pen = null, hand = null, recording = false, ended = false;
 let frameUrl = null;
+window.padStats = { states: 0, frames: 0 };  // messages received, for `benchmark teleop`
 
 function area() {            // the board's rectangle on the canvas, in canvas pixels
   const s = Math.min(canvas.width / board[0], canvas.height / board[1]);
@@ -64,6 +65,7 @@ ws.binaryType = "blob";
 function send(msg) { if (ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify(msg)); }
 ws.onmessage = ev => {
   if (typeof ev.data !== "string") {                            // a JPEG frame of the arm
+    window.padStats.frames++;
     const url = URL.createObjectURL(ev.data);
     const img = document.getElementById("view");
     img.onload = () => { if (frameUrl) URL.revokeObjectURL(frameUrl); frameUrl = url; };
@@ -73,6 +75,7 @@ ws.onmessage = ev => {
   const msg = JSON.parse(ev.data);
   if (msg.type === "hello") { board = msg.board_size_m; setStatus("ready"); draw(); return; }
   if (msg.type !== "state") return;
+  window.padStats.states++;
   if (msg.episode_id !== episode) { episode = msg.episode_id; ink = []; }
   if (msg.recording) { ink.length = msg.ink_from; ink.push(...msg.ink); }
   pen = msg.pen; hand = msg.hand; recording = msg.recording;
