@@ -28,6 +28,9 @@ def subcommand(add_parser_fn):
 
 
 def main(argv=None) -> int:
+    from robot_app.signals import install_sigterm_as_interrupt
+
+    install_sigterm_as_interrupt()  # SIGTERM unwinds like Ctrl-C: temp files removed, workers stopped
     args = build_parser().parse_args(argv)
     try:
         return int(args.run(args) or 0)

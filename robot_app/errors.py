@@ -1,4 +1,11 @@
-"""The one exception type that the CLI turns into a one-line message."""
+"""The one exception type that the CLI turns into a one-line message, and the one place that
+maps what damaged input raises to it."""
+
+import contextlib
+import pickle
+import struct
+import zipfile
+import zlib
 
 
 class UserError(Exception):
@@ -9,6 +16,46 @@ class UserError(Exception):
     """
 
 
+# What readers of damaged or foreign files raise (truncation, bit flips, wrong types, ...).
+DAMAGED_INPUT = (OSError, EOFError, ValueError, TypeError, KeyError, IndexError, AttributeError, RuntimeError,
+                 OverflowError, MemoryError, UnicodeDecodeError, zipfile.BadZipFile, zlib.error, struct.error,
+                 pickle.UnpicklingError)
+DETAIL_CHARS = 100  # longest library message quoted in an error line
+
+
 def file_error(path, problem: str) -> UserError:
     """Build a `UserError` whose message starts with the file's path."""
     return UserError(f"{path}: {problem}")
+
+
+def describe(exc: BaseException) -> str:
+    """``"TypeName: first line of the message"`` (cut to `DETAIL_CHARS`), safe for empty messages."""
+    lines = str(exc).strip().splitlines()
+    text = lines[0][:DETAIL_CHARS] if lines else ""
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+@contextlib.contextmanager
+def reading(path, what: str):
+    """Turn any exception that damaged input raises inside the block into one `UserError` line.
+
+    Parameters
+    ----------
+    path : path
+        The file being read (named in the message).
+    what : str
+        What it should have been, e.g. ``"demo .npz file"``.
+
+    Examples
+    --------
+    >>> with reading("m.pt", "model file"):  # doctest: +SKIP
+    ...     d = torch.load("m.pt", weights_only=True)
+    """
+    try:
+        yield
+    except UserError:
+        raise
+    except FileNotFoundError:
+        raise file_error(path, "not found") from None
+    except DAMAGED_INPUT as e:
+        raise file_error(path, f"not a readable {what} ({describe(e)})") from None

@@ -1,8 +1,10 @@
 """`learn` mode: demonstrations -> trained, certified model file + training log + figure."""
 
 import datetime
+import math
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from robot_app import __version__
@@ -10,6 +12,11 @@ from robot_app.ds import methods
 from robot_app.ds.rollout import reproduce
 from robot_app.ds.stability import certify, format_certificate
 from robot_app.errors import UserError, file_error
+from robot_app.io.atomic import StagedFiles
+from robot_app.io.paths import check_distinct, check_output_file
+
+MIN_DEMO_SAMPLES = 10  # a demonstration needs at least this many samples ...
+MIN_DEMO_EXCURSION_M = 5e-3  # ... and its pen must get at least this far from its first point, m
 
 
 def parse_indices(text):
@@ -23,58 +30,104 @@ def parse_indices(text):
 
 
 def load_demonstrations(source_folder=None, lasa_shape=None, demos=None):
-    """Trajectories, units and a provenance dict from a demo folder or a LASA shape."""
+    """Trajectories, units, a provenance dict and a name per trajectory, from a demo folder or a LASA shape."""
     if (source_folder is None) == (lasa_shape is None):
         raise UserError("give either a demo folder or --lasa SHAPE")
     if lasa_shape is not None:
         from robot_app.ds.lasa import UNITS, load_shape
         trajectories = load_shape(lasa_shape, demos)
-        return trajectories, UNITS, {"source": f"lasa:{lasa_shape}", "demos": demos}
-    from robot_app.io.demos import load_trajectories
+        names = [f"lasa:{lasa_shape} demo {i}" for i in (demos if demos is not None else range(len(trajectories)))]
+        return trajectories, UNITS, {"source": f"lasa:{lasa_shape}", "demos": demos}, names
+    from robot_app.io.demos import demo_files, load_trajectories
     trajectories, meta = load_trajectories(source_folder)
+    names = [str(f) for f in demo_files(source_folder)]
     if demos is not None:
         bad = [i for i in demos if not 0 <= i < len(trajectories)]
         if bad:
             raise file_error(source_folder, f"has demos 0..{len(trajectories) - 1}, not {bad}")
-        trajectories = [trajectories[i] for i in demos]
-    return trajectories, "m", {"source": str(source_folder), "demos": demos, "skill_meta": meta}
+        trajectories, names = [trajectories[i] for i in demos], [names[i] for i in demos]
+    return trajectories, "m", {"source": str(source_folder), "demos": demos, "skill_meta": meta}, names
+
+
+def check_demos_move(trajectories, units: str, names, min_samples: int = MIN_DEMO_SAMPLES) -> None:
+    """Refuse a demonstration too short, or whose pen never leaves its start by `MIN_DEMO_EXCURSION_M`."""
+    from robot_app.ds.stability import METRES_PER_UNIT
+
+    per_unit = METRES_PER_UNIT.get(units, 1.0)
+    for tr, name in zip(trajectories, names):
+        if len(tr.t_s) < min_samples:
+            raise UserError(f"{name}: has {len(tr.t_s)} samples, need at least {min_samples} to learn from it")
+        excursion_m = float(np.linalg.norm(tr.x - tr.x[0], axis=1).max()) * per_unit
+        if excursion_m < MIN_DEMO_EXCURSION_M:
+            raise UserError(f"{name}: the pen moves only {excursion_m * 1e3:.2f} mm from its start "
+                            f"(need >= {MIN_DEMO_EXCURSION_M * 1e3:g} mm); record it again or leave it out (--demos)")
 
 
 def output_paths(model_path: Path) -> dict:
+    """The files `learn` writes: the model first (the main file), then its sidecars."""
     stem = model_path.with_suffix("")
     return {"model": model_path, "log": Path(f"{stem}.train.csv"), "figure": Path(f"{stem}.png")}
+
+
+def check_request(out, force: bool, seed: int, iterations, overrides) -> dict:
+    """Everything about the arguments that can be checked before any data is read; the output paths."""
+    out = check_output_file(out, (".pt",), "-o")
+    paths = output_paths(out)
+    check_distinct(paths)
+    if out.exists() and not force:
+        raise file_error(out, "exists; pass --force to overwrite it")
+    if seed < 0:
+        raise UserError(f"--seed {seed}: must be >= 0")
+    if iterations is not None and iterations < 1:
+        raise UserError(f"--iterations {iterations}: must be >= 1")
+    for text in overrides:
+        value = text.partition("=")[2].strip()
+        try:
+            finite = math.isfinite(float(value))
+        except ValueError:
+            continue  # not a number: the preset's own parser reports it
+        if not finite:
+            raise UserError(f"--set {text}: must be a finite number")
+    return paths
 
 
 def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tuned", seed=0,
           iterations=None, overrides=(), force=False, figure=True, progress=True, print_fn=print):
     """Train, certify and save a model; returns it.
 
-    Nothing is written if the data are bad; an existing model file is kept unless `force`.
+    Every argument and output path is checked, and the data read and checked, before training.
+    The model, its training log and its figure are written under temporary names and moved
+    into place together at the end: an interrupted or failed run leaves the old files (and
+    no sidecar of a model that does not exist); an existing model is kept unless `force`.
     """
     out = Path(out)
-    paths = output_paths(out)
-    if out.exists() and not force:
-        raise file_error(out, "exists; pass --force to overwrite it")
+    paths = check_request(out, force, seed, iterations, overrides)
     methods.check_method(preset_name, overrides)
-    trajectories, units, provenance = load_demonstrations(source_folder, lasa_shape, demos)
+    trajectories, units, provenance, names = load_demonstrations(source_folder, lasa_shape, demos)
+    stride = 1
+    if methods.canonical(preset_name) not in methods.BASELINES:
+        from robot_app.ds.config import get_preset
+        stride = get_preset(methods.canonical(preset_name), overrides).train.stride
+    check_demos_move(trajectories, units, names, max(MIN_DEMO_SAMPLES, stride + 1))
     torch.set_num_threads(1)
     provenance.update({"preset": preset_name, "overrides": list(overrides), "seed": seed, "robot_app": __version__,
                        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")})
     print_fn(f"training '{preset_name}' on {len(trajectories)} demo(s) from {provenance['source']}")
     if iterations is not None:
         overrides = [*overrides, f"train.iterations={iterations}"]
-    model = methods.fit(preset_name, trajectories, units, seed=seed, overrides=overrides, log_path=paths["log"],
-                        progress=progress, provenance=provenance)
-    print_fn(training_line(model, units))
-    model.certificate = certify(model, trajectories, seed=seed)
-    print_fn(format_certificate(model.certificate))
-    model.save(out)
-    print_fn(f"wrote {out}" + (f" and {paths['log']}" if paths["log"].exists() else ""))
-    if figure and model.dim == 2:
-        from robot_app.ds.plots import save_model_figure
-        save_model_figure(paths["figure"], model, trajectories, reproduce(model, trajectories),
-                          f"{provenance['source']} ({preset_name})")
-        print_fn(f"wrote {paths['figure']}")
+    with StagedFiles(paths) as staged:
+        model = methods.fit(preset_name, trajectories, units, seed=seed, overrides=overrides, log_path=staged["log"],
+                            progress=progress, provenance=provenance)
+        print_fn(training_line(model, units))
+        model.certificate = certify(model, trajectories, seed=seed)
+        print_fn(format_certificate(model.certificate))
+        model.save(staged["model"])
+        if figure and model.dim == 2:
+            from robot_app.ds.plots import save_model_figure
+            save_model_figure(staged["figure"], model, trajectories, reproduce(model, trajectories),
+                              f"{provenance['source']} ({preset_name})")
+    written = [p for p in paths.values() if p.exists()]
+    print_fn(f"wrote {', '.join(map(str, written))}")
     return model
 
 

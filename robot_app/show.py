@@ -6,6 +6,7 @@ import numpy as np
 
 from robot_app.errors import file_error
 from robot_app.io import demos as demoio
+from robot_app.io.paths import check_output_file
 
 
 def summarize(folder):
@@ -78,7 +79,7 @@ def plot_demos(rows, meta, out_png) -> None:
 
 def show(folder, out_png=None) -> str:
     """Write the PNG (default ``<folder>/strokes.png``) and return the summary text."""
+    out_png = check_output_file(out_png if out_png else Path(folder) / "strokes.png", (".png",), "-o")
     rows, meta = summarize(folder)
-    out_png = Path(out_png) if out_png else Path(folder) / "strokes.png"
     plot_demos(rows, meta, out_png)
     return summary_text(folder, rows, meta) + f"\nwrote {out_png}"

@@ -20,20 +20,25 @@ An episode interrupted before its end is kept as ``demo_NNN_partial.npz`` (and f
 """
 
 import json
+import os
 import re
+import shutil
 from pathlib import Path
 
 import numpy as np
 
 from robot_app.ds.data import Trajectory
-from robot_app.errors import UserError, file_error
-from robot_app.io.atomic import write_json_atomic, write_npz_atomic
+from robot_app.errors import UserError, describe, file_error, reading
+from robot_app.io.atomic import npz_bytes, write_bytes_exclusive, write_json_atomic
+from robot_app.io.lock import folder_lock
+from robot_app.signals import interrupts_deferred
 
 SCHEMA = "robot_app.demos"
 SCHEMA_VERSION = 1
 META_NAME = "meta.json"
 DEMO_RE = re.compile(r"^demo_(\d{3,})\.npz$")
 ANY_DEMO_RE = re.compile(r"^demo_(\d{3,})(_partial)?\.npz$")
+ZIP_MAGIC = b"PK\x03\x04"  # every .npz is a zip archive
 RATE_TOL = 1e-6  # relative tolerance of the sample period against meta's rate
 # name -> trailing shape (K, *shape); the contract that learn and outside tools rely on
 REQUIRED_ARRAYS = {
@@ -59,18 +64,19 @@ def read_meta(folder) -> dict:
     if not path.is_file():
         raise file_error(path, "missing: not a robot_app demo folder (record one with `python -m robot_app record`)")
     try:
-        meta = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise file_error(path, f"not valid JSON ({e})")
+        meta = json.loads(path.read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
+        raise file_error(path, f"not valid JSON ({describe(e)})")
     if not isinstance(meta, dict) or meta.get("schema") != SCHEMA:
         raise file_error(path, f"not a robot_app demos meta file (schema {SCHEMA!r} expected)")
     if meta.get("schema_version") != SCHEMA_VERSION:
         raise file_error(path, f"schema version {meta.get('schema_version')!r}, this robot_app reads {SCHEMA_VERSION}")
     rate = meta.get("sample_rate_hz")
-    if not isinstance(rate, (int, float)) or isinstance(rate, bool) or not rate > 0:
+    if not isinstance(rate, (int, float)) or isinstance(rate, bool) or not 0 < rate < float("inf"):
         raise file_error(path, f"sample_rate_hz {rate!r} is not a positive number")
-    if not isinstance(meta.get("episodes", []), list):
-        raise file_error(path, "episodes is not a list")
+    episodes = meta.setdefault("episodes", [])
+    if not isinstance(episodes, list) or not all(isinstance(e, dict) for e in episodes):
+        raise file_error(path, "episodes is not a list of objects")
     return meta
 
 
@@ -84,13 +90,14 @@ def read_demo(path, sample_rate_hz: float = None) -> dict:
         If given, the sample times must be exactly ``k / sample_rate_hz``.
     """
     path = Path(path)
-    try:
+    with reading(path, ".npz file"):
+        with open(path, "rb") as f:
+            magic = f.read(len(ZIP_MAGIC))
+        if magic != ZIP_MAGIC:
+            raise file_error(path, "not a readable .npz file: it does not start with the zip signature "
+                                   "(truncated, overwritten or another format)")
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise file_error(path, "not found")
-    except (OSError, ValueError, EOFError) as e:
-        raise file_error(path, f"not a readable .npz file ({e})")
     missing = [k for k in REQUIRED_ARRAYS if k not in arrays]
     if missing:
         raise file_error(path, f"missing array(s) {', '.join(missing)}")
@@ -164,7 +171,21 @@ def load_trajectories(folder):
 
 # ----- writing ------------------------------------------------------------------------------
 class DemoWriter:
-    """Appends episodes to a skill folder; never overwrites a demo unless `force` is given.
+    """Adds episodes to a skill folder; safe against concurrent writers and interrupts.
+
+    Every episode is written under the folder's advisory lock (`robot_app.io.lock`): its
+    index is claimed exclusively (a ``demo_NNN.npz`` is never replaced, even by a writer that
+    ignores the lock) and ``meta.json`` is re-read, extended and rewritten atomically, so two
+    recorders into one skill lose nothing. With `force`, the first episode moves the old
+    demos and ``meta.json`` aside (``.<skill>.replaced-<pid>/`` beside the folder); they are
+    deleted only when the session ends normally. Use it as a context manager::
+
+        with DemoWriter(folder, meta, force=True) as writer:
+            writer.write_episode(arrays, info, partial=False)
+
+    Leaving the block by an exception (Ctrl-C, SIGTERM, an error) keeps every episode written
+    so far and, for `force`, puts the old content back and moves this session's episodes to
+    ``<skill>.interrupted/`` beside it (`kept_in`).
 
     Parameters
     ----------
@@ -173,46 +194,78 @@ class DemoWriter:
     meta : dict
         Session metadata (schema, robot, rates, calibration, ...) without ``episodes``.
     force : bool
-        Delete the folder's existing demos and meta.json before the first new episode.
+        Replace the folder's demos and meta.json by this session's (see above).
     """
 
     def __init__(self, folder, meta: dict, force: bool = False):
         self.folder = Path(folder)
         self.meta_path = self.folder / META_NAME
-        self._force_pending = force
-        episodes = []
+        self.force = force
+        self.session_meta = {k: v for k, v in meta.items() if k != "episodes"}
+        self.meta = {**self.session_meta, "episodes": []}
+        self.kept_in = None  # where an interrupted --force session's episodes went
+        self._aside = None  # where the old content waits during a --force session
         if self.folder.exists() and not self.folder.is_dir():
             raise file_error(self.folder, "exists and is not a folder")
-        if not force and self.folder.is_dir() and (self.meta_path.exists() or demo_files(self.folder, True)):
-            old = read_meta(self.folder)
-            if old["sample_rate_hz"] != meta["sample_rate_hz"]:
-                raise file_error(self.meta_path, f"skill recorded at {old['sample_rate_hz']:g} Hz, this session at "
-                                                 f"{meta['sample_rate_hz']:g} Hz: use another --skill or --force")
-            episodes = list(old.get("episodes", []))
-            meta = {**meta, "created_utc": old.get("created_utc", meta.get("created_utc"))}
-        self.meta = {**meta, "episodes": episodes}
+        if not force:
+            self._existing_meta()  # a folder that cannot be extended is refused before recording
 
     def __enter__(self) -> "DemoWriter":
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        """End of a recording session (`exc_type` set if it ended by an exception)."""
+        """End of a session: commit a `force` replacement, or undo it if ended by an exception."""
+        if self._aside is None:
+            return
+        with folder_lock(self.folder), interrupts_deferred():
+            if exc_type is None:
+                shutil.rmtree(self._aside)
+            else:
+                self._restore_old()
+        self._aside = None
 
-    def _next_index(self) -> int:
-        used = [int(ANY_DEMO_RE.match(p.name).group(1)) for p in demo_files(self.folder, True)] if self.folder.is_dir() else []
-        used += [int(ANY_DEMO_RE.match(e["file"]).group(1)) for e in self.meta["episodes"] if ANY_DEMO_RE.match(e.get("file", ""))]
+    # ----- under the lock ---------------------------------------------------------------------
+    def _existing_meta(self):
+        """The folder's meta.json (None if it has none), checked against this session."""
+        if not self.folder.is_dir() or not (self.meta_path.exists() or demo_files(self.folder, True)):
+            return None
+        old = read_meta(self.folder)
+        if old["sample_rate_hz"] != self.session_meta["sample_rate_hz"]:
+            raise file_error(self.meta_path, f"skill recorded at {old['sample_rate_hz']:g} Hz, this session at "
+                                             f"{self.session_meta['sample_rate_hz']:g} Hz: use another --skill or "
+                                             f"--force")
+        return old
+
+    def _content(self, folder) -> list:
+        return [*demo_files(folder, include_partial=True), *([folder / META_NAME] if (folder / META_NAME).exists()
+                                                             else [])]
+
+    def _move_old_aside(self) -> None:
+        old = self._content(self.folder) if self.folder.is_dir() else []
+        self._aside = self.folder.parent / f".{self.folder.name}.replaced-{os.getpid()}"
+        self._aside.mkdir(parents=True)
+        for f in old:
+            os.rename(f, self._aside / f.name)
+
+    def _restore_old(self) -> None:
+        new = self._content(self.folder)
+        if new:
+            self.kept_in = _free_folder(self.folder.parent, f"{self.folder.name}.interrupted")
+            self.kept_in.mkdir()
+            for f in new:
+                os.rename(f, self.kept_in / f.name)
+        for f in self._content(self._aside):
+            os.rename(f, self.folder / f.name)
+        shutil.rmtree(self._aside)
+
+    def _next_index(self, meta: dict) -> int:
+        used = [int(ANY_DEMO_RE.match(p.name).group(1)) for p in demo_files(self.folder, True)]
+        used += [int(ANY_DEMO_RE.match(e["file"]).group(1)) for e in meta["episodes"]
+                 if isinstance(e, dict) and ANY_DEMO_RE.match(str(e.get("file", "")))]
         return max(used, default=-1) + 1
 
-    def _clear_for_force(self) -> None:
-        if self._force_pending and self.folder.is_dir():
-            for f in demo_files(self.folder, include_partial=True):
-                f.unlink()
-            if self.meta_path.exists():
-                self.meta_path.unlink()
-        self._force_pending = False
-
     def write_episode(self, arrays: dict, info: dict, partial: bool = False) -> Path:
-        """Write one episode's arrays and add its entry to meta.json (both atomically).
+        """Write one episode's arrays and add its entry to meta.json (both atomically, under the lock).
 
         Parameters
         ----------
@@ -222,16 +275,41 @@ class DemoWriter:
             Episode metadata (source, seed, ...), stored in ``meta.json``'s episode list.
         partial : bool
             The episode was interrupted: named ``demo_NNN_partial.npz``.
+
+        Returns
+        -------
+        Path
+            The episode's file.
         """
-        self._clear_for_force()
-        index = self._next_index()
-        name = f"demo_{index:03d}{'_partial' if partial else ''}.npz"
-        path = self.folder / name
-        write_npz_atomic(path, **{k: np.asarray(v, dtype=float) for k, v in arrays.items()})
+        data = npz_bytes({k: np.asarray(v, dtype=float) for k, v in arrays.items()})
         t = np.asarray(arrays["t_s"])
-        entry = {"file": name, **info, "samples": int(len(t)),
-                 "duration_s": float(t[-1] - t[0]) if len(t) else 0.0, "partial": bool(partial)}
-        self.meta["episodes"].append(entry)
-        self.meta["updated_utc"] = info.get("created_utc", self.meta.get("created_utc"))
-        write_json_atomic(self.meta_path, self.meta)
-        return path
+        with folder_lock(self.folder), interrupts_deferred():
+            if self.force and self._aside is None:
+                self._move_old_aside()
+            self.folder.mkdir(parents=True, exist_ok=True)
+            old = self._existing_meta()
+            meta = {**self.session_meta, "episodes": []}
+            if old is not None:
+                meta.update(created_utc=old.get("created_utc", meta.get("created_utc")), episodes=old["episodes"])
+            index = self._next_index(meta)
+            while True:
+                name = f"demo_{index:03d}{'_partial' if partial else ''}.npz"
+                try:
+                    write_bytes_exclusive(self.folder / name, data)
+                    break
+                except FileExistsError:
+                    index += 1
+            meta["episodes"].append({"file": name, **info, "samples": int(len(t)),
+                                     "duration_s": float(t[-1] - t[0]) if len(t) else 0.0, "partial": bool(partial)})
+            meta["updated_utc"] = info.get("created_utc", meta.get("created_utc"))
+            write_json_atomic(self.meta_path, meta)
+        self.meta = meta
+        return self.folder / name
+
+
+def _free_folder(root: Path, stem: str) -> Path:
+    """``root/stem``, or ``root/stem_2``, ... whichever does not exist yet."""
+    folder, k = root / stem, 2
+    while folder.exists():
+        folder, k = root / f"{stem}_{k}", k + 1
+    return folder

@@ -6,8 +6,7 @@ they finish; Ctrl-C (or SIGTERM) keeps the finished ones and saves the samples o
 in progress as ``demo_NNN_partial.npz``.
 """
 
-import contextlib
-import signal
+import math
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -21,12 +20,16 @@ from robot_app.geometry import BoardFrame
 from robot_app.io import calibration as calio
 from robot_app.io import demos as demoio
 from robot_app.io.calibration import utc_now
+from robot_app.io.paths import check_output_dir, check_output_file
 from robot_app.robot.kinematics import ARM_JOINTS, TIP_FRAME, URDF_RELATIVE, PandaKinematics, urdf_sha256
 from robot_app.sim import guide as guides
 from robot_app.sim.calibrate import calibrate_board
 from robot_app.sim.recorder import EpisodeBuffer, RecordConfig, check_guide, record_episode
 from robot_app.sim.scene import ARM_FRICTION_NM_S, Scene, SceneConfig, default_board
+from robot_app.signals import sigterm_as_interrupt  # noqa: F401  (the teleop session imports it from here)
 from robot_app.sim_defaults import LASA_SCALE_M_PER_MM
+
+MAX_NOISE = 3.0  # --noise above this (0.9 mm tremor, +-45 % speed) shakes the pen off the board
 
 VELOCITY_SOURCE = ("J(q) @ dq: Pinocchio LOCAL_WORLD_ALIGNED pen_tip Jacobian times the measured joint "
                    "velocities, rotated into the calibrated board frame")
@@ -46,7 +49,9 @@ def run_calibrate(out_path, sim_board: BoardFrame, guess_board: BoardFrame, n_po
     guess_board : BoardFrame
         The nominal pose the robot starts its search from.
     """
-    out_path = Path(out_path)
+    out_path = check_output_file(out_path, (".json",), "-o")
+    if n_points < 3:
+        raise UserError(f"--points {n_points}: need at least 3 touches to fit a plane")
     if out_path.exists() and not force:
         raise UserError(f"{out_path}: exists; pass --force to measure and replace it")
     kin = PandaKinematics()
@@ -83,6 +88,19 @@ class RecordRequest:
     gui: bool = False
     progress: bool = True
 
+    def __post_init__(self):
+        for name, value in (("--scale", self.scale_m_per_mm), ("--rate-hz", self.rate_hz),
+                            ("--speed", self.speed_m_s)):
+            if not (math.isfinite(value) and value > 0):
+                raise UserError(f"{name} {value:g}: must be a positive number")
+        if not (math.isfinite(self.noise) and 0 <= self.noise <= MAX_NOISE):
+            raise UserError(f"--noise {self.noise:g}: must be between 0 and {MAX_NOISE:g} (1 = 0.3 mm tremor and "
+                            f"+-15 % speed; more shakes the pen off the board)")
+        if not all(math.isfinite(c) for c in self.center_board_m):
+            raise UserError(f"--center {self.center_board_m}: must be finite numbers")
+        if self.seed < 0:
+            raise UserError(f"--seed {self.seed}: must be >= 0")
+
 
 def default_skill_name(source: str) -> str:
     """``lasa:GShape:2 -> GShape``, ``strokes/s1.csv -> s1``, ``keyboard -> keyboard``."""
@@ -103,8 +121,6 @@ def build_guides(req: RecordRequest) -> list:
         base = [guides.csv_guide(arg, req.speed_m_s)]
     else:
         raise UserError(f"--source {kind} is interactive and needs --gui")
-    if req.noise < 0:
-        raise UserError(f"--noise {req.noise:g} must be >= 0")
     return [guides.add_noise(g, req.noise, np.random.default_rng([req.seed, i])) for i, g in enumerate(base)]
 
 
@@ -138,23 +154,6 @@ def session_meta(req: RecordRequest, skill: str, cal: calio.Calibration, config:
     }
 
 
-@contextlib.contextmanager
-def sigterm_as_interrupt():
-    """Turn SIGTERM into KeyboardInterrupt so a killed recording still saves what it has."""
-    def handler(signum, frame):
-        raise KeyboardInterrupt
-
-    try:
-        old = signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
-
-
 def episode_info(source: str, req: RecordRequest, cal_sha: str) -> dict:
     return {"source": source, "seed": req.seed, "noise": req.noise, "created_utc": utc_now(),
             "calibration_sha256": cal_sha}
@@ -167,14 +166,24 @@ def save_buffer(writer, buffer: EpisodeBuffer, info: dict, partial: bool):
     return writer.write_episode(buffer.arrays(), info, partial=partial)
 
 
-def run_record(req: RecordRequest) -> dict:
-    """Record a skill from `req.source`; returns a summary dict (folder, files, timing)."""
-    cal, scene_config = load_calibration_for_sim(req.calibration_path)
-    config = RecordConfig(rate_hz=req.rate_hz, sim_hz=scene_config.sim_hz)
+def skill_folder(req: RecordRequest) -> Path:
+    """``demos_root/skill``, checked as an output path before anything else is done."""
     skill = req.skill or default_skill_name(req.source)
     if not skill or "/" in skill or skill.startswith("."):
         raise UserError(f"--skill {skill!r}: expected a plain folder name")
+    check_output_dir(req.demos_root, "--demos-dir")
     folder = Path(req.demos_root) / skill
+    if folder.exists() and not folder.is_dir():
+        raise UserError(f"--demos-dir {folder}: exists and is not a folder")
+    return folder
+
+
+def run_record(req: RecordRequest) -> dict:
+    """Record a skill from `req.source`; returns a summary dict (folder, files, timing)."""
+    folder = skill_folder(req)
+    skill = folder.name
+    cal, scene_config = load_calibration_for_sim(req.calibration_path)
+    config = RecordConfig(rate_hz=req.rate_hz, sim_hz=scene_config.sim_hz)
     kind, _ = guides.parse_source(req.source)
     kin = PandaKinematics(pen_offset_m=cal.pen_offset_m)
     if kind in ("keyboard", "mouse"):
@@ -184,22 +193,28 @@ def run_record(req: RecordRequest) -> dict:
     all_guides = build_guides(req)
     q_starts = [check_guide(kin, cal.board, g) for g in all_guides]
     scene_config = replace(scene_config, gui=req.gui)
-    writer = demoio.DemoWriter(folder, session_meta(req, skill, cal, config, kin), force=req.force)
     cal_sha = calio.file_sha256(req.calibration_path)
     total = sum(int(np.floor((g.duration_s + config.settle_s) * config.rate_hz + 1e-9)) + 1 for g in all_guides)
     written, wall0 = [], time.perf_counter()
-    with sigterm_as_interrupt(), Scene(scene_config) as scene, \
-            tqdm(total=total, desc=f"record {skill}", unit="sample", disable=not req.progress, file=sys.stderr) as bar:
-        for g, q0 in zip(all_guides, q_starts):
-            buffer = EpisodeBuffer()
-            try:
-                record_episode(scene, kin, cal.board, g, config, q0, buffer, on_sample=bar.update)
-            except KeyboardInterrupt:
-                path = save_buffer(writer, buffer, episode_info(g.source, req, cal_sha), partial=True)
-                if path is not None:
-                    print(f"interrupted: kept {len(written)} finished episode(s); partial episode saved as {path}",
-                          file=sys.stderr)
-                raise
-            written.append(save_buffer(writer, buffer, episode_info(g.source, req, cal_sha), partial=False))
+    writer = demoio.DemoWriter(folder, session_meta(req, skill, cal, config, kin), force=req.force)
+    try:
+        with writer, Scene(scene_config) as scene, \
+                tqdm(total=total, desc=f"record {skill}", unit="sample", disable=not req.progress, file=sys.stderr) as bar:
+            for g, q0 in zip(all_guides, q_starts):
+                buffer = EpisodeBuffer()
+                try:
+                    record_episode(scene, kin, cal.board, g, config, q0, buffer, on_sample=bar.update)
+                except KeyboardInterrupt:
+                    path = save_buffer(writer, buffer, episode_info(g.source, req, cal_sha), partial=True)
+                    if path is not None:
+                        print(f"interrupted: kept {len(written)} finished episode(s); partial episode saved as {path}",
+                              file=sys.stderr)
+                    raise
+                written.append(save_buffer(writer, buffer, episode_info(g.source, req, cal_sha), partial=False))
+    except KeyboardInterrupt:
+        if writer.kept_in is not None:
+            print(f"interrupted --force: the old demos of {folder} are back in place; this session's episodes are "
+                  f"in {writer.kept_in}", file=sys.stderr)
+        raise
     return {"folder": folder, "files": written, "wall_s": time.perf_counter() - wall0,
             "sim_s": sum(g.duration_s + config.settle_s for g in all_guides)}

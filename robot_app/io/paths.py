@@ -1,0 +1,61 @@
+"""Output paths checked when the arguments are read, before any training, recording or simulation.
+
+A path is accepted if its nearest existing ancestor is a folder in which a file can really be
+created (probed with a temporary file: as root, `os.access` says yes even for ``/proc``), no
+component on the way is a file, the name has the expected extension, and the files one
+command writes are distinct.
+"""
+
+import os
+import tempfile
+from pathlib import Path
+
+from robot_app.errors import UserError, describe
+
+
+def _nearest_existing(path: Path) -> Path:
+    p = path
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def _probe_writable(folder: Path, label: str, target: Path) -> None:
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".write-test-", dir=folder)
+    except OSError as e:
+        raise UserError(f"{label} {target}: cannot create files in {folder} ({describe(e)})") from None
+    os.close(fd)
+    os.unlink(tmp)
+
+
+def check_output_dir(path, label: str) -> Path:
+    """A folder that can be created (with its parents) or exists and is writable."""
+    path = Path(path)
+    base = _nearest_existing(path)
+    if not base.is_dir():
+        what = "is a file" if base == path else f"goes through {base}, which is a file, not a folder"
+        raise UserError(f"{label} {path}: {what}")
+    _probe_writable(base, label, path)
+    return path
+
+
+def check_output_file(path, suffixes, label: str) -> Path:
+    """A file name with one of `suffixes` (e.g. ``(".pt",)``) whose folder is writable (or creatable)."""
+    path = Path(path)
+    if path.is_dir():
+        raise UserError(f"{label} {path}: is a folder, expected a file name")
+    if suffixes and path.suffix.lower() not in suffixes:
+        raise UserError(f"{label} {path}: expected a {' or '.join(suffixes)} file name")
+    check_output_dir(path.parent, label)
+    return path
+
+
+def check_distinct(paths: dict) -> None:
+    """The files one command writes ({role: path}) must all differ."""
+    seen = {}
+    for role, p in paths.items():
+        key = os.path.normcase(os.path.abspath(p))
+        if key in seen:
+            raise UserError(f"{p}: would be written as both the {seen[key]} and the {role}")
+        seen[key] = role

@@ -1,0 +1,45 @@
+"""SIGTERM behaves like Ctrl-C everywhere; short critical sections defer both.
+
+`main` installs `sigterm_as_interrupt` once, so a killed process unwinds exactly as an
+interrupted one does: ``finally`` blocks and context managers run, temporary files are
+removed, workers stopped and partial data kept where that is the contract.
+"""
+
+import contextlib
+import signal
+import threading
+
+INTERRUPTS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def install_sigterm_as_interrupt() -> None:
+    """Make SIGTERM raise KeyboardInterrupt in the main thread (no-op elsewhere)."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _raise_interrupt)
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt():
+    """Within the block, SIGTERM raises KeyboardInterrupt; the old handler is restored after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+@contextlib.contextmanager
+def interrupts_deferred():
+    """Block SIGINT and SIGTERM inside the block (a few renames); a pending one is delivered after."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, INTERRUPTS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
