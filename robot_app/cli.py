@@ -7,11 +7,21 @@ Expected failures (`UserError`) become one line on stderr and exit status 2.
 import argparse
 import sys
 
+from robot_app.argtypes import finite_float, floats, int_at_least, positive_float
 from robot_app.errors import UserError
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """Argument errors as one ``error:`` line on stderr and exit status 2, like every other error."""
+
+    def error(self, message):
+        mode = self.prog.split()[-1]
+        sys.stderr.write(f"error: {mode}: {message} (see {self.prog} --help)\n")
+        sys.exit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m robot_app", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="python -m robot_app", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="mode", required=True, metavar="MODE")
     for add in _SUBCOMMANDS:
         add(sub)
@@ -54,8 +64,8 @@ def _learn(sub):
     p.add_argument("--preset", "--method", dest="preset", default="tuned",
                    help="lyapunov = tuned (default), faithful, paper or linear (presets of the Lyapunov DS), "
                         "or the baselines seds and clfdm")
-    p.add_argument("--seed", type=int, default=0, help="seed of initialisation and sampling")
-    p.add_argument("--iterations", type=int, help="override the preset's maximum iterations")
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of initialisation and sampling")
+    p.add_argument("--iterations", type=int_at_least(1), help="override the preset's maximum iterations")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override a preset setting, e.g. --set model.beta=0.2 --set train.lr=1e-3 (repeatable)")
     p.add_argument("--force", action="store_true", help="overwrite an existing model file")
@@ -71,37 +81,24 @@ def _learn(sub):
 
 # --- scene, calibration and recording (issue 3) ----------------------------------------------
 
-def _floats(n: int):
-    """argparse type: `n` comma-separated numbers, e.g. ``0.6,0,0.75``."""
-    def parse(text):
-        try:
-            values = tuple(float(x) for x in text.split(","))
-        except ValueError:
-            values = ()
-        if len(values) != n:
-            raise argparse.ArgumentTypeError(f"expected {n} comma-separated numbers, got {text!r}")
-        return values
-    return parse
-
-
 @subcommand
 def _calibrate(sub):
     from robot_app.sim_defaults import BOARD_CENTER_M, BOARD_SIZE_M, BOARD_TILT_DEG
 
     p = sub.add_parser("calibrate", help="touch the board with the pen at >= 3 points, fit it, write board.json")
     p.add_argument("-o", "--out", default="calibration/board.json", help="file to write (default: %(default)s)")
-    p.add_argument("--points", type=int, default=5, help="number of touches, >= 3 (default: 5)")
-    p.add_argument("--board-center", type=_floats(3), default=BOARD_CENTER_M, metavar="X,Y,Z",
+    p.add_argument("--points", type=int_at_least(3), default=5, help="number of touches, >= 3 (default: 5)")
+    p.add_argument("--board-center", type=floats(3), default=BOARD_CENTER_M, metavar="X,Y,Z",
                    help="where the simulated board's centre is, base frame m (default: %(default)s)")
-    p.add_argument("--board-tilt-deg", type=float, default=BOARD_TILT_DEG,
+    p.add_argument("--board-tilt-deg", type=finite_float, default=BOARD_TILT_DEG,
                    help="simulated board tilted back from vertical, degrees (default: %(default)s)")
-    p.add_argument("--board-yaw-deg", type=float, default=0.0, help="simulated board yaw about z, degrees")
-    p.add_argument("--board-size", type=_floats(2), default=BOARD_SIZE_M, metavar="W,H",
+    p.add_argument("--board-yaw-deg", type=finite_float, default=0.0, help="simulated board yaw about z, degrees")
+    p.add_argument("--board-size", type=floats(2), default=BOARD_SIZE_M, metavar="W,H",
                    help="board width,height in m (default: %(default)s)")
-    p.add_argument("--guess-center", type=_floats(3), metavar="X,Y,Z",
+    p.add_argument("--guess-center", type=floats(3), metavar="X,Y,Z",
                    help="nominal centre the search starts from (default: --board-center)")
-    p.add_argument("--guess-tilt-deg", type=float, help="nominal tilt (default: --board-tilt-deg)")
-    p.add_argument("--guess-yaw-deg", type=float, help="nominal yaw (default: --board-yaw-deg)")
+    p.add_argument("--guess-tilt-deg", type=finite_float, help="nominal tilt (default: --board-tilt-deg)")
+    p.add_argument("--guess-yaw-deg", type=finite_float, help="nominal yaw (default: --board-yaw-deg)")
     p.add_argument("--force", action="store_true", help="replace an existing calibration file")
     p.add_argument("--gui", action="store_true", help="show the PyBullet GUI (needs a display)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -138,15 +135,15 @@ def _record(sub):
     p.add_argument("--skill", help="skill name = folder under --demos-dir (default: from the source)")
     p.add_argument("--demos-dir", default="demos", help="root of the skill folders (default: %(default)s)")
     p.add_argument("--calibration", default="calibration/board.json", help="board calibration (default: %(default)s)")
-    p.add_argument("--rate-hz", type=float, default=100.0, help="sample rate; divides the 1 kHz sim (default: 100)")
-    p.add_argument("--scale", type=float, default=0.004,
+    p.add_argument("--rate-hz", type=positive_float, default=100.0, help="sample rate; divides the 1 kHz sim (default: 100)")
+    p.add_argument("--scale", type=positive_float, default=0.004,
                    help="LASA guides: board metres per LASA millimetre (default: 0.004, a 50 mm shape -> 0.2 m)")
-    p.add_argument("--center", type=_floats(2), default=(0.0, 0.0), metavar="U,V",
+    p.add_argument("--center", type=floats(2), default=(0.0, 0.0), metavar="U,V",
                    help="LASA guides: board point of the shape's bounding-box centre, m (default: 0,0)")
-    p.add_argument("--speed", type=float, default=0.1, help="untimed CSV strokes: peak speed, m/s (default: 0.1)")
-    p.add_argument("--noise", type=float, default=0.0,
+    p.add_argument("--speed", type=positive_float, default=0.1, help="untimed CSV strokes: peak speed, m/s (default: 0.1)")
+    p.add_argument("--noise", type=finite_float, default=0.0,
                    help="hand tremor and speed variation, 0 = none, 1 = 0.3 mm tremor and +-15%% speed")
-    p.add_argument("--seed", type=int, default=0, help="seed of the noise (default: 0)")
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the noise (default: 0)")
     p.add_argument("--force", action="store_true", help="replace the skill's existing demos instead of extending")
     p.add_argument("--gui", action="store_true", help="show the PyBullet GUI (needs a display)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -209,7 +206,10 @@ def _push(text):
         values = [float(x) for x in parts]
     except ValueError:
         values = []
-    if len(values) not in (3, 4) or (len(values) == 4 and not values[3].is_integer()):
+    import math
+
+    if len(values) not in (3, 4) or not all(math.isfinite(v) for v in values) or \
+            (len(values) == 4 and not values[3].is_integer()):
         raise argparse.ArgumentTypeError(f"expected T_S,DU_M,DV_M[,START] (e.g. 1.5,0.03,0), got {text!r}")
     return Push(values[0], values[1], values[2], int(values[3]) if len(values) == 4 else None)
 
@@ -218,20 +218,20 @@ def _push(text):
 def _execute(sub):
     p = sub.add_parser("execute", help="drive the pen on the board with a learned field; log, summary, video")
     p.add_argument("model", help="a model file, e.g. models/GShape.pt")
-    p.add_argument("--start", type=_floats(2), action="append", default=[], metavar="U,V",
+    p.add_argument("--start", type=floats(2), action="append", default=[], metavar="U,V",
                    help="start point on the board, m (repeatable)")
     p.add_argument("--from-demos", action="store_true", help="start from the first point of every demonstration")
-    p.add_argument("--random", type=int, default=0, metavar="N", help="add N seeded random start points")
-    p.add_argument("--seed", type=int, default=0, help="seed of --random (default: 0)")
-    p.add_argument("--goal", type=_floats(2), metavar="U,V", help="move the attractor to this board point, m")
-    p.add_argument("--scale", type=float,
+    p.add_argument("--random", type=int_at_least(0), default=0, metavar="N", help="add N seeded random start points")
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of --random (default: 0)")
+    p.add_argument("--goal", type=floats(2), metavar="U,V", help="move the attractor to this board point, m")
+    p.add_argument("--scale", type=positive_float,
                    help="board metres per model unit (default: 1 for board skills, 0.004 for LASA mm models)")
     p.add_argument("--push", type=_push, action="append", default=[], metavar="T,DU,DV[,I]",
                    help="T s into the field phase, a hand pushes the pen by (DU, DV) m on the board; on every "
                         "start or on start I only (0-based; repeatable)")
-    p.add_argument("--speed-scale", type=float, default=1.0, help="multiply the field's speed (default: 1)")
-    p.add_argument("--max-speed", type=float, metavar="M_S", help="cap the commanded pen speed, m/s")
-    p.add_argument("--time-limit", type=float, default=60.0, help="longest field phase per start, s (default: 60)")
+    p.add_argument("--speed-scale", type=positive_float, default=1.0, help="multiply the field's speed (default: 1)")
+    p.add_argument("--max-speed", type=positive_float, metavar="M_S", help="cap the commanded pen speed, m/s")
+    p.add_argument("--time-limit", type=positive_float, default=60.0, help="longest field phase per start, s (default: 60)")
     p.add_argument("--calibration", default="calibration/board.json", help="board calibration (default: %(default)s)")
     p.add_argument("--runs-dir", default="runs", help="root of the run folders (default: %(default)s)")
     p.add_argument("--name", help="run folder name (default: the model's name, numbered if taken)")
@@ -239,9 +239,11 @@ def _execute(sub):
                    help="drop (and report) start points that fail the checks before moving, instead of stopping")
     p.add_argument("--no-video", action="store_true", help="skip the review video")
     p.add_argument("--video-per-start", action="store_true", help="one video file per start")
-    p.add_argument("--workers", type=int, help="render processes (default: CPU count, at most 4)")
+    p.add_argument("--workers", type=int_at_least(1), help="render processes (default: CPU count, at most 4)")
     p.add_argument("--force", action="store_true",
-                   help="run a model without a passed stability certificate; replace an existing --name folder")
+                   help="replace an existing --name folder (only once the new run is complete)")
+    p.add_argument("--allow-uncertified", action="store_true",
+                   help="run a model whose stability certificate is missing or failed")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
     def run(args):
@@ -253,7 +255,7 @@ def _execute(sub):
             model_path=Path(args.model), starts=tuple(args.start), from_demos=args.from_demos, random=args.random,
             seed=args.seed, goal=args.goal, scale=args.scale, pushes=tuple(args.push),
             calibration_path=Path(args.calibration), runs_root=Path(args.runs_dir), name=args.name,
-            force=args.force, speed_scale=args.speed_scale, max_speed_m_s=args.max_speed,
+            force=args.force, allow_uncertified=args.allow_uncertified, speed_scale=args.speed_scale, max_speed_m_s=args.max_speed,
             time_limit_s=args.time_limit, video=not args.no_video, video_per_start=args.video_per_start,
             workers=args.workers, skip_infeasible=args.skip_infeasible, progress=not args.quiet))
 
@@ -266,8 +268,8 @@ def _demo(sub):
     p.add_argument("--shape", default="GShape", help="LASA shape to record and learn (default: GShape; e.g. Sshape)")
     p.add_argument("--paper", action="store_true",
                    help="the paper's robot experiment instead: LASA Multi_Models_1 from 4 random starts")
-    p.add_argument("--seed", type=int, default=0, help="seed of training and of the new start points")
-    p.add_argument("--workers", type=int, help="render processes (default: CPU count, at most 4)")
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of training and of the new start points")
+    p.add_argument("--workers", type=int_at_least(1), help="render processes (default: CPU count, at most 4)")
     p.add_argument("--force", action="store_true", help="re-measure, re-record and re-train instead of reusing")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 

@@ -120,7 +120,7 @@ def _planned_starts(req):
     from robot_app.robot.kinematics import PandaKinematics
     from robot_app.sim.execute import ExecuteConfig
 
-    model = load_board_model(req.model_path, req.force)
+    model = load_board_model(req.model_path, req.allow_uncertified)
     cal = load_calibration(req.calibration_path)
     placement = default_placement(model, req.scale, req.goal)
     field = BoardField(model, placement)

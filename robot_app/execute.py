@@ -25,6 +25,8 @@ import numpy as np
 
 from robot_app.errors import UserError
 from robot_app.io.atomic import write_json_atomic, write_npz_compressed_atomic
+from robot_app.io.paths import check_output_dir
+from robot_app.io.runs import RunFolder
 from robot_app.sim_defaults import LASA_SCALE_M_PER_MM
 
 RUN_SCHEMA = "robot_app.run"
@@ -34,6 +36,8 @@ RANDOM_MIN_GOAL_DIST_M = 0.05  # ... and at least this far from the goal, m
 RANDOM_CANDIDATES = 8  # candidates drawn per requested random start
 PATH_SPACING_M = 2e-5  # resolution of the path-deviation measure, m
 VIDEO_FPS = 30
+OFF_PLANE_FAIL_MM = 5.0  # a start whose pen leaves the plane by more than this (field or push) failed, mm
+JOINT_SPEED_FAIL_RATIO = 1.0  # ... or whose joints ran faster than their URDF limits
 
 
 @dataclass(frozen=True)
@@ -52,7 +56,8 @@ class ExecuteRequest:
     calibration_path: Path = Path("calibration/board.json")
     runs_root: Path = Path("runs")
     name: str = None  # run folder name (default: the model's file stem, numbered if taken)
-    force: bool = False  # run an uncertified model; replace an existing --name folder
+    force: bool = False  # replace an existing --name folder (once the new run is complete)
+    allow_uncertified: bool = False  # run a model whose stability certificate is missing or failed
     speed_scale: float = 1.0
     max_speed_m_s: float = None
     time_limit_s: float = 60.0
@@ -64,22 +69,22 @@ class ExecuteRequest:
 
 
 # ----- model and placement --------------------------------------------------------------------
-def load_board_model(path, force: bool):
+def load_board_model(path, allow_uncertified: bool):
     """Open a model file and check it can run on the board (2-D, units, certificate)."""
     from robot_app.ds import load_model
 
-    return check_model(load_model(path), path, force)
+    return check_model(load_model(path), path, allow_uncertified)
 
 
-def check_model(model, path, force: bool):
-    """Refuse a model that cannot run on the board, or whose certificate is missing or failed (unless `force`)."""
+def check_model(model, path, allow_uncertified: bool):
+    """Refuse a model that cannot run on the board, or whose certificate is missing or failed (unless allowed)."""
     from robot_app.robot.field import check_board_model
 
     check_board_model(model, path)
     cert = getattr(model, "certificate", None)
-    if not force and (not isinstance(cert, dict) or not cert.get("passed", False)):
+    if not allow_uncertified and (not isinstance(cert, dict) or not cert.get("passed", False)):
         state = "has no stability certificate" if not isinstance(cert, dict) else "failed its stability certificate"
-        raise UserError(f"{path}: model {state}; retrain it or pass --force to run it anyway")
+        raise UserError(f"{path}: model {state}; retrain it or pass --allow-uncertified to run it anyway")
     return model
 
 
@@ -186,17 +191,15 @@ def gather_starts(req, kin, board, field, model, demos_board, config) -> tuple:
 
 
 # ----- run folder ------------------------------------------------------------------------------
-def run_folder(root: Path, name, model_path: Path, force: bool) -> Path:
-    """``runs/<name>/``; an explicit name must be new (or `force`), a default one gets a number."""
-    root = Path(root)
-    if name is not None:
-        if not name or "/" in name or name.startswith("."):
-            raise UserError(f"--name {name!r}: expected a plain folder name")
-        folder = root / name
-        if folder.exists() and not force:
+def check_outputs(req) -> None:
+    """The run folder's root and name, checked before anything is read or simulated."""
+    check_output_dir(req.runs_root, "--runs-dir")
+    if req.name is not None:
+        if not req.name or "/" in req.name or req.name.startswith("."):
+            raise UserError(f"--name {req.name!r}: expected a plain folder name")
+        folder = Path(req.runs_root) / req.name
+        if folder.exists() and not req.force:
             raise UserError(f"{folder}: exists; pass --force to replace it or choose another --name")
-        return folder
-    return free_run_folder(root, Path(model_path).stem)
 
 
 def free_run_folder(root, stem: str) -> Path:
@@ -205,14 +208,6 @@ def free_run_folder(root, stem: str) -> Path:
     while folder.exists():
         folder, k = Path(root) / f"{stem}_{k}", k + 1
     return folder
-
-
-def clear_run_folder(folder: Path) -> None:
-    """Create the run folder, or remove a previous run's files from it (``--force``)."""
-    folder.mkdir(parents=True, exist_ok=True)
-    for f in [folder / "log.npz", folder / "summary.json", *folder.glob("video*.mp4")]:
-        if f.is_file():
-            f.unlink()
 
 
 # ----- metrics --------------------------------------------------------------------------------
@@ -270,6 +265,34 @@ def start_metrics(a, i, outcome, rollout, field, kin, config) -> dict:
     if push.any():
         out["max_off_plane_during_push_mm"] = float(np.abs(a["w_board_m"][push]).max() * 1e3)
     return out
+
+
+def report_failures(st: dict, p_board_m, board) -> None:
+    """Mark a start failed (not converged) if it left the board, broke a joint limit or left the plane.
+
+    Parameters
+    ----------
+    st : dict
+        The start's metrics (`start_metrics`), updated in place: ``failures`` (list of str).
+    p_board_m : ndarray (K, 2)
+        The start's logged pen positions, board m.
+    board : BoardFrame
+    """
+    failures = []
+    off = ~board.contains(p_board_m)
+    if off.any():
+        u, v = p_board_m[np.argmax(off)]
+        failures.append(f"left the board at (u, v) = ({u:.3f}, {v:.3f}) m")
+    ratio = st["peak_joint_speed_ratio_whole_start"]
+    if ratio > JOINT_SPEED_FAIL_RATIO:
+        failures.append(f"joint speed {ratio:.2f}x the limit")
+    if st["min_joint_margin_rad"] < 0:
+        failures.append(f"joint limit exceeded by {-st['min_joint_margin_rad']:.3f} rad")
+    lift = max(st["max_off_plane_mm"] or 0.0, st.get("max_off_plane_during_push_mm", 0.0))
+    if lift > OFF_PLANE_FAIL_MM:
+        failures.append(f"pen {lift:.1f} mm off the board's plane (tolerance {OFF_PLANE_FAIL_MM:g} mm)")
+    st["failures"] = failures
+    st["converged"] = st["converged"] and not failures
 
 
 # ----- video ----------------------------------------------------------------------------------
@@ -336,26 +359,24 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
     from robot_app.io.calibration import file_sha256
     from robot_app.robot.field import BoardField
     from robot_app.robot.kinematics import PandaKinematics
-    from robot_app.sim.execute import FIELD, ExecuteConfig, Executor, plan
+    from robot_app.sim.execute import FIELD, ExecuteConfig, Executor, check_pushes, plan
     from robot_app.sim.scene import Scene
     from robot_app.sim.session import load_calibration_for_sim
 
     torch.set_num_threads(1)
-    model = load_board_model(req.model_path, req.force) if model is None else check_model(model, req.model_path, req.force)
+    check_outputs(req)
+    model = load_board_model(req.model_path, req.allow_uncertified) if model is None else \
+        check_model(model, req.model_path, req.allow_uncertified)
     cal, scene_config = load_calibration_for_sim(req.calibration_path)
     placement = default_placement(model, req.scale, req.goal)
     field = BoardField(model, placement, req.speed_scale, req.max_speed_m_s)
     config = ExecuteConfig(time_limit_s=req.time_limit_s)
-    for ps in req.pushes:
-        if ps.t_s < 0:
-            raise UserError(f"--push {ps.t_s:g},...: the time must be >= 0 s")
     kin = PandaKinematics(pen_offset_m=cal.pen_offset_m)
     demos_board = [placement.to_board(d) for d in model_demos(model)]
     starts, labels = gather_starts(req, kin, cal.board, field, model, demos_board, config)
     for ps in req.pushes:
         if ps.start is not None and not 0 <= ps.start < len(starts):
             raise UserError(f"--push ...,{ps.start}: there are starts 0..{len(starts) - 1}")
-    folder = run_folder(req.runs_root, req.name, req.model_path, req.force)
     requested = starts
     kept, q_hover, rollouts, skipped = plan(kin, cal.board, field, starts, config, req.skip_infeasible)
     for i, why in skipped:
@@ -365,53 +386,58 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
     starts, labels = starts[kept], [labels[i] for i in kept]
     pushes = [replace(ps, start=kept.index(ps.start)) if ps.start is not None else ps
               for ps in req.pushes if ps.start is None or ps.start in kept]
+    check_pushes(kin, cal.board, pushes, rollouts, config)
 
-    wall0 = time.perf_counter()
-    with Scene(scene_config) as scene, tqdm(total=len(starts), desc="execute", unit="start",
-                                            disable=not req.progress, file=sys.stderr) as bar:
-        def start_done(t_s):
-            bar.set_postfix_str(f"simulated {t_s:.1f} s")
-            bar.update()
+    with RunFolder(req.runs_root, req.name, Path(req.model_path).stem, req.force) as run:
+        folder = run.path
+        wall0 = time.perf_counter()
+        with Scene(scene_config) as scene, tqdm(total=len(starts), desc="execute", unit="start",
+                                                disable=not req.progress, file=sys.stderr) as bar:
+            def start_done(t_s):
+                bar.set_postfix_str(f"simulated {t_s:.1f} s")
+                bar.update()
 
-        ex = Executor(scene, kin, cal.board, field, config, on_start_done=start_done)
-        outcomes = ex.run(starts, q_hover, pushes)
-        sim_s = scene.time_s
-    loop_wall = time.perf_counter() - wall0
-    a = ex.log.arrays()
-    per_start = [{"index": i, "label": labels[i], "start_board_m": starts[i].tolist(),
-                  **start_metrics(a, i, outcomes[i], rollouts[i], field, kin, config)} for i in range(len(starts))]
-    summary = {
-        "schema": RUN_SCHEMA, "schema_version": RUN_SCHEMA_VERSION,
-        "model": {"path": str(req.model_path), "units": model.units, "goal_model": np.asarray(model.goal).tolist(),
-                  "provenance_source": (getattr(model, "provenance", {}) or {}).get("source"),
-                  "certificate_passed": bool((getattr(model, "certificate", None) or {}).get("passed", False))},
-        "placement": {"scale_m_per_unit": placement.scale_m_per_unit, "goal_board_m": placement.goal_board_m.tolist()},
-        "field_options": {"speed_scale": field.speed_scale, "max_speed_m_s": field.max_speed_m_s},
-        "calibration": {"path": str(req.calibration_path), "sha256": file_sha256(req.calibration_path),
-                        "T_base_board": cal.board.T_world_board.tolist()},
-        "config": {"time_limit_s": config.time_limit_s, "goal_tol_mm": config.goal_tol_m * 1e3,
-                   "speed_tol_mm_s": config.speed_tol_m_s * 1e3, "control_hz": scene_config.sim_hz,
-                   "control": {k: getattr(config.control, k) for k in config.control.__dataclass_fields__}},
-        "pushes": [vars(ps) for ps in pushes],
-        "skipped_starts": [{"index_requested": i, "start_board_m": requested[i].tolist(), "reason": why}
-                           for i, why in skipped],
-        "all_converged": all(s["converged"] for s in per_start),
-        "max_final_error_mm": max(s["final_error_mm"] for s in per_start),
-        "max_deviation_from_rollout_mm": max((s["max_deviation_from_rollout_mm"] or 0.0) for s in per_start),
-        "max_off_plane_mm": max((s["max_off_plane_mm"] or 0.0) for s in per_start),
-        "control_step": _timing(a, a["phase"] == FIELD),
-        "simulated_s": sim_s, "control_loop_wall_s": loop_wall,
-        "starts": per_start,
-    }
-    clear_run_folder(folder)
-    write_npz_compressed_atomic(folder / "log.npz", **a, starts_board_m=starts, goal_board_m=field.goal_board_m,
-                                **{f"rollout_{i:02d}_board_m": r for i, r in enumerate(rollouts)})
-    write_json_atomic(folder / "summary.json", summary)
-    if req.video:
-        summary["video"] = build_video(folder, a, starts, labels, field, demos_board, cal.board, scene_config,
-                                       Path(req.model_path).name, req.video_per_start, req.workers, req.progress)
+            ex = Executor(scene, kin, cal.board, field, config, on_start_done=start_done)
+            outcomes = ex.run(starts, q_hover, pushes)
+            sim_s = scene.time_s
+        loop_wall = time.perf_counter() - wall0
+        a = ex.log.arrays()
+        per_start = [{"index": i, "label": labels[i], "start_board_m": starts[i].tolist(),
+                      **start_metrics(a, i, outcomes[i], rollouts[i], field, kin, config)} for i in range(len(starts))]
+        for i, st in enumerate(per_start):
+            report_failures(st, a["p_board_m"][a["start"] == i], cal.board)
+        summary = {
+            "schema": RUN_SCHEMA, "schema_version": RUN_SCHEMA_VERSION,
+            "model": {"path": str(req.model_path), "units": model.units, "goal_model": np.asarray(model.goal).tolist(),
+                      "provenance_source": (getattr(model, "provenance", {}) or {}).get("source"),
+                      "certificate_passed": bool((getattr(model, "certificate", None) or {}).get("passed", False))},
+            "placement": {"scale_m_per_unit": placement.scale_m_per_unit, "goal_board_m": placement.goal_board_m.tolist()},
+            "field_options": {"speed_scale": field.speed_scale, "max_speed_m_s": field.max_speed_m_s},
+            "calibration": {"path": str(req.calibration_path), "sha256": file_sha256(req.calibration_path),
+                            "T_base_board": cal.board.T_world_board.tolist()},
+            "config": {"time_limit_s": config.time_limit_s, "goal_tol_mm": config.goal_tol_m * 1e3,
+                       "speed_tol_mm_s": config.speed_tol_m_s * 1e3, "control_hz": scene_config.sim_hz,
+                       "control": {k: getattr(config.control, k) for k in config.control.__dataclass_fields__}},
+            "pushes": [vars(ps) for ps in pushes],
+            "skipped_starts": [{"index_requested": i, "start_board_m": requested[i].tolist(), "reason": why}
+                               for i, why in skipped],
+            "all_converged": all(s["converged"] for s in per_start),
+            "max_final_error_mm": max(s["final_error_mm"] for s in per_start),
+            "max_deviation_from_rollout_mm": max((s["max_deviation_from_rollout_mm"] or 0.0) for s in per_start),
+            "max_off_plane_mm": max((s["max_off_plane_mm"] or 0.0) for s in per_start),
+            "control_step": _timing(a, a["phase"] == FIELD),
+            "simulated_s": sim_s, "control_loop_wall_s": loop_wall,
+            "starts": per_start,
+        }
+        write_npz_compressed_atomic(folder / "log.npz", **a, starts_board_m=starts, goal_board_m=field.goal_board_m,
+                                    **{f"rollout_{i:02d}_board_m": r for i, r in enumerate(rollouts)})
         write_json_atomic(folder / "summary.json", summary)
-    summary["folder"] = str(folder)
+        if req.video:
+            summary["video"] = build_video(folder, a, starts, labels, field, demos_board, cal.board, scene_config,
+                                           Path(req.model_path).name, req.video_per_start, req.workers, req.progress)
+            summary["video"]["files"] = [str(run.final / Path(f).name) for f in summary["video"]["files"]]
+            write_json_atomic(folder / "summary.json", summary)
+    summary["folder"] = str(run.final)
     print_fn(format_summary(summary))
     return summary
 
@@ -427,6 +453,8 @@ def format_summary(s: dict) -> str:
                      f"{'yes' if st['converged'] else 'NO':>5} {st['final_error_mm']:8.3f} "
                      f"{(f'{t:.2f}' if t is not None else '-'):>8} {(f'{dev:.3f}' if dev is not None else '-'):>7} "
                      f"{(st['max_off_plane_mm'] or 0):12.4f} {(st['peak_joint_speed_ratio'] or 0):9.2f}")
+        if st.get("failures"):
+            lines.append(f"{'':>5} failed: {'; '.join(st['failures'])}")
     cs = s["control_step"]
     lines.append(f"control step median {cs.get('median_us', float('nan')):.0f} us (field "
                  f"{cs.get('field_median_us', float('nan')):.0f}, FK+J {cs.get('kinematics_median_us', float('nan')):.0f}, "

@@ -39,7 +39,7 @@ def _execute_error(capsys, tmp, *args):
 
 def test_missing_calibration(cell, capsys):
     tmp, _, model = cell
-    err = _execute_error(capsys, tmp, str(model), "--force", "--start", "0,0", "--calibration", str(tmp / "none.json"))
+    err = _execute_error(capsys, tmp, str(model), "--allow-uncertified", "--start", "0,0", "--calibration", str(tmp / "none.json"))
     assert "none.json" in err and "run `python -m robot_app calibrate` first" in err
 
 
@@ -53,7 +53,7 @@ def test_model_of_the_wrong_dimension(cell, capsys):
 def test_uncertified_model_is_refused_without_force(cell, capsys):
     tmp, cal, model = cell
     err = _execute_error(capsys, tmp, str(model), "--start", "0,0", "--calibration", str(cal))
-    assert "no stability certificate" in err and "--force" in err
+    assert "no stability certificate" in err and "--allow-uncertified" in err
     failed = _model_file(tmp / "failed.pt", certificate={"passed": False})
     assert "failed its stability certificate" in _execute_error(capsys, tmp, str(failed), "--start", "0,0",
                                                                 "--calibration", str(cal))
@@ -68,7 +68,7 @@ def test_not_a_model_file(cell, capsys):
 
 def test_start_off_the_board(cell, capsys):
     tmp, cal, model = cell
-    err = _execute_error(capsys, tmp, str(model), "--force", "--start", "0.1,0.1", "--start", "0.4,0",
+    err = _execute_error(capsys, tmp, str(model), "--allow-uncertified", "--start", "0.1,0.1", "--start", "0.4,0",
                          "--calibration", str(cal))
     assert "start 1 (u, v) = (0.400, 0.000) m is outside the 0.50 x 0.40 m board" in err
 
@@ -78,16 +78,16 @@ def test_unreachable_start_is_reported_before_moving(cell, capsys):
     c = default_calibration()
     big = BoardFrame(c.board.T_world_board, (1.6, 1.2))  # a huge board: its corners are out of reach
     save_calibration(tmp / "big.json", replace(c, board=big, sim_board=big))
-    err = _execute_error(capsys, tmp, str(model), "--force", "--start", "0.75,0.55", "--calibration", str(tmp / "big.json"))
+    err = _execute_error(capsys, tmp, str(model), "--allow-uncertified", "--start", "0.75,0.55", "--calibration", str(tmp / "big.json"))
     assert "start 0 (u, v) = (0.750, 0.550) m is not reachable" in err
 
 
 def test_no_start_points(cell, capsys):
     tmp, cal, model = cell
-    assert "no start points" in _execute_error(capsys, tmp, str(model), "--force", "--calibration", str(cal))
+    assert "no start points" in _execute_error(capsys, tmp, str(model), "--allow-uncertified", "--calibration", str(cal))
 
 
 def test_from_demos_without_demos(cell, capsys):
     tmp, cal, model = cell
-    err = _execute_error(capsys, tmp, str(model), "--force", "--from-demos", "--calibration", str(cal))
+    err = _execute_error(capsys, tmp, str(model), "--allow-uncertified", "--from-demos", "--calibration", str(cal))
     assert "--from-demos" in err and "untrained test model" in err

@@ -40,10 +40,12 @@ MOVED_BOARD = ((0.57, 0.04, 0.72), 30.0, 5.0)  # centre (m), tilt, yaw (deg) of 
 
 
 def add_parser(suites):
+    from robot_app.argtypes import int_at_least
+
     p = suites.add_parser("execute", help="execution accuracy, control-step time, video speed, demo time")
     p.add_argument("--cache", default=str(CACHE_DIR), help=f"models, demos, calibrations (default: {CACHE_DIR})")
     p.add_argument("--out", default=str(OUT_DIR), help=f"results folder (default: {OUT_DIR})")
-    p.add_argument("--workers", type=int, default=2, help="video render processes (default: 2)")
+    p.add_argument("--workers", type=int_at_least(1), default=2, help="video render processes (default: 2)")
     p.add_argument("--no-video", action="store_true", help="skip the video measurement")
     p.add_argument("--demo", action="store_true", help="also time `python -m robot_app demo` in a fresh folder")
     p.set_defaults(run=main)
@@ -237,7 +239,9 @@ def main(args):
 
     from robot_app.io.atomic import write_bytes_atomic, write_json_atomic
 
-    cache, out = Path(args.cache), Path(args.out)
+    from robot_app.io.paths import check_output_dir
+
+    cache, out = check_output_dir(args.cache, "--cache"), check_output_dir(args.out, "--out")
     print(f"preparing {cache} (calibrations, demos, models; trained once)", file=sys.stderr)
     paths = prepare(cache)
     runs = cache / "runs"

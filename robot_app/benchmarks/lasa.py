@@ -26,12 +26,14 @@ LATENCY_CALLS = 2000  # single-state velocity calls timed per method
 
 
 def add_parser(suites):
+    from robot_app.argtypes import int_at_least
+
     p = suites.add_parser("lasa", help="all 30 LASA shapes, several methods (see --preset)")
     p.add_argument("--shapes", help="comma-separated shape names (default: all 30)")
     p.add_argument("--preset", "--methods", dest="methods", default=",".join(DEFAULT_METHODS),
                    help=f"comma-separated methods/presets (default: {','.join(DEFAULT_METHODS)})")
-    p.add_argument("--jobs", type=int, default=2, help="parallel worker processes (one torch thread each)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--jobs", type=int_at_least(1), default=2, help="parallel worker processes (one torch thread each)")
+    p.add_argument("--seed", type=int_at_least(0), default=0)
     p.add_argument("--out", default=str(OUT_DIR), help="results folder (default: results/lasa)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override a setting of the Lyapunov presets, e.g. --set model.beta=0.2 (repeatable)")
@@ -69,7 +71,9 @@ def run_job(job):
 def main(args):
     from robot_app.ds.lasa import shape_names
     from robot_app.errors import UserError
+    from robot_app.io.paths import check_output_dir
 
+    check_output_dir(args.out, "--out")
     shapes = args.shapes.split(",") if args.shapes else shape_names()
     unknown = sorted(set(shapes) - set(shape_names()))
     if unknown:

@@ -145,8 +145,15 @@ def main(args):
     from robot_app.sim.recorder import RecordConfig
     from robot_app.sim.scene import Scene
 
+    from robot_app.errors import UserError
+    from robot_app.io.paths import check_output_dir
+
+    check_output_dir(args.out, "--out")
     shapes = [s for s in args.shapes.split(",") if s]
-    demos = [int(i) for i in args.demos.split(",") if i]
+    try:
+        demos = [int(i) for i in args.demos.split(",") if i]
+    except ValueError:
+        raise UserError(f"--demos {args.demos!r}: expected comma-separated integers") from None
     kin = PandaKinematics()
     cal_rows, cal = _calibration_rows(kin)
     guides = _guides(shapes, demos)

@@ -7,9 +7,15 @@ MODEL_METHODS = ("lyapunov", "seds", "clfdm")
 
 def load_model(path):
     """Open a model file of any method (lyapunov, seds, clfdm); one-line `UserError` if bad."""
+    from robot_app.errors import reading
     from robot_app.io.models import load_model_dict
 
     d = load_model_dict(path)
+    with reading(path, "model file"):  # a mutated field raises inside the constructors
+        return _from_dict(d, path)
+
+
+def _from_dict(d, path):
     if d["method"] == "lyapunov":
         from robot_app.ds.model import LyapunovDS
         return LyapunovDS.from_dict(d, path)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robot_app.errors import UserError, file_error
+from robot_app.errors import UserError, describe, file_error, reading
 from robot_app.geometry import BoardFrame
 from robot_app.io.atomic import write_json_atomic
 
@@ -28,6 +28,8 @@ SCHEMA = "robot_app.calibration"
 SCHEMA_VERSION = 1
 DEFAULT_PATH = Path("calibration/board.json")
 RUN_CALIBRATE = "run `python -m robot_app calibrate` first"
+MAX_BOARD_SIDE_M = 5.0  # a board side beyond this is not a measurement of a whiteboard in the cell, m
+MAX_PEN_OFFSET_M = 0.5  # the pen tip sits at most this far beyond panda_hand, m
 
 
 @dataclass(frozen=True)
@@ -122,10 +124,15 @@ def load_calibration(path=DEFAULT_PATH) -> Calibration:
     path = Path(path)
     if not path.is_file():
         raise file_error(path, f"no board calibration found; {RUN_CALIBRATE}")
+    with reading(path, f"calibration file; {RUN_CALIBRATE}"):
+        return _parse_calibration(path)
+
+
+def _parse_calibration(path) -> Calibration:
     try:
-        doc = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise file_error(path, f"not valid JSON ({e}); {RUN_CALIBRATE}")
+        doc = json.loads(path.read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
+        raise file_error(path, f"not valid JSON ({describe(e)}); {RUN_CALIBRATE}")
     if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
         raise file_error(path, f"not a robot_app calibration file; {RUN_CALIBRATE}")
     if doc.get("schema_version") != SCHEMA_VERSION:
@@ -143,6 +150,15 @@ def load_calibration(path=DEFAULT_PATH) -> Calibration:
         raise file_error(path, f"non-numeric pen or fit field ({e}); {RUN_CALIBRATE}")
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 3:
         raise file_error(path, f"fit.points_base_m has shape {pts.shape}, expected (N >= 3, 3)")
+    if not (np.all(np.isfinite([offset, radius, rms, mx])) and np.all(np.isfinite(pts))):
+        raise file_error(path, f"pen or fit fields contain NaN or infinite values; {RUN_CALIBRATE}")
+    if not 0 < offset <= MAX_PEN_OFFSET_M or not 0 <= radius <= offset or rms < 0 or mx < 0:
+        raise file_error(path, f"pen offset {offset:g} m / tip radius {radius:g} m / fit residuals out of range "
+                               f"(offset in (0, {MAX_PEN_OFFSET_M:g}] m); {RUN_CALIBRATE}")
+    for b, name in ((board, "board"), (sim_board, "simulation")):
+        if b is not None and not (np.all(np.isfinite(b.size_m)) and np.all(b.size_m <= MAX_BOARD_SIDE_M)):
+            raise file_error(path, f"{name}.size_m {b.size_m.tolist()} m: each side must be at most "
+                                   f"{MAX_BOARD_SIDE_M:g} m; {RUN_CALIBRATE}")
     return Calibration(board, offset, radius, rms, mx, pts, str(doc.get("method", "")),
                        str(doc.get("created_utc", "")), sim_board)
 

@@ -1,17 +1,16 @@
 """Model files: a ``.pt`` holding a plain dict that ``torch.load(weights_only=True)`` opens."""
 
 import io
-import pickle
-import zipfile
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from robot_app.errors import file_error
+from robot_app.errors import file_error, reading
 from robot_app.io.atomic import write_bytes_atomic
 
 SUPPORTED_SCHEMAS = (1,)
+WEIGHT_ENTRIES = ("state_dict", "params", "goal", "scale")  # the numbers a model computes with: all finite
 
 
 def plain(obj):
@@ -50,12 +49,26 @@ def load_model_dict(path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise file_error(path, "no such model file")
-    try:
+    with reading(path, "model file"):
         d = torch.load(path, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, zipfile.BadZipFile, RuntimeError, EOFError, ValueError, OSError) as e:
-        raise file_error(path, f"not a readable model file ({type(e).__name__}: {str(e).splitlines()[0][:100]})")
     if not isinstance(d, dict) or "method" not in d or "schema" not in d:
         raise file_error(path, "not a robot_app model file (no 'method'/'schema' entries)")
     if d["schema"] not in SUPPORTED_SCHEMAS:
-        raise file_error(path, f"model schema {d['schema']} is not supported (supported: {SUPPORTED_SCHEMAS})")
+        raise file_error(path, f"model schema {d['schema']!r} is not supported (supported: {SUPPORTED_SCHEMAS})")
+    for key in WEIGHT_ENTRIES:
+        bad = _non_finite(d.get(key), key)
+        if bad:
+            raise file_error(path, f"'{bad}' contains NaN or infinite values; retrain the model")
     return d
+
+
+def _non_finite(obj, name: str):
+    """The name of the first tensor inside `obj` (nested dicts/lists) with a NaN or inf, or None."""
+    if isinstance(obj, torch.Tensor):
+        return name if obj.is_floating_point() and not bool(torch.isfinite(obj).all()) else None
+    items = obj.items() if isinstance(obj, dict) else enumerate(obj) if isinstance(obj, (list, tuple)) else ()
+    for k, v in items:
+        bad = _non_finite(v, f"{name}.{k}")
+        if bad:
+            return bad
+    return None

@@ -28,6 +28,7 @@ PHASE_NAMES = {APPROACH: "approach", FIELD: "field", PUSH: "push", REST: "rest"}
 REACH_MIN_MARGIN_RAD = 0.1  # joint margin required at checked points, rad
 PATH_CHECK_POINTS = 15  # points of the field's own path checked by IK before moving
 ROLLOUT_DT_S = 0.005  # RK4 step of the field's own rollout, s
+MIN_JERK_PEAK = 1.875  # peak / mean speed of a minimum-jerk move
 
 
 @dataclass(frozen=True)
@@ -165,6 +166,34 @@ def plan(kin, board, field, starts, config: ExecuteConfig, skip_infeasible: bool
         q_hover.append(reachable[i][1])
         paths.append(path)
     return kept, q_hover, paths, sorted(skipped)
+
+
+def check_pushes(kin, board, pushes, rollouts, config: ExecuteConfig) -> None:
+    """Refuse a push that would drag the pen off the board or the arm beyond its joint speed limits.
+
+    The pen is taken where the field's own rollout is `t_s` into the field phase; the push
+    moves it by (du, dv) on a min-jerk path of `push_duration_s`, whose peak speed is
+    `MIN_JERK_PEAK` times the mean: the joints move about as much as the IK postures at the two
+    ends differ, so each needs ``MIN_JERK_PEAK |dq| / duration`` at most.
+    """
+    for ps in pushes:
+        label = f"--push {ps.t_s:g},{ps.du_m:g},{ps.dv_m:g}"
+        if not ps.t_s >= 0:
+            raise UserError(f"{label}: the time must be >= 0 s")
+        for i, path in enumerate(rollouts):
+            if not ps.applies_to(i):
+                continue
+            p0 = path[min(int(round(ps.t_s / ROLLOUT_DT_S)), len(path) - 1)]
+            p1 = p0 + np.array([ps.du_m, ps.dv_m])
+            q0 = check_point(kin, board, p0, f"{label}: the pen of start {i} at")
+            q1 = check_point(kin, board, p1, f"{label}: the pushed pen of start {i} at", q_init=q0)
+            ratio = MIN_JERK_PEAK * np.abs(q1 - q0) / config.push_duration_s / kin.dq_max_rad_s
+            j = int(np.argmax(ratio))
+            if ratio[j] > 1.0:
+                dist_mm = float(np.hypot(ps.du_m, ps.dv_m)) * 1e3
+                raise UserError(f"{label}: moving the pen {dist_mm:.0f} mm in {config.push_duration_s:g} s needs "
+                                f"panda_joint{j + 1} at {ratio[j]:.1f}x its speed limit; push at most "
+                                f"{dist_mm / ratio[j]:.0f} mm")
 
 
 # ----- the log ------------------------------------------------------------------------------

@@ -10,6 +10,7 @@ its own PyBullet client) and encoded in order by the parent (H.264, `robot_app.i
 
 import multiprocessing as mp
 import os
+import signal
 import sys
 import time
 from collections import deque
@@ -285,6 +286,21 @@ def _init_worker(job):
     _RENDERER = FrameRenderer(job)
 
 
+def _init_pool_worker(job):
+    """A render process ignores Ctrl-C (the terminal sends it to the whole group): the parent stops it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _init_worker(job)
+
+
+def _stop_pool(pool, abandon: bool) -> None:
+    """Shut the pool down; when abandoning (interrupt, error) terminate its processes first."""
+    if abandon:
+        for proc in list(getattr(pool, "_processes", {}).values()):  # no public terminate before Python 3.14
+            proc.terminate()
+    pool.shutdown(wait=True, cancel_futures=True)
+
+
 def _render_range(bounds):
     a, b = bounds
     return np.stack([_RENDERER.frame(f) for f in range(a, b)])
@@ -331,9 +347,10 @@ def render_videos(job: VideoJob, outputs, fps: int, workers: int = None, progres
     wall = time.perf_counter()
     bar = tqdm(total=n_frames, desc="render video", unit="frame", disable=not progress, file=sys.stderr)
     pool = writer = None
+    finished = False
     try:
         if workers > 0:
-            pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+            pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_pool_worker,
                                        initargs=(job,))
             batches = _in_order(pool, chunks, window=2 * workers)
         else:
@@ -351,6 +368,7 @@ def render_videos(job: VideoJob, outputs, fps: int, workers: int = None, progres
             bar.update()
         writer.close()
         writer = None
+        finished = True
     except BrokenProcessPool as e:
         raise RuntimeError(f"a video render process died ({e})") from e
     finally:
@@ -358,5 +376,5 @@ def render_videos(job: VideoJob, outputs, fps: int, workers: int = None, progres
         if writer is not None:
             writer.abort()
         if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
+            _stop_pool(pool, abandon=not finished)
     return {"frames": n_frames, "wall_s": time.perf_counter() - wall, "video_s": n_frames / fps, "workers": workers}

@@ -1,0 +1,105 @@
+"""Run folders ``runs/<name>/``: claimed by one execute at a time, replaced only when complete.
+
+- A default name is the first of ``stem``, ``stem_2``, ... that this process can create
+  (``mkdir`` is atomic: two runs racing for a name get distinct folders).
+- An explicit new name is claimed the same way; if it exists, the run is refused before it
+  starts (unless `force`).
+- With `force`, the run is written to a hidden staging folder beside it; only when it is
+  complete is the old folder moved aside, the new one moved in and the old one deleted. An
+  interrupted or failed ``--force`` run leaves the old run intact.
+- Each claimed folder's advisory lock (`robot_app.io.lock`) is held for the whole run, so a
+  ``--force`` run never replaces a folder another execute is still writing, and vice versa.
+"""
+
+import os
+import shutil
+from pathlib import Path
+
+from robot_app.errors import UserError
+from robot_app.io.lock import folder_lock
+from robot_app.signals import interrupts_deferred
+
+
+class RunFolder:
+    """Context manager claiming a run folder; `path` is where to write, `final` where it ends up.
+
+    Parameters
+    ----------
+    root : path
+        ``runs/``.
+    name : str or None
+        Explicit folder name, or None for the first free of `stem`, ``stem_2``, ...
+    stem : str
+        Base of the default name.
+    force : bool
+        Replace an existing `name` folder once the new run is complete.
+    """
+
+    def __init__(self, root, name, stem: str, force: bool = False):
+        self.root, self.name, self.stem, self.force = Path(root), name, stem, force
+        self.final = self.path = None
+        self._lock = None
+
+    def _try_lock(self, folder: Path) -> bool:
+        lock = folder_lock(folder, wait=False, what="another execute")
+        try:
+            lock.__enter__()
+        except UserError:
+            return False
+        self._lock = lock
+        return True
+
+    def _release(self) -> None:
+        if self._lock is not None:
+            self._lock.__exit__(None, None, None)
+            self._lock = None
+
+    def _claim_new(self, folder: Path) -> bool:
+        if not self._try_lock(folder):
+            return False
+        try:
+            folder.mkdir()
+        except FileExistsError:
+            self._release()
+            return False
+        self.final = self.path = folder
+        return True
+
+    def __enter__(self) -> "RunFolder":
+        self.root.mkdir(parents=True, exist_ok=True)
+        if self.name is None:
+            k = 1
+            while not self._claim_new(self.root / (self.stem if k == 1 else f"{self.stem}_{k}")):
+                k += 1
+            return self
+        folder = self.root / self.name
+        if not self.force:
+            if not self._claim_new(folder):
+                raise UserError(f"{folder}: exists; pass --force to replace it or choose another --name")
+            return self
+        if not self._try_lock(folder):
+            raise UserError(f"{folder}: another execute is writing it now; wait for it or choose another --name")
+        self.final = folder
+        self.path = self.root / f".{self.name}.new-{os.getpid()}"
+        self.path.mkdir()
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        try:
+            with interrupts_deferred():
+                if self.path != self.final:  # --force staging
+                    if exc_type is None:
+                        self._replace()
+                    else:
+                        shutil.rmtree(self.path, ignore_errors=True)
+                elif exc_type is not None and not any(self.path.iterdir()):
+                    self.path.rmdir()  # nothing was written: give the name back
+        finally:
+            self._release()
+
+    def _replace(self) -> None:
+        aside = self.root / f".{self.name}.old-{os.getpid()}"
+        if self.final.exists():
+            os.rename(self.final, aside)
+        os.rename(self.path, self.final)
+        shutil.rmtree(aside, ignore_errors=True)
