@@ -14,7 +14,7 @@ TQDM_COUNT = re.compile(r"(\d+)/(\d+) \[")
 
 def cli(cwd, *args, **kw) -> subprocess.Popen:
     """``python -m robot_app ARGS`` in `cwd`, SIGINT at its default (a background shell would ignore it)."""
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    env = {**os.environ, "PYTHONPATH": str(REPO), "PYTHONUNBUFFERED": "1"}
     return subprocess.Popen([sys.executable, "-m", "robot_app", *map(str, args)], cwd=cwd, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL), **kw)
@@ -56,30 +56,34 @@ def wait_gone(pids, timeout_s: float = 10.0) -> set:
     return left
 
 
-class StderrWatch:
-    """Collects a process's stderr in a thread; `wait_for` polls a predicate on the text so far."""
+class Watch:
+    """Collects a process's stdout and stderr in threads; `wait_for` polls a predicate on the text so far."""
 
     def __init__(self, proc):
         import threading
 
-        self.proc, self.text = proc, ""
-        self._thread = threading.Thread(target=self._read, daemon=True)
-        self._thread.start()
+        self.proc, self.out, self.text = proc, "", ""
+        self._threads = [threading.Thread(target=self._read, args=(s, k), daemon=True)
+                         for s, k in ((proc.stdout, "out"), (proc.stderr, "text"))]
+        for t in self._threads:
+            t.start()
 
-    def _read(self):
-        for chunk in iter(lambda: self.proc.stderr.read(1), ""):
-            self.text += chunk
+    def _read(self, stream, attr):
+        for chunk in iter(lambda: stream.read(1), ""):
+            setattr(self, attr, getattr(self, attr) + chunk)
 
     def wait_for(self, predicate, timeout_s: float, what: str):
+        """Poll ``predicate(self)`` until true; fail if the process exits first or at the timeout."""
         deadline = time.monotonic() + timeout_s
-        while not predicate(self.text):
+        while not predicate(self):
             assert self.proc.poll() is None, f"exited {self.proc.returncode} before {what}: {self.text[-2000:]}"
             assert time.monotonic() < deadline, f"no {what} within {timeout_s} s: {self.text[-2000:]}"
             time.sleep(0.02)
 
     def finish(self, timeout_s: float = 60.0) -> str:
         self.proc.wait(timeout=timeout_s)
-        self._thread.join(timeout=5)
+        for t in self._threads:
+            t.join(timeout=5)
         return self.text
 
     def progress(self) -> int:
