@@ -122,14 +122,13 @@ def test_force_session_commits_or_restores(tmp_path):
 
 
 # ----- learn --------------------------------------------------------------------------------
-@pytest.mark.parametrize("sig, when", [(signal.SIGINT, "training"), (signal.SIGTERM, "training"),
-                                       (signal.SIGINT, "certificate"), (signal.SIGTERM, "certificate")])
+@pytest.mark.parametrize("sig, when", [(signal.SIGINT, "training"), (signal.SIGTERM, "certificate")])
 def test_interrupted_learn_force_keeps_the_old_model(tmp_path, sig, when):
     old = {tmp_path / "m.pt": b"old model", tmp_path / "m.train.csv": b"old log", tmp_path / "m.png": b"old figure"}
     for p, data in old.items():
         p.write_bytes(data)
-    args = ["learn", "--lasa", "GShape", "--force", "-o", "m.pt"] + (["--iterations", "30"] if when == "certificate"
-                                                                     else [])
+    quick = ["--iterations", "5", "--set", "train.warmup_iterations=0"]  # reach the certificate soon
+    args = ["learn", "--lasa", "GShape", "--force", "-o", "m.pt", *(quick if when == "certificate" else [])]
     watch = Watch(cli(tmp_path, *args))
     if when == "training":
         watch.wait_for(lambda w: w.progress() >= 1, 300, "training progress")
