@@ -51,10 +51,10 @@ def load_model_dict(path) -> dict:
         raise file_error(path, "no such model file")
     with reading(path, "model file"):
         d = torch.load(path, map_location="cpu", weights_only=True)
-    if not isinstance(d, dict) or "method" not in d or "schema" not in d:
+    if not isinstance(d, dict) or not isinstance(d.get("method"), str) or "schema" not in d:
         raise file_error(path, "not a robot_app model file (no 'method'/'schema' entries)")
-    if d["schema"] not in SUPPORTED_SCHEMAS:
-        raise file_error(path, f"model schema {d['schema']!r} is not supported (supported: {SUPPORTED_SCHEMAS})")
+    if not isinstance(d["schema"], int) or d["schema"] not in SUPPORTED_SCHEMAS:
+        raise file_error(path, f"model schema {str(d['schema'])[:20]!r} is not supported (supported: {SUPPORTED_SCHEMAS})")
     for key in WEIGHT_ENTRIES:
         bad = _non_finite(d.get(key), key)
         if bad:
