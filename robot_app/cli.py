@@ -104,6 +104,9 @@ def _calibrate(sub):
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     def run(args):
+        from robot_app.io.paths import check_output_file
+
+        check_output_file(args.out, (".json",), "-o")  # before importing the simulator
         import numpy as np
 
         from robot_app.geometry import BoardFrame, upright_board_transform
@@ -151,6 +154,9 @@ def _record(sub):
     def run(args):
         from pathlib import Path
 
+        from robot_app.io.paths import check_output_dir
+
+        check_output_dir(args.demos_dir, "--demos-dir")  # before importing the simulator
         from robot_app.sim.session import RecordRequest, run_record
 
         req = RecordRequest(source=args.source, skill=args.skill, demos_root=Path(args.demos_dir),
@@ -198,9 +204,7 @@ def _benchmark(sub):
 # --- execute and demo (issue 4) ---------------------------------------------------------------
 
 def _push(text):
-    """argparse type: ``T_S,DU_M,DV_M`` or ``T_S,DU_M,DV_M,START``."""
-    from robot_app.sim.execute import Push
-
+    """argparse type: ``T_S,DU_M,DV_M`` or ``T_S,DU_M,DV_M,START`` -> (t_s, du_m, dv_m, start or None)."""
     parts = text.split(",")
     try:
         values = [float(x) for x in parts]
@@ -211,7 +215,7 @@ def _push(text):
     if len(values) not in (3, 4) or not all(math.isfinite(v) for v in values) or \
             (len(values) == 4 and not values[3].is_integer()):
         raise argparse.ArgumentTypeError(f"expected T_S,DU_M,DV_M[,START] (e.g. 1.5,0.03,0), got {text!r}")
-    return Push(values[0], values[1], values[2], int(values[3]) if len(values) == 4 else None)
+    return values[0], values[1], values[2], int(values[3]) if len(values) == 4 else None
 
 
 @subcommand
@@ -249,11 +253,14 @@ def _execute(sub):
     def run(args):
         from pathlib import Path
 
-        from robot_app.execute import ExecuteRequest, run_execute
+        from robot_app.execute import ExecuteRequest, check_outputs, run_execute
+
+        check_outputs(args.runs_dir, args.name, args.force)  # before importing the simulator
+        from robot_app.sim.execute import Push
 
         run_execute(ExecuteRequest(
             model_path=Path(args.model), starts=tuple(args.start), from_demos=args.from_demos, random=args.random,
-            seed=args.seed, goal=args.goal, scale=args.scale, pushes=tuple(args.push),
+            seed=args.seed, goal=args.goal, scale=args.scale, pushes=tuple(Push(*p) for p in args.push),
             calibration_path=Path(args.calibration), runs_root=Path(args.runs_dir), name=args.name,
             force=args.force, allow_uncertified=args.allow_uncertified, speed_scale=args.speed_scale, max_speed_m_s=args.max_speed,
             time_limit_s=args.time_limit, video=not args.no_video, video_per_start=args.video_per_start,

@@ -191,14 +191,14 @@ def gather_starts(req, kin, board, field, model, demos_board, config) -> tuple:
 
 
 # ----- run folder ------------------------------------------------------------------------------
-def check_outputs(req) -> None:
+def check_outputs(runs_root, name, force: bool) -> None:
     """The run folder's root and name, checked before anything is read or simulated."""
-    check_output_dir(req.runs_root, "--runs-dir")
-    if req.name is not None:
-        if not req.name or "/" in req.name or req.name.startswith("."):
-            raise UserError(f"--name {req.name!r}: expected a plain folder name")
-        folder = Path(req.runs_root) / req.name
-        if folder.exists() and not req.force:
+    check_output_dir(runs_root, "--runs-dir")
+    if name is not None:
+        if not name or "/" in name or name.startswith("."):
+            raise UserError(f"--name {name!r}: expected a plain folder name")
+        folder = Path(runs_root) / name
+        if folder.exists() and not force:
             raise UserError(f"{folder}: exists; pass --force to replace it or choose another --name")
 
 
@@ -353,6 +353,7 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
     `model` may be given as an object (``velocity``, ``goal``, ``units``, ``certificate``,
     ``provenance``) instead of being read from ``req.model_path`` (which then only names it).
     """
+    check_outputs(req.runs_root, req.name, req.force)  # before the slow imports below
     import torch
     from tqdm import tqdm
 
@@ -364,7 +365,6 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
     from robot_app.sim.session import load_calibration_for_sim
 
     torch.set_num_threads(1)
-    check_outputs(req)
     model = load_board_model(req.model_path, req.allow_uncertified) if model is None else \
         check_model(model, req.model_path, req.allow_uncertified)
     cal, scene_config = load_calibration_for_sim(req.calibration_path)

@@ -5,7 +5,6 @@ import math
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from robot_app import __version__
 from robot_app.ds import methods
@@ -109,6 +108,8 @@ def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tun
         from robot_app.ds.config import get_preset
         stride = get_preset(methods.canonical(preset_name), overrides).train.stride
     check_demos_move(trajectories, units, names, max(MIN_DEMO_SAMPLES, stride + 1))
+    import torch  # here, not at the top: argument and path errors come before this slow import
+
     torch.set_num_threads(1)
     provenance.update({"preset": preset_name, "overrides": list(overrides), "seed": seed, "robot_app": __version__,
                        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")})

@@ -10,7 +10,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from robot_app.errors import UserError, describe
+from robot_app.errors import UserError
 
 
 def _nearest_existing(path: Path) -> Path:
@@ -24,19 +24,24 @@ def _probe_writable(folder: Path, label: str, target: Path) -> None:
     try:
         fd, tmp = tempfile.mkstemp(prefix=".write-test-", dir=folder)
     except OSError as e:
-        raise UserError(f"{label} {target}: cannot create files in {folder} ({describe(e)})") from None
+        raise UserError(f"{label} {target}: cannot create files in {folder} ({e.strerror or type(e).__name__})") \
+            from None
     os.close(fd)
     os.unlink(tmp)
 
 
-def check_output_dir(path, label: str) -> Path:
-    """A folder that can be created (with its parents) or exists and is writable."""
+def check_output_dir(path, label: str, target=None) -> Path:
+    """A folder that can be created (with its parents) or exists and is writable.
+
+    `target` is the path the user gave, named in the message (default: `path`).
+    """
     path = Path(path)
+    target = path if target is None else target
     base = _nearest_existing(path)
     if not base.is_dir():
-        what = "is a file" if base == path else f"goes through {base}, which is a file, not a folder"
-        raise UserError(f"{label} {path}: {what}")
-    _probe_writable(base, label, path)
+        what = "is a file" if base == Path(target) else f"goes through {base}, which is a file, not a folder"
+        raise UserError(f"{label} {target}: {what}")
+    _probe_writable(base, label, target)
     return path
 
 
@@ -47,7 +52,7 @@ def check_output_file(path, suffixes, label: str) -> Path:
         raise UserError(f"{label} {path}: is a folder, expected a file name")
     if suffixes and path.suffix.lower() not in suffixes:
         raise UserError(f"{label} {path}: expected a {' or '.join(suffixes)} file name")
-    check_output_dir(path.parent, label)
+    check_output_dir(path.parent, label, target=path)
     return path
 
 
