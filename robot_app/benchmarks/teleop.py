@@ -96,7 +96,7 @@ def _stroke_numbers(sent_s, points_m, trace, demo_path) -> dict:
 
 # ----- the window ----------------------------------------------------------------------------
 def _window_run(work: Path, holds: int, taps: int, shot: Path) -> dict:
-    from robot_app.benchmarks.harness import Recorder, screenshot, xdo, xvfb
+    from robot_app.benchmarks.harness import Recorder, xdo, xvfb
     from robot_app.io.demos import read_demo
     from robot_app.teleop.run import WINDOW_SIZE_PX
 

@@ -26,7 +26,6 @@ from robot_app.sim import guide as guides
 from robot_app.sim.calibrate import calibrate_board
 from robot_app.sim.recorder import EpisodeBuffer, RecordConfig, check_guide, record_episode
 from robot_app.sim.scene import ARM_FRICTION_NM_S, Scene, SceneConfig, default_board
-from robot_app.signals import sigterm_as_interrupt  # noqa: F401  (the teleop session imports it from here)
 from robot_app.sim_defaults import LASA_SCALE_M_PER_MM
 
 MAX_NOISE = 3.0  # --noise above this (0.9 mm tremor, +-45 % speed) shakes the pen off the board

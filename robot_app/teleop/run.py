@@ -125,7 +125,7 @@ def _record(req, kind, folder, cal, scene_config, config, kin, writer_meta, epis
     """The world loaded once, the pen grabbed at the board centre, then the paced session."""
     from robot_app.io import demos as demoio
     from robot_app.sim.scene import Scene
-    from robot_app.sim.session import sigterm_as_interrupt
+    from robot_app.signals import sigterm_as_interrupt
 
     with sigterm_as_interrupt(), Scene(scene_config) as scene, \
             demoio.DemoWriter(folder, writer_meta, force=req.force) as writer:
