@@ -170,7 +170,7 @@ def test_ctrl_c_in_the_terminal_keeps_the_episode_in_progress(tmp_path):
                 msg = ws.recv(timeout=5)
                 if isinstance(msg, str) and json.loads(msg).get("type") == "state":
                     state = json.loads(msg)
-                    if state["recording"] and np.linalg.norm(np.subtract(state["pen"], [-0.05, 0.03])) < 2e-3:
+                    if state["recording"] and np.linalg.norm(np.subtract(state["pen"], [-0.05, 0.03])) < 0.5e-3:
                         break
             rec.proc.send_signal(signal.SIGINT)
             code, err = rec.finish()
