@@ -41,6 +41,28 @@ def positive_float(text) -> float:
     return value
 
 
+def float_between(lowest: float, highest: float):
+    """A finite number in [`lowest`, `highest`] (``--teleop-speed``: 0.001..1 m/s)."""
+    def parse(text):
+        value = finite_float(text)
+        if not lowest <= value <= highest:
+            raise argparse.ArgumentTypeError(f"must be between {lowest:g} and {highest:g}, got {text!r}")
+        return value
+    return parse
+
+
+def int_between(lowest: int, highest: int):
+    """An integer in [`lowest`, `highest`] (``--port``: 0..65535)."""
+    at_least = int_at_least(lowest)
+
+    def parse(text):
+        value = at_least(text)
+        if value > highest:
+            raise argparse.ArgumentTypeError(f"must be <= {highest}, got {value}")
+        return value
+    return parse
+
+
 def floats(n: int):
     """`n` comma-separated finite numbers, e.g. ``0.6,0,0.75``."""
     def parse(text):

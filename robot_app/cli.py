@@ -7,7 +7,7 @@ Expected failures (`UserError`) become one line on stderr and exit status 2.
 import argparse
 import sys
 
-from robot_app.argtypes import finite_float, floats, int_at_least, positive_float
+from robot_app.argtypes import finite_float, float_between, floats, int_at_least, int_between, positive_float
 from robot_app.errors import UserError
 
 
@@ -150,20 +150,22 @@ def _record(sub):
     p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the noise (default: 0)")
     p.add_argument("--force", action="store_true", help="replace the skill's existing demos instead of extending")
     p.add_argument("--gui", action="store_true", help="show the PyBullet GUI (needs a display)")
-    p.add_argument("--teleop-speed", type=float, default=0.08, metavar="M_S",
+    p.add_argument("--teleop-speed", type=float_between(0.001, 1.0), default=0.08, metavar="M_S",
                    help="teleop: pen speed while an arrow/WASD key is held, m/s (default: %(default)s)")
     p.add_argument("--host", default="127.0.0.1", help="browser pad: interface to bind (default: %(default)s)")
-    p.add_argument("--port", type=int, default=0, help="browser pad: port (default: 0 = any free port)")
+    p.add_argument("--port", type=int_between(0, 65535), default=0, help="browser pad: port (default: 0 = any free port)")
     p.add_argument("--trace", help="teleop: write a timing trace (JSON) of ticks and inputs here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     def run(args):
         from pathlib import Path
 
-        from robot_app.io.paths import check_output_dir
+        from robot_app.io.paths import check_output_dir, check_output_file
         from robot_app.teleop.core import INTERACTIVE_SOURCES
 
         check_output_dir(args.demos_dir, "--demos-dir")  # before importing the simulator
+        if args.trace:
+            check_output_file(args.trace, (".json",), "--trace")
         views = None
         if args.source in INTERACTIVE_SOURCES:  # the window opens while the simulator loads
             from robot_app.teleop.run import start_views

@@ -8,7 +8,6 @@ The view processes start first, so that the window opens while the physics world
 import os
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -105,8 +104,6 @@ def run_teleop_session(req, kind, folder, cal, scene_config, config, kin, writer
     front_ends = views
     try:
         rt = RealtimeConfig(teleop_speed_m_s=req.teleop_speed_m_s, display_hz=DISPLAY_HZ)
-        if req.trace is not None and not Path(req.trace).parent.is_dir():
-            raise UserError(f"--trace {req.trace}: folder {Path(req.trace).parent} does not exist")
         start = solve_tip_ik(kin, cal.board.board_to_world([0.0, 0.0]), -cal.board.normal_world)
         if not start.converged:
             raise UserError("the board centre is not reachable with the pen perpendicular; recalibrate the board")
