@@ -73,7 +73,7 @@ def _context(model_path, calibration_path, settings: GridSettings) -> dict:
 
         torch.set_num_threads(1)
         close_contexts()  # one scene per process
-        model = load_board_model(model_path, force=True)  # the parent checked the certificate
+        model = load_board_model(model_path, allow_uncertified=True)  # the parent checked the certificate
         cal, scene_config = load_calibration_for_sim(calibration_path)
         field = BoardField(model, Placement(settings.scale, model.goal, settings.goal_board_m), settings.speed_scale,
                            settings.max_speed_m_s)

@@ -50,7 +50,7 @@ def cell(tmp_path_factory):
 
 def test_a_start_off_the_board_is_skipped_with_its_reason(cell):
     tmp, cal, model = cell
-    placement = default_placement(load_board_model(model, force=True))
+    placement = default_placement(load_board_model(model, allow_uncertified=True))
     settings = GridSettings(scale=placement.scale_m_per_unit, goal_board_m=tuple(placement.goal_board_m))
     try:
         r = run_grid_start(model, cal, (0.3, 0.0), settings)
@@ -62,7 +62,7 @@ def test_a_start_off_the_board_is_skipped_with_its_reason(cell):
 def test_grid_run_in_two_processes_matches_single_start_runs(cell, capsys):
     tmp, cal, model = cell
     code = main(["execute", str(model), "--grid", "2", "--calibration", str(cal), "--runs-dir", str(tmp / "runs"),
-                 "--name", "grid", "--force", "--time-limit", str(TIME_LIMIT_S), "--speed-scale", str(SPEED_SCALE),
+                 "--name", "grid", "--allow-uncertified", "--time-limit", str(TIME_LIMIT_S), "--speed-scale", str(SPEED_SCALE),
                  "--workers", "2", "--quiet"])
     out = capsys.readouterr().out
     assert code == 0, out
@@ -81,7 +81,7 @@ def test_grid_run_in_two_processes_matches_single_start_runs(cell, capsys):
     # the grid's first start, run on its own by the ordinary execute: the same outcome
     first = s["starts"][0]
     alone = run_execute(ExecuteRequest(model_path=model, starts=(tuple(first["start_board_m"]),), calibration_path=cal,
-                                       runs_root=tmp / "runs", name="alone", force=True, video=False, report=False,
+                                       runs_root=tmp / "runs", name="alone", allow_uncertified=True, video=False, report=False,
                                        progress=False, time_limit_s=TIME_LIMIT_S, speed_scale=SPEED_SCALE),
                         print_fn=lambda *_: None)["starts"][0]
     for key in ("converged", "time_to_converge_s", "final_error_mm", "max_deviation_from_rollout_mm",
@@ -96,7 +96,7 @@ def test_grid_run_in_two_processes_matches_single_start_runs(cell, capsys):
 def test_grid_refuses_explicit_starts(cell, capsys):
     tmp, cal, model = cell
     code = main(["execute", str(model), "--grid", "2", "--start", "0.1,0.1", "--calibration", str(cal),
-                 "--runs-dir", str(tmp / "runs2"), "--force", "--quiet"])
+                 "--runs-dir", str(tmp / "runs2"), "--allow-uncertified", "--quiet"])
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.startswith("error: --grid") and "\n" not in err
     assert not (tmp / "runs2").exists()

@@ -37,7 +37,7 @@ def short_run(tmp_path_factory):
     cal = write_default_calibration(tmp / "board.json")
     model = tiny_model_file(tmp / "tiny.pt")
     req = ExecuteRequest(model_path=model, starts=(NEAR, FAR), calibration_path=cal, runs_root=tmp / "runs",
-                         name="short", force=True, progress=False, time_limit_s=TIME_LIMIT_S, speed_scale=SPEED_SCALE,
+                         name="short", allow_uncertified=True, progress=False, time_limit_s=TIME_LIMIT_S, speed_scale=SPEED_SCALE,
                          pushes=(Push(0.5, 0.0, -0.04, 1),), workers=2)
     summary = run_execute(req, print_fn=lambda *_: None)
     return tmp / "runs" / "short", summary

@@ -8,7 +8,6 @@ The view processes start first, so that the window opens while the physics world
 import os
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -105,8 +104,6 @@ def run_teleop_session(req, kind, folder, cal, scene_config, config, kin, writer
     front_ends = views
     try:
         rt = RealtimeConfig(teleop_speed_m_s=req.teleop_speed_m_s, display_hz=DISPLAY_HZ)
-        if req.trace is not None and not Path(req.trace).parent.is_dir():
-            raise UserError(f"--trace {req.trace}: folder {Path(req.trace).parent} does not exist")
         start = solve_tip_ik(kin, cal.board.board_to_world([0.0, 0.0]), -cal.board.normal_world)
         if not start.converged:
             raise UserError("the board centre is not reachable with the pen perpendicular; recalibrate the board")
@@ -125,11 +122,11 @@ def _record(req, kind, folder, cal, scene_config, config, kin, writer_meta, epis
     """The world loaded once, the pen grabbed at the board centre, then the paced session."""
     from robot_app.io import demos as demoio
     from robot_app.sim.scene import Scene
-    from robot_app.sim.session import sigterm_as_interrupt
+    from robot_app.signals import sigterm_as_interrupt
 
     with sigterm_as_interrupt(), Scene(scene_config) as scene, \
             demoio.DemoWriter(folder, writer_meta, force=req.force) as writer:
-        scene.reset(q_start)
+        scene.set_joint_state(q_start)  # the world was built once, by Scene()
         scene.set_pen_board_collision(False)
         scene.set_compliant(True)
         scene.grab_pen(config.hand_max_force_n)
