@@ -119,7 +119,7 @@ def meta_items(summary: dict) -> list:
     m, cal, run = summary["model"], summary["calibration"], summary.get("run", {})
     cert = m.get("certificate") or {}
     if "certificate" in m and m["certificate"] is None:
-        cert_html = "none (the model has no stability certificate; run with --force)"
+        cert_html = "none (the model has no stability certificate; run with --allow-uncertified)"
     elif "passed" in cert or "certificate_passed" in m:
         passed = bool(cert.get("passed", m.get("certificate_passed")))
         parts = [page.badge(passed)]
