@@ -34,10 +34,8 @@ class Window:
     def key(self, name, hold_s=None):
         if hold_s is None:
             xdo(self.display, "key", name)
-        else:
-            xdo(self.display, "keydown", name)
-            time.sleep(hold_s)
-            xdo(self.display, "keyup", name)
+        else:  # one xdotool process, so the hold lasts exactly hold_s at the X server
+            xdo(self.display, "keydown", name, "sleep", str(hold_s), "keyup", name)
         time.sleep(0.3)
 
     def drag(self, start_px, end_px, steps=20, modifier=None):

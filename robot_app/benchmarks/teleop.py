@@ -9,8 +9,8 @@ each in a real ``record`` process with ``--trace``:
 - real-time factor of the paced physics over the whole session (simulated / wall time);
 - key holds (window): SPACE, Right held 1.0 s, SPACE, repeated; the pen's measured
   displacement in each saved demo against 1.0 s x the teleop speed;
-- lost taps: taps of SPACE (window) or clicks of Start/Stop (page) sent, against those the
-  session received;
+- lost taps: every tap of SPACE (window) or click of Start/Stop/Quit (page) sent in the
+  session, against those the session received (a run of `--taps` quick ones among them);
 - a drawn stroke (a mouse drag in the window, a pen stroke on the page) at ~0.1 m/s:
   pointer-to-pen lag = for every pointer sample, the time from when it was sent (xdotool's
   call, the page's event timestamp) until the measured pen is within `REACHED_M` of it;
@@ -110,21 +110,15 @@ def _window_run(work: Path, holds: int, taps: int, shot: Path) -> dict:
             for _ in range(holds):
                 xdo(display, "key", "space")
                 time.sleep(0.3)
-                xdo(display, "keydown", "Right")
-                time.sleep(HOLD_S)
-                xdo(display, "keyup", "Right")
+                xdo(display, "keydown", "Right", "sleep", str(HOLD_S), "keyup", "Right")  # one process: exact hold
                 time.sleep(0.4)
                 xdo(display, "key", "space")
                 time.sleep(0.3)
-                xdo(display, "keydown", "Left")  # back, unrecorded, so the next hold has room
-                time.sleep(HOLD_S)
-                xdo(display, "keyup", "Left")
+                xdo(display, "keydown", "Left", "sleep", str(HOLD_S), "keyup", "Left")  # back, unrecorded
                 time.sleep(0.3)
-            tap_from = time.time()
             for _ in range(taps):
                 xdo(display, "key", "space")
                 time.sleep(TAP_GAP_S)
-            tap_to = time.time() + 1.0
             time.sleep(1.0)
             sent = _window_stroke(display, window, WINDOW_SIZE_PX, shot)
             xdo(display, "key", "q")
@@ -137,14 +131,15 @@ def _window_run(work: Path, holds: int, taps: int, shot: Path) -> dict:
     files = sorted((work / "demos" / "kb").glob("demo_*.npz"))
     du = [read_demo(f)["p_board_m"][:, 0] for f in files[:holds]]
     du = np.array([u[-1] - u[0] for u in du])
-    received = [i for i in t["inputs"] if i.get("key") == "space" and tap_from <= i["epoch_s"] <= tap_to]
+    spaces_sent = 2 * holds + taps + 2  # the holds' start/stop, the taps, the stroke's start/stop
+    spaces = [i for i in t["inputs"] if i.get("key") == "space" and i["kind"] in ("down", "tap")]  # presses
     pointer = [i for i in t["inputs"] if i["event"] == "PointerEvent" and i["kind"] in ("down", "move")]
     right = [i["epoch_s"] for i in t["inputs"] if i.get("key") == "right"]
     row = {"front end": "PyBullet window (Xvfb, xdotool)", "ready_s": rec.ready_s, "rtf": t["realtime_factor"],
            "overruns": t["overruns"], "holds": len(du),
            "hold_error_pct_mean": float(np.mean(np.abs(du / (TELEOP_SPEED_M_S * HOLD_S) - 1)) * 100),
            "hold_error_pct_max": float(np.max(np.abs(du / (TELEOP_SPEED_M_S * HOLD_S) - 1)) * 100),
-           "hold_seen_s": np.diff(right)[::2].tolist(), "taps_sent": taps, "taps_lost": taps - len(received)}
+           "hold_seen_s": np.diff(right)[::2].tolist(), "taps_sent": spaces_sent, "taps_lost": spaces_sent - len(spaces)}
     if len(pointer) == len(sent):  # one X motion event per xdotool move: match them in order
         row.update(_stroke_numbers([s for s, _ in sent], [i["p_board_m"] for i in pointer], t, files[-1]))
         row["lag_from"] = "xdotool call"
@@ -219,7 +214,7 @@ def _pad_run(work: Path, taps: int, shot: Path) -> dict:
     demo = sorted((work / "demos" / "pad").glob("demo_*.npz"))[-1]
     row = {"front end": "browser pad (headless Chromium)", "ready_s": rec.ready_s, "rtf": t["realtime_factor"],
            "overruns": t["overruns"], "holds": 0, "hold_error_pct_mean": None, "hold_error_pct_max": None,
-           "taps_sent": taps, "taps_lost": taps - (len(commands) - 3)}  # minus the stroke's start, stop, quit
+           "taps_sent": taps + 3, "taps_lost": taps + 3 - len(commands)}  # the clicks, the stroke's start, stop, quit
     row.update(_stroke_numbers([i["page_epoch_s"] for i in pointer], [i["p_board_m"] for i in pointer], t, demo))
     row.update(rates, lag_from="page event timestamp")
     return row

@@ -40,6 +40,7 @@ TEXT_HZ = 2.0  # the overlay text is redrawn at most this often (each redraw cos
 TEXT_BUSY_HZ = 0.5  # ... and this often while a key is held or a drag is on, Hz
 INK_HZ = 5.0  # new ink is drawn in batches at most this often (one call each), Hz
 HELP_BELOW_M = 0.035  # the key help sits this far below the board's lower edge, m
+POLL_S = 0.005  # the window reads its keys and mouse this often between frames, s
 VIEW_NICENESS = 5  # views run at lower CPU priority than the paced physics
 WARM_UP_MAX_S = 5.0  # longest wait for the window's first frames, s
 WARM_FRAME_S = 0.1  # frames faster than this count as warmed up, s
@@ -251,21 +252,24 @@ def window_main(conn, options: dict) -> None:
         _warm_up(window)
         conn.send(("ready", {}))
         period = 1.0 / options["display_hz"]
+
         def pump():
             events = window.events()
             if events:
                 conn.send(("events", events, time.time()))
 
+        next_frame = time.monotonic()
         while window.client.isConnected():
-            t0 = time.monotonic()
-            pump()
-            view, ink, close = _drain(conn)
-            if close:
-                break
-            if view is not None:
-                window.draw(view, ink, pump)
-            window.render()
-            time.sleep(max(0.0, period - (time.monotonic() - t0)))
+            pump()  # input is read every POLL_S, frames are drawn at the display rate
+            if time.monotonic() >= next_frame:
+                next_frame = max(next_frame + period, time.monotonic())
+                view, ink, close = _drain(conn)
+                if close:
+                    break
+                if view is not None:
+                    window.draw(view, ink, pump)
+                window.render()
+            time.sleep(POLL_S)
     except (p.error, EOFError, BrokenPipeError, OSError):
         pass  # the window was closed (or the session ended): report it below
     try:
