@@ -2,10 +2,7 @@
 sent with xdotool to the real window on a virtual X display, then the demo files checked."""
 
 import json
-import os
-import shutil
 import time
-from pathlib import Path
 
 import pytest
 from sim_fixtures import write_default_calibration
@@ -54,38 +51,49 @@ class Window:
         time.sleep(0.5)
 
 
+@pytest.fixture
+def display():
+    """A private Xvfb display; the test is skipped, with the reason, where none can be started."""
+    try:
+        with xvfb() as name:
+            yield name
+    except RuntimeError as e:
+        if "did not start" in str(e) or "no free X display" in str(e):
+            pytest.skip(f"no X server could be started: {e}")
+        raise
+
+
 def _displacement(path):
     p = read_demo(path, 100.0)["p_board_m"]
     return p[-1] - p[0], p
 
 
-def test_keys_and_drags_in_the_real_window_record_what_was_done(tmp_path):
-    with xvfb() as display:
-        win = Window(tmp_path, display)
-        try:
-            # episode 1: a 1.0 s hold of Right then 0.5 s of Up, started and stopped by SPACE taps
-            win.key("space")
-            win.key("Right", hold_s=1.0)
-            win.key("Up", hold_s=0.5)
-            win.key("space")
-            # episode 2: a mouse drag on the board, from the window centre (the board centre) right and down
-            win.key("space")
-            cx, cy = WINDOW_W // 2, WINDOW_H // 2
-            win.drag((cx, cy), (cx + 150, cy + 100))
-            shot = tmp_path / "window.png"
-            screenshot(display, shot)
-            win.key("space")
-            # episode 3: a press on the floor and a Ctrl-drag (camera) must not move the pen: not saved
-            win.key("space")
-            win.drag((20, WINDOW_H - 20), (200, WINDOW_H - 60))
-            win.drag((cx, cy), (cx - 120, cy - 80), modifier="ctrl")
-            xdo(display, "click", "4")  # the wheel zooms the camera only
-            xdo(display, "click", "5")
-            win.key("space")
-            win.key("q")
-            code, err = win.rec.finish()
-        finally:
-            win.rec.kill()
+def test_keys_and_drags_in_the_real_window_record_what_was_done(tmp_path, display):
+    win = Window(tmp_path, display)
+    try:
+        # episode 1: a 1.0 s hold of Right then 0.5 s of Up, started and stopped by SPACE taps
+        win.key("space")
+        win.key("Right", hold_s=1.0)
+        win.key("Up", hold_s=0.5)
+        win.key("space")
+        # episode 2: a mouse drag on the board, from the window centre (the board centre) right and down
+        win.key("space")
+        cx, cy = WINDOW_W // 2, WINDOW_H // 2
+        win.drag((cx, cy), (cx + 150, cy + 100))
+        shot = tmp_path / "window.png"
+        screenshot(display, shot)
+        win.key("space")
+        # episode 3: a press on the floor and a Ctrl-drag (camera) must not move the pen: not saved
+        win.key("space")
+        win.drag((20, WINDOW_H - 20), (200, WINDOW_H - 60))
+        win.drag((cx, cy), (cx - 120, cy - 80), modifier="ctrl")
+        xdo(display, "click", "4")  # the wheel zooms the camera only
+        xdo(display, "click", "5")
+        win.key("space")
+        win.key("q")
+        code, err = win.rec.finish()
+    finally:
+        win.rec.kill()
     assert code == 0, err
     assert "Traceback" not in err
     assert win.rec.ready_s < 30.0  # the 5 s target is measured by `benchmark teleop` on an idle machine
@@ -99,20 +107,18 @@ def test_keys_and_drags_in_the_real_window_record_what_was_done(tmp_path):
     assert "not saved: the pen moved only" in err  # episode 3: nothing moved the pen
     meta = json.loads((win.folder / "meta.json").read_text())
     assert [e["source"] for e in meta["episodes"]] == ["keyboard", "keyboard"]
-    if os.environ.get("ROBOT_APP_SCREENSHOTS"):
-        shutil.copy(shot, Path(os.environ["ROBOT_APP_SCREENSHOTS"]) / "teleop_window.png")
+    assert shot.stat().st_size > 10_000  # the screen was captured (README's picture comes from benchmark teleop)
 
 
-def test_closing_the_window_keeps_the_episode_in_progress(tmp_path):
-    with xvfb() as display:
-        win = Window(tmp_path, display)
-        try:
-            win.key("space")
-            win.key("Left", hold_s=0.6)
-            xdo(display, "windowkill", win.window)
-            code, err = win.rec.finish()
-        finally:
-            win.rec.kill()
+def test_closing_the_window_keeps_the_episode_in_progress(tmp_path, display):
+    win = Window(tmp_path, display)
+    try:
+        win.key("space")
+        win.key("Left", hold_s=0.6)
+        xdo(display, "windowkill", win.window)
+        code, err = win.rec.finish()
+    finally:
+        win.rec.kill()
     assert code == 0, err
     assert "Traceback" not in err
     d, _ = _displacement(win.folder / "demo_000_partial.npz")

@@ -2,14 +2,11 @@
 pen pointer actions in a real headless Chromium, checked against the recorded demo."""
 
 import json
-import os
 import re
-import shutil
 import signal
 import time
 import urllib.error
 import urllib.request
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -152,8 +149,7 @@ def test_a_pen_stroke_drawn_in_chromium_is_recorded_by_the_robot(tmp_path):
     assert np.linalg.norm(p[-1] - drawn_board_m[-1]) < 2e-3
     meta = json.loads((tmp_path / "demos" / "pad" / "meta.json").read_text())
     assert meta["episodes"][0]["source"] == "browser"
-    if os.environ.get("ROBOT_APP_SCREENSHOTS"):
-        shutil.copy(shot, Path(os.environ["ROBOT_APP_SCREENSHOTS"]) / "teleop_pad.png")
+    assert shot.stat().st_size > 10_000
 
 
 def test_ctrl_c_in_the_terminal_keeps_the_episode_in_progress(tmp_path):
