@@ -14,13 +14,15 @@ each in a real ``record`` process with ``--trace``:
 - a drawn stroke (a mouse drag in the window, a pen stroke on the page) at ~0.1 m/s:
   pointer-to-pen lag = for every pointer sample, the time from when it was sent (xdotool's
   call, the page's event timestamp) until the measured pen is within `REACHED_M` of it;
-  path error = the largest distance from the recorded pen path to the pointer's polyline.
+  path error = the largest distance from the recorded pen path (from the moment it reached the
+  stroke's first point) to the pointer's polyline.
 
 Targets (issue 9): real-time factor 1.00 +- 0.05, hold error <= 10 %, 0 lost taps of >= 20,
 ready <= 5 s.
 """
 
 import json
+import shutil
 import sys
 import tempfile
 import time
@@ -88,8 +90,9 @@ def _stroke_numbers(sent_s, points_m, trace, demo_path) -> dict:
 
     lags = pointer_lag_s(np.asarray(sent_s), np.asarray(points_m), trace["tick_epoch_s"], trace["pen_m"])
     p = read_demo(demo_path)["p_board_m"]
-    moving = np.linalg.norm(p - p[0], axis=1) > REACHED_M
-    path_err = point_to_polyline_distance(p[moving], np.asarray(points_m)).max()
+    points_m = np.asarray(points_m)
+    on_stroke = np.flatnonzero(np.linalg.norm(p - points_m[0], axis=1) < REACHED_M)  # from where the stroke begins
+    path_err = point_to_polyline_distance(p[on_stroke[0]:], points_m).max()
     return {"lag_median_ms": float(np.median(lags) * 1e3), "lag_p95_ms": float(np.percentile(lags, 95) * 1e3),
             "lag_samples": f"{len(lags)}/{len(sent_s)}", "path_error_mm": float(path_err * 1e3)}
 
@@ -294,6 +297,8 @@ def main(args):
         rows = [_window_run(work, args.holds, args.taps, out / "window.png")]
         print("browser pad: clicks, a pen stroke ...", file=sys.stderr)
         rows.append(_pad_run(work, args.taps, out / "pad.png"))
+        for name in ("window_trace.json", "pad_trace.json"):  # kept for a closer look (not committed)
+            shutil.copy(work / name, out / name)
     table = format_table(rows)
     print(table)
     load = os.getloadavg()

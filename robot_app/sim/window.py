@@ -39,6 +39,7 @@ ARM_RGBA = (0.72, 0.72, 0.76, 0.5)  # the arm is see-through so the board stays 
 TEXT_HZ = 2.0  # the overlay text is redrawn at most this often (each redraw costs 10-200 ms), Hz
 TEXT_BUSY_HZ = 0.5  # ... and this often while a key is held or a drag is on, Hz
 INK_HZ = 5.0  # new ink is drawn in batches at most this often (one call each), Hz
+INK_BUSY_HZ = 2.0  # ... and this often while a key is held or a drag is on, Hz
 HELP_BELOW_M = 0.035  # the key help sits this far below the board's lower edge, m
 POLL_S = 0.005  # the window reads its keys and mouse this often between frames, s
 VIEW_NICENESS = 5  # views run at lower CPU priority than the paced physics
@@ -160,16 +161,17 @@ class Window:
             self.ink_id, self.ink_pending, self.text_t = view["episode_id"], [], 0.0  # status at once
         self.ink_pending.extend(np.asarray(ink_new).reshape(-1, 2).tolist())
         now = time.monotonic()
-        if self.ink_pending and now - self.ink_t >= 1.0 / INK_HZ:
+        # debug items wait for the GUI's render thread (text ~60 ms, points ~20 ms idle, 5x that
+        # on a loaded machine): while keys are held or a drag is on they are drawn less often,
+        # so that input is read at an even pace (a late key release lengthens a hold)
+        busy = bool(self.held or self.dragging)
+        if self.ink_pending and now - self.ink_t >= 1.0 / (INK_BUSY_HZ if busy else INK_HZ):
             self.ink_t = now
             lifted = self.board.board_to_world(np.asarray(self.ink_pending)) + self.board.normal_world * INK_LIFT_M
             self.client.addUserDebugPoints(lifted.tolist(), [list(INK_RGB)] * len(lifted), pointSize=4)
             self.ink_pending = [self.ink_pending[-1]]
             pump()
-        # text costs most (~60 ms idle): while keys are held or a drag is on it is redrawn less
-        # often, so that input is read at an even pace
-        rate_hz = TEXT_BUSY_HZ if (self.held or self.dragging) else TEXT_HZ
-        if now - self.text_t >= 1.0 / rate_hz:
+        if now - self.text_t >= 1.0 / (TEXT_BUSY_HZ if busy else TEXT_HZ):
             self.text_t = now
             rgb = (0.85, 0.05, 0.05) if view.get("recording") else (0.05, 0.45, 0.1)
             self._write("status", f"{_status_text(view)}   {view.get('status', '')}", self.status_at, rgb)
