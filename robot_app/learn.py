@@ -1,6 +1,9 @@
 """`learn` mode: demonstrations -> trained, certified model file + training log + figure."""
 
 import datetime
+import math
+import os
+import time
 from pathlib import Path
 
 import torch
@@ -51,6 +54,7 @@ def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tun
 
     Nothing is written if the data are bad; an existing model file is kept unless `force`.
     """
+    import_s = seconds_since_process_start()
     out = Path(out)
     paths = output_paths(out)
     if out.exists() and not force:
@@ -68,14 +72,31 @@ def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tun
     print_fn(training_line(model, units))
     model.certificate = certify(model, trajectories, seed=seed)
     print_fn(format_certificate(model.certificate))
+    split = {"import": import_s, **{k: p["seconds"] for k, p in model.training.get("phases", {}).items()},
+             "certificate": model.certificate["seconds"]}
+    model.training["time_split_s"] = split
     model.save(out)
+    split["model file"] = seconds_since_process_start()
     print_fn(f"wrote {out}" + (f" and {paths['log']}" if paths["log"].exists() else ""))
     if figure and model.dim == 2:
         from robot_app.ds.plots import save_model_figure
+        t0 = time.perf_counter()
         save_model_figure(paths["figure"], model, trajectories, reproduce(model, trajectories),
                           f"{provenance['source']} ({preset_name})")
+        split["figure"] = time.perf_counter() - t0
         print_fn(f"wrote {paths['figure']}")
+    print_fn("time (wall s): " + ", ".join(f"{k} {v:.1f}" for k, v in split.items()) + " (model file: since process start)")
     return model
+
+
+def seconds_since_process_start() -> float:
+    """Wall seconds since this process started (from Linux's /proc; NaN elsewhere)."""
+    try:
+        fields = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
+        uptime_s = float(Path("/proc/uptime").read_text().split()[0])
+        return uptime_s - int(fields[19]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return math.nan
 
 
 def training_line(model, units: str) -> str:

@@ -1,18 +1,96 @@
-"""The LASA benchmark's bookkeeping: merging a partial rerun into earlier results."""
-
-from robot_app.benchmarks.lasa import _merge
+"""The LASA benchmark's bookkeeping: seeds, merging a partial rerun, and Ray against the process pool."""
 
 
-def _row(method, shape, sea):
-    return {"method": method, "shape": shape, "sea": sea}
+import numpy as np
+import pytest
+
+from robot_app.benchmarks.lasa import _merge, make_jobs, method_means, parse_seeds, run_jobs
+from robot_app.ds import load_model
+from robot_app.errors import UserError
+
+# Few iterations: the executors must agree, the models need not be good.
+QUICK = ["train.warmup_iterations=10", "train.iterations=20", "model.width=8", "model.n_width=16"]
+
+
+def _row(method, shape, sea, seed=0):
+    return {"method": method, "shape": shape, "seed": seed, "sea": sea}
 
 
 def test_update_replaces_only_the_rows_run_again():
-    earlier = [_row("tuned", "Angle", 1.0), _row("tuned", "GShape", 2.0), _row("seds", "Angle", 3.0)]
-    new = [_row("tuned", "GShape", 20.0), _row("clfdm", "Angle", 4.0)]
+    earlier = [_row("tuned", "Angle", 1.0), _row("tuned", "GShape", 2.0), _row("seds", "Angle", 3.0),
+               _row("tuned", "Angle", 5.0, seed=1)]
+    new = [_row("tuned", "GShape", 20.0), _row("clfdm", "Angle", 4.0), _row("tuned", "Angle", 50.0, seed=1)]
     results, methods, shapes = _merge(earlier, new)
-    by_key = {(r["method"], r["shape"]): r["sea"] for r in results}
-    assert by_key == {("tuned", "Angle"): 1.0, ("tuned", "GShape"): 20.0, ("seds", "Angle"): 3.0,
-                      ("clfdm", "Angle"): 4.0}
+    by_key = {(r["method"], r["shape"], r["seed"]): r["sea"] for r in results}
+    assert by_key == {("tuned", "Angle", 0): 1.0, ("tuned", "GShape", 0): 20.0, ("seds", "Angle", 0): 3.0,
+                      ("clfdm", "Angle", 0): 4.0, ("tuned", "Angle", 1): 50.0}
     assert methods == ["tuned", "seds", "clfdm"]  # the benchmark's own order
     assert sorted(shapes) == ["Angle", "GShape"]
+
+
+def _full_row(shape, seed, sea, passed=True):
+    keys = {"sea": sea, "vrmse_demo": 2.0 * sea, "vrmse_repro": 1.0, "dtw": 10.0 * sea, "final_dist": 0.5,
+            "sea_sum": 7.0 * sea, "train_s": 1.0}
+    cert = {"passed": passed, "converged_fraction": 1.0 if passed else 0.9, "vdot_nonnegative": 0}
+    return {"method": "tuned", "shape": shape, "seed": seed, **keys, "certificate": cert,
+            "times": {"energy": [1.0, 0.9], "dynamics": [2.0, 1.8], "certificate": [3.0 + seed, 2.0]}}
+
+
+def test_means_are_over_shapes_per_seed_then_mean_and_std_over_seeds():
+    seas = {0: (10.0, 30.0), 1: (20.0, 60.0), 2: (12.0, 12.0)}
+    rows = [_full_row(shape, k, sea, passed=not (k == 1 and shape == "B"))
+            for k, pair in seas.items() for shape, sea in zip("AB", pair)]
+    m = method_means(rows, "tuned")
+    per_seed = [np.mean(pair) for pair in seas.values()]  # 20, 40, 12
+    assert m["sea"] == pytest.approx(np.mean(per_seed))
+    assert m["sea_std"] == pytest.approx(np.std(per_seed))
+    assert m["dtw"] == pytest.approx(10 * np.mean(per_seed))
+    assert m["paper_sea"] == pytest.approx(100 * 7 * np.mean(per_seed))
+    # The failing model is counted among all 6, not dropped.
+    assert (m["cert_passed"], m["models"], m["shapes"], m["seeds"]) == (5, 6, 2, [0, 1, 2])
+    assert m["converged_min"] == 0.9
+    assert m["times"]["certificate"] == [4.0, 2.0]  # medians over the 6 models
+
+
+def test_seed_lists_are_checked():
+    assert parse_seeds("0,1,2") == [0, 1, 2]
+    for bad in ("", "a", "-1", "1,1"):
+        with pytest.raises(UserError, match="--seeds"):
+            parse_seeds(bad)
+
+
+def _comparable(r):
+    """Everything a job returns except wall-clock timings (which differ run to run)."""
+    skip = {"train_s", "train_cpu_s", "times", "training", "model_bytes"}
+    out = {k: v for k, v in r.items() if k not in skip}
+    out["certificate"] = {k: v for k, v in r["certificate"].items() if k != "seconds"}
+    return out
+
+
+def _velocities(r, x, tmp_path):
+    path = tmp_path / f"{r['method']}_{r['shape']}.pt"
+    path.write_bytes(r["model_bytes"])
+    return load_model(path).velocity(x)
+
+
+def test_ray_tasks_give_the_process_pool_results_value_for_value(tmp_path):
+    ray = pytest.importorskip("ray")
+    from robot_app.benchmarks.lasa import ray_runtime_env
+
+    jobs = make_jobs(["tuned", "clfdm"], ["Angle", "Line"], [0], QUICK)
+    # Two demos of every tenth sample keep each job short.
+    jobs = [(m, s, k, o, [type(tr)(tr.t_s[::10], tr.x[::10], tr.x_dot[::10]) for tr in data[:2]])
+            for m, s, k, o, data in jobs]
+    local = run_jobs(jobs, 2, "process")
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="WARNING", runtime_env=ray_runtime_env())
+    try:
+        remote = run_jobs(jobs, 2, "ray")
+    finally:
+        ray.shutdown()
+    assert [(r["method"], r["shape"]) for r in remote] == [(j[0], j[1]) for j in jobs]
+    x = np.random.default_rng(0).uniform(-40, 40, (50, 2))
+    (tmp_path / "local").mkdir()
+    (tmp_path / "ray").mkdir()
+    for a, b in zip(local, remote):
+        assert _comparable(a) == _comparable(b)
+        np.testing.assert_array_equal(_velocities(a, x, tmp_path / "local"), _velocities(b, x, tmp_path / "ray"))

@@ -18,9 +18,12 @@ from strokes import STROKE_MM, synthetic_stroke
 UNITS = "mm"
 
 
-def small_preset(seed=0):
+def small_preset(seed=0, dynamics_optimizer="adamw"):
+    # AdamW at lr 1e-2 throughout, as these tests were set up (with L-BFGS in phase 2 this small net
+    # brings 95.7 % of the certificate's random starts home within its horizon, not 100 %).
     return Preset(ModelConfig(width=16, n_width=32),
-                  TrainConfig(warmup_iterations=300, iterations=600, lr=1e-2, stride=5, seed=seed))
+                  TrainConfig(warmup_iterations=300, iterations=600, lr=1e-2, stride=5, seed=seed,
+                              dynamics_optimizer=dynamics_optimizer))
 
 
 @pytest.fixture(scope="module")
@@ -56,9 +59,10 @@ def test_certificate_on_trained_model(trained):
     np.testing.assert_allclose(model.energy_rate(x), fd, rtol=1e-5, atol=1e-10)
 
 
-def test_training_is_deterministic_for_a_seed():
+@pytest.mark.parametrize("dynamics_optimizer", ["adamw", "lbfgs"])
+def test_training_is_deterministic_for_a_seed(dynamics_optimizer):
     demos = synthetic_stroke(n_demos=1, k=100)
-    preset = small_preset()
+    preset = small_preset(dynamics_optimizer=dynamics_optimizer)
     preset.train.iterations = preset.train.warmup_iterations = 30
     a = train(demos, preset, UNITS, progress=False)
     b = train(demos, preset, UNITS, progress=False)

@@ -1,9 +1,13 @@
-"""LASA benchmark: every shape x every method, metrics as in the paper, a Markdown table and grids.
+"""LASA benchmark: every shape x every method x every seed, metrics as in the paper, tables and grids.
 
-``python -m robot_app benchmark lasa [--shapes A,B] [--preset tuned,paper] [--jobs 2]``
+``python -m robot_app benchmark lasa [--shapes A,B] [--preset tuned,paper] [--seeds 0,1,2] [--jobs 2]
+[--executor process|ray [--address ADDR]]``
 
 Reproductions start at each demo's first point, use that demo's time step and sample count and
-integrate the learned field with classical RK4. Units are LASA's (mm, mm/s).
+integrate the learned field with classical RK4. Units are LASA's (mm, mm/s). Each (method,
+shape, seed) is one job: the job carries the shape's demonstrations (plain arrays) and returns
+its metrics, certificate and model file bytes, so a worker needs the code and its Python
+packages but no local file (the same holds for the local process pool and for Ray workers).
 """
 
 import json
@@ -11,6 +15,8 @@ import math
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 DEFAULT_METHODS = ("tuned", "faithful", "paper", "linear", "seds", "clfdm")
 OUT_DIR = Path("results/lasa")
@@ -22,6 +28,10 @@ PAPER_ROW = {"seds": "SEDS", "clfdm": "CLF-DM", "tuned": "proposed (paper)", "fa
              "paper": "proposed (paper)"}  # which Table I row each of our methods corresponds to
 
 METRIC_KEYS = ("sea", "vrmse_demo", "vrmse_repro", "dtw", "final_dist")
+MEAN_KEYS = METRIC_KEYS + ("sea_sum", "train_s")  # averaged over shapes per seed, then mean +- std over seeds
+DEFAULT_SEEDS = (0, 1, 2)
+EXECUTORS = ("process", "ray")
+TIME_KEYS = ("energy", "dynamics", "certificate")  # the split reported per model (wall and CPU seconds)
 LATENCY_CALLS = 2000  # single-state velocity calls timed per method
 
 
@@ -31,7 +41,13 @@ def add_parser(suites):
     p.add_argument("--preset", "--methods", dest="methods", default=",".join(DEFAULT_METHODS),
                    help=f"comma-separated methods/presets (default: {','.join(DEFAULT_METHODS)})")
     p.add_argument("--jobs", type=int, default=2, help="parallel worker processes (one torch thread each)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seeds", default=",".join(map(str, DEFAULT_SEEDS)),
+                   help="comma-separated training seeds; tables give mean and spread over them (default: 0,1,2)")
+    p.add_argument("--executor", choices=EXECUTORS, default="process",
+                   help="process: a local pool of --jobs processes; ray: one Ray task per job (pip install -r "
+                        "requirements-cluster.txt)")
+    p.add_argument("--address", help="with --executor ray: a running cluster, e.g. ray://head:10001 or auto "
+                                     "(default: start a local Ray instance)")
     p.add_argument("--out", default=str(OUT_DIR), help="results folder (default: results/lasa)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override a setting of the Lyapunov presets, e.g. --set model.beta=0.2 (repeatable)")
@@ -43,27 +59,51 @@ def add_parser(suites):
 
 
 def run_job(job):
-    """Train one method on one shape, reproduce, measure, certify; save the model. Runs in a worker."""
+    """Train one method on one shape with one seed, reproduce, measure, certify. Runs in a worker.
+
+    `job` is (method, shape, seed, overrides, trajectories): plain values and arrays only.
+    Returns the result row with the model file's bytes under ``model_bytes``.
+    """
+    import tempfile
+
     import torch
 
     from robot_app.ds import methods
-    from robot_app.ds.lasa import UNITS, load_shape
+    from robot_app.ds.lasa import UNITS
     from robot_app.ds.metrics import evaluate, summarise
     from robot_app.ds.rollout import reproduce
     from robot_app.ds.stability import certify
 
     torch.set_num_threads(1)
-    method, shape, seed, model_path, overrides = job
-    trajectories = load_shape(shape)
-    wall = time.perf_counter()
+    method, shape, seed, overrides, trajectories = job
+    wall, cpu = time.perf_counter(), time.process_time()
     model = methods.fit(method, trajectories, UNITS, seed=seed, overrides=overrides, progress=False,
                         provenance={"source": f"lasa:{shape}", "preset": method, "seed": seed})
-    train_s = time.perf_counter() - wall
+    train_s, train_cpu_s = time.perf_counter() - wall, time.process_time() - cpu
     per_demo = evaluate(model, trajectories, reproduce(model, trajectories))
+    cpu = time.process_time()
     model.certificate = certify(model, trajectories, seed=seed)
-    model.save(model_path)
-    return {"method": method, "shape": shape, "train_s": train_s, "per_demo": per_demo,
-            **summarise(per_demo), "certificate": model.certificate, "training": model.training}
+    cert_cpu_s = time.process_time() - cpu
+    with tempfile.TemporaryDirectory() as tmp:
+        model.save(Path(tmp) / "model.pt")
+        model_bytes = (Path(tmp) / "model.pt").read_bytes()
+    return {"method": method, "shape": shape, "seed": seed, "train_s": train_s, "train_cpu_s": train_cpu_s,
+            "times": job_times(model.training, model.certificate["seconds"], cert_cpu_s, train_s, train_cpu_s),
+            "per_demo": per_demo, **summarise(per_demo), "certificate": model.certificate,
+            "training": model.training, "model_bytes": model_bytes}
+
+
+def job_times(training: dict, cert_s: float, cert_cpu_s: float, train_s: float, train_cpu_s: float) -> dict:
+    """Wall and CPU seconds of energy phase, dynamics phase and certificate (baselines: training as one)."""
+    phases = training.get("phases", {})
+    out = {}
+    for name in ("energy", "dynamics"):
+        if name in phases:
+            out[name] = [phases[name]["seconds"], phases[name]["cpu_seconds"]]
+    if not out:
+        out["dynamics"] = [train_s, train_cpu_s]
+    out["certificate"] = [cert_s, cert_cpu_s]
+    return out
 
 
 def main(args):
@@ -74,29 +114,67 @@ def main(args):
     unknown = sorted(set(shapes) - set(shape_names()))
     if unknown:
         raise UserError(f"unknown LASA shapes {unknown}")
+    seeds = parse_seeds(args.seeds)
     from robot_app.ds.methods import BASELINES, check_method
     methods = args.methods.split(",")
     for m in methods:  # validate names and overrides before starting any work
         check_method(m, () if m in BASELINES else args.set)
     out = Path(args.out)
     if args.report_only:
-        results = _select(_read_results(out), out, methods, shapes)
+        results = _select(_read_results(out), out, methods, shapes, seeds)
         _write_outputs(out, results, methods, shapes)
         return 0
     (out / "models").mkdir(parents=True, exist_ok=True)
-    jobs = [(m, s, args.seed, str(out / "models" / f"{m}_{s}.pt"), [] if m in BASELINES else args.set)
-            for m in methods for s in shapes]
-    results = _run_all(jobs, args.jobs)
+    jobs = make_jobs(methods, shapes, seeds, args.set)
+    results = run_jobs(jobs, args.jobs, args.executor, args.address,
+                       on_result=lambda r: _save_model(out, r))
     if args.update and (out / "results.json").exists():
         results, methods, shapes = _merge(_read_results(out), results)
     _write_outputs(out, results, methods, shapes)
     return 0
 
 
+def parse_seeds(text: str) -> list:
+    """'0,1,2' -> [0, 1, 2]: distinct non-negative integers."""
+    from robot_app.errors import UserError
+
+    try:
+        seeds = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        seeds = []
+    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise UserError(f"--seeds expects distinct comma-separated integers >= 0, got '{text}'")
+    return seeds
+
+
+def make_jobs(methods, shapes, seeds, overrides=()) -> list:
+    """One job per (method, shape, seed), carrying the shape's demonstrations."""
+    from robot_app.ds.lasa import load_shape
+    from robot_app.ds.methods import BASELINES
+
+    data = {s: load_shape(s) for s in shapes}
+    return [(m, s, k, [] if m in BASELINES else list(overrides), data[s]) for m in methods for s in shapes for k in seeds]
+
+
+def model_file(out: Path, r: dict) -> Path:
+    return out / "models" / f"{r['method']}_{r['shape']}_seed{r['seed']}.pt"
+
+
+def _save_model(out: Path, r: dict) -> None:
+    """Write a finished job's model file (on the machine that runs the benchmark) and drop its bytes."""
+    from robot_app.io.atomic import write_bytes_atomic
+
+    write_bytes_atomic(model_file(out, r), r.pop("model_bytes"))
+
+
+def _key(r) -> tuple:
+    return r["method"], r["shape"], r.get("seed", 0)
+
+
 def _merge(earlier, new):
     """Rows of `earlier` not rerun in `new`, plus `new`; with the methods and shapes they cover."""
-    rerun = {(r["method"], r["shape"]) for r in new}
-    results = [r for r in earlier if (r["method"], r["shape"]) not in rerun] + new
+    rerun = {_key(r) for r in new}
+    results = [r for r in earlier if _key(r) not in rerun] + new
     methods = list(dict.fromkeys(r["method"] for r in results))
     methods.sort(key=lambda m: DEFAULT_METHODS.index(m) if m in DEFAULT_METHODS else len(DEFAULT_METHODS))
     shapes = list(dict.fromkeys(r["shape"] for r in results))
@@ -114,59 +192,132 @@ def _read_results(out: Path) -> list:
         raise file_error(path, f"no readable benchmark results ({e})")
 
 
-def _select(per_shape, out: Path, methods, shapes) -> list:
-    """The results of the chosen methods and shapes; an error naming the file if some are missing."""
+def _select(per_shape, out: Path, methods, shapes, seeds) -> list:
+    """The results of the chosen methods, shapes and seeds; an error naming the file if some are missing."""
     from robot_app.errors import file_error
 
     path = out / "results.json"
-    results = [r for r in per_shape if r["method"] in methods and r["shape"] in shapes]
-    missing = {(m, s) for m in methods for s in shapes} - {(r["method"], r["shape"]) for r in results}
+    wanted = {(m, s, k) for m in methods for s in shapes for k in seeds}
+    results = [r for r in per_shape if _key(r) in wanted]
+    missing = wanted - {_key(r) for r in results}
     if missing:
         raise file_error(path, f"has no results for {sorted(missing)[:3]}{' ...' if len(missing) > 3 else ''}")
     return results
 
 
-def _run_all(jobs, n_jobs):
-    """Run jobs (in worker processes when n_jobs > 1), printing one line per finished shape."""
+def run_jobs(jobs, n_jobs: int, executor: str = "process", address=None, on_result=None) -> list:
+    """Run jobs on a local process pool (`n_jobs` > 1), in this process (1) or as Ray tasks.
+
+    Prints one line per finished job and calls `on_result(row)` as each arrives. Rows come
+    back in the order of `jobs`, whichever executor ran them.
+    """
     start = time.perf_counter()
-    results = []
-    if n_jobs > 1:
+    results = {}
+
+    def collect(i, r):
+        if on_result is not None:
+            on_result(r)
+        results[i] = r
+        _progress_line(r, len(results), len(jobs), start)
+
+    if executor == "ray":
+        _run_ray(jobs, address, collect)
+    elif n_jobs > 1:
         import multiprocessing as mp
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(n_jobs) as pool:
-            for r in pool.imap_unordered(run_job, jobs):
-                results.append(r)
-                _progress_line(r, len(results), len(jobs), start)
+        with mp.get_context("spawn").Pool(n_jobs) as pool:
+            for i, r in pool.imap_unordered(_indexed_job, enumerate(jobs)):
+                collect(i, r)
     else:
-        for job in jobs:
-            results.append(run_job(job))
-            _progress_line(results[-1], len(results), len(jobs), start)
-    return results
+        for i, job in enumerate(jobs):
+            collect(i, run_job(job))
+    return [results[i] for i in range(len(jobs))]
+
+
+def _indexed_job(item):
+    i, job = item
+    return i, run_job(job)
+
+
+def ray_runtime_env() -> dict:
+    """What a Ray worker needs besides the packages of requirements.txt: this package's code."""
+    import robot_app
+
+    return {"py_modules": [str(Path(robot_app.__file__).parent)]}
+
+
+def _run_ray(jobs, address, collect) -> None:
+    """Every job as a Ray task (one CPU each) on `address`, or on a Ray instance already started
+    in this process, or else on a local instance started and stopped here.
+
+    The code travels with the tasks (this package as a ``py_modules`` entry of the runtime
+    environment); the data travel inside the jobs; the model files come back as bytes.
+    """
+    from robot_app.errors import UserError
+
+    try:
+        import ray
+    except ImportError:
+        raise UserError("--executor ray needs Ray: pip install -r requirements-cluster.txt")
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(address=address, include_dashboard=False, logging_level="WARNING", runtime_env=ray_runtime_env())
+    try:
+        task = ray.remote(num_cpus=1)(_indexed_job)
+        pending = [task.remote(item) for item in enumerate(jobs)]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            collect(*ray.get(done[0]))
+    finally:
+        if started_here:
+            ray.shutdown()
 
 
 def _progress_line(r, done, total, start):
     c = r["certificate"]
-    print(f"[{done:3d}/{total}] {time.perf_counter() - start:6.0f}s {r['method']:9s} {r['shape']:17s} "
+    print(f"[{done:3d}/{total}] {time.perf_counter() - start:6.0f}s {r['method']:9s} {r['shape']:17s} s{r['seed']} "
           f"SEA {r['sea']:8.1f} Vrmse {r['vrmse_demo']:6.2f}/{r['vrmse_repro']:6.2f} DTW {r['dtw']:7.0f} "
           f"final {r['final_dist']:5.2f} train {r['train_s']:5.1f}s cert {'ok' if c['passed'] else 'FAIL'} "
           f"({100 * c['converged_fraction']:.1f}%)", file=sys.stderr, flush=True)
 
 
 def method_means(results, method) -> dict:
-    """Means over shapes of one method's per-shape summaries, plus the paper convention."""
+    """One method's means over shapes, as mean and std over seeds, plus certificate counts.
+
+    For each key of `MEAN_KEYS` (and the paper-convention SEA and Vrmse): ``key`` is the mean
+    over seeds of that seed's mean over shapes and ``key_std`` their standard deviation
+    (population, 0 for one seed). Certificate counts cover every model of every seed: a model
+    that fails is counted, not dropped.
+    """
     rows = [r for r in results if r["method"] == method]
-    mean = {k: sum(r[k] for r in rows) / len(rows) for k in METRIC_KEYS}
-    mean["train_s"] = sum(r["train_s"] for r in rows) / len(rows)
+    seeds = sorted({r.get("seed", 0) for r in rows})
+    per_seed = []
+    for k in seeds:
+        mine = [r for r in rows if r.get("seed", 0) == k]
+        m = {key: float(np.mean([r[key] for r in mine])) for key in MEAN_KEYS}
+        m["paper_sea"] = PAPER_LENGTH_SCALE**2 * m["sea_sum"]
+        m["paper_vrmse"] = PAPER_LENGTH_SCALE * m["vrmse_demo"]
+        per_seed.append(m)
+    mean = {}
+    for key in per_seed[0]:
+        values = [m[key] for m in per_seed]
+        mean[key], mean[f"{key}_std"] = float(np.mean(values)), float(np.std(values))
     mean["train_s_total"] = sum(r["train_s"] for r in rows)
-    mean["sea_sum"] = sum(r["sea_sum"] for r in rows) / len(rows)
-    mean["paper_sea"] = PAPER_LENGTH_SCALE**2 * mean["sea_sum"]
-    mean["paper_vrmse"] = PAPER_LENGTH_SCALE * mean["vrmse_demo"]
-    mean["cert_passed"] = sum(r["certificate"]["passed"] for r in rows)
+    mean["cert_passed"] = sum(bool(r["certificate"]["passed"]) for r in rows)
+    mean["models"] = len(rows)
     mean["converged_min"] = min(r["certificate"]["converged_fraction"] for r in rows)
     mean["vdot_violations"] = sum(r["certificate"]["vdot_nonnegative"] for r in rows)
     mean["det_sign_changes"] = sum(r["certificate"].get("det_sign_changes", 0) for r in rows)
-    mean["shapes"] = len(rows)
+    mean["shapes"] = len({r["shape"] for r in rows})
+    mean["seeds"] = seeds
+    mean["times"] = time_split(rows)
     return mean
+
+
+def time_split(rows) -> dict:
+    """Median over models of each part's wall and CPU seconds: {part: [wall, cpu]}."""
+    parts = [p for p in TIME_KEYS if any(p in r.get("times", {}) for r in rows)]
+    return {p: [float(np.median([r["times"][p][i] for r in rows if p in r.get("times", {}) ])) for i in (0, 1)]
+            for p in parts}
 
 
 def single_state_latency_us(model, state, calls: int = LATENCY_CALLS) -> float:
@@ -180,48 +331,66 @@ def single_state_latency_us(model, state, calls: int = LATENCY_CALLS) -> float:
     return 1e6 * sorted(times)[len(times) // 2]
 
 
-def _latencies(results, methods, model_dir) -> dict:
-    """Single-state velocity latency of each method, on its first shape's model, in this process."""
+def _latencies(results, methods, out: Path) -> dict:
+    """Single-state velocity latency of each method, on its first model, in this process."""
     from robot_app.ds import load_model
     from robot_app.ds.lasa import load_shape
 
-    out = {}
+    lat = {}
     for m in methods:
         r = next(r for r in results if r["method"] == m)
         state = load_shape(r["shape"])[0].x[:1]
-        out[m] = single_state_latency_us(load_model(model_dir / f"{m}_{r['shape']}.pt"), state)
-    return out
+        lat[m] = single_state_latency_us(load_model(model_file(out, r)), state)
+    return lat
 
 
 def _write_outputs(out: Path, results, methods, shapes):
     from robot_app.io.atomic import write_bytes_atomic, write_json_atomic
 
-    results.sort(key=lambda r: (methods.index(r["method"]), shapes.index(r["shape"])))
+    results.sort(key=lambda r: (methods.index(r["method"]), shapes.index(r["shape"]), r.get("seed", 0)))
     means = {m: method_means(results, m) for m in methods}
-    for m, us in _latencies(results, methods, out / "models").items():
+    for m, us in _latencies(results, methods, out).items():
         means[m]["velocity_us"] = us
     write_json_atomic(out / "results.json", {"means": means, "per_shape": results})
     table = markdown_report(results, means, methods)
     write_bytes_atomic(out / "README.md", table.encode())
     print(summary_table(means, methods))
+    print(time_table(means, methods))
     for m in methods:
         path = out / f"grid_{m}.png"
-        _grid_figure(path, [r for r in results if r["method"] == m], out / "models")
+        first_seed = means[m]["seeds"][0]
+        _grid_figure(path, [r for r in results if r["method"] == m and r.get("seed", 0) == first_seed], out)
         print(f"wrote {path}")
     print(f"wrote {out / 'README.md'} and {out / 'results.json'}")
 
 
+def _pm(a: dict, key: str, fmt: str) -> str:
+    """'mean ± std' of a means entry."""
+    return f"{a[key]:{fmt}} ± {a[key + '_std']:{fmt}}"
+
+
 def summary_table(means, methods) -> str:
-    head = ("| method | SEA/demo mm² | SEA sum mm² | Vrmse demo mm/s | Vrmse repro mm/s | DTW mm | final mm | "
+    head = ("| method | seeds | SEA/demo mm² | SEA sum mm² | Vrmse demo mm/s | Vrmse repro mm/s | DTW mm | final mm | "
             "train s | cert ok | min conv % | velocity µs | paper conv. SEA | paper conv. Vrmse | paper's Table I |")
-    sep = "|" + "---|" * 14
+    sep = "|" + "---|" * 15
     rows = [head, sep]
     for m in methods:
         a = means[m]
-        rows.append(f"| {m} | {a['sea']:.1f} | {a['sea_sum']:.0f} | {a['vrmse_demo']:.2f} | {a['vrmse_repro']:.2f} | "
-                    f"{a['dtw']:.0f} | {a['final_dist']:.3f} | {a['train_s']:.1f} | {a['cert_passed']}/{a['shapes']} | "
+        rows.append(f"| {m} | {len(a['seeds'])} | {_pm(a, 'sea', '.1f')} | {_pm(a, 'sea_sum', '.0f')} | "
+                    f"{_pm(a, 'vrmse_demo', '.2f')} | {_pm(a, 'vrmse_repro', '.2f')} | {_pm(a, 'dtw', '.0f')} | "
+                    f"{_pm(a, 'final_dist', '.3f')} | {a['train_s']:.1f} | {a['cert_passed']}/{a['models']} | "
                     f"{100 * a['converged_min']:.1f} | {a.get('velocity_us', math.nan):.0f} | {a['paper_sea']:.3g} | "
                     f"{a['paper_vrmse']:.1f} | {_paper_cell(m)} |")
+    return "\n".join(rows)
+
+
+def time_table(means, methods) -> str:
+    """Where training time goes: median over models of each part, wall / CPU seconds."""
+    rows = ["| method | " + " | ".join(f"{p} s (wall / CPU)" for p in TIME_KEYS) + " |", "|" + "---|" * (1 + len(TIME_KEYS))]
+    for m in methods:
+        t = means[m]["times"]
+        rows.append(f"| {m} | " + " | ".join(f"{t[p][0]:.1f} / {t[p][1]:.1f}" if p in t else "-" for p in TIME_KEYS)
+                    + " |")
     return "\n".join(rows)
 
 
@@ -246,7 +415,17 @@ def markdown_report(results, means, methods) -> str:
         "",
         "## Means over shapes",
         "",
+        "Each cell: mean over seeds of the mean over shapes, ± the standard deviation over seeds. "
+        "'cert ok' counts every model of every seed.",
+        "",
         summary_table(means, methods),
+        "",
+        "## Where the training time goes",
+        "",
+        "Median over models, wall / CPU seconds, measured inside the benchmark's worker processes "
+        "(so under whatever else ran on the machine).",
+        "",
+        time_table(means, methods),
         "",
         "## The paper's Table I (quoted, not measured here)",
         "",
@@ -262,20 +441,32 @@ def markdown_report(results, means, methods) -> str:
         "",
     ]
     for m in methods:
-        parts += [f"## {m}", "", "| shape | SEA/demo | Vrmse demo | Vrmse repro | DTW | final | train s | iters | "
-                  "cert | conv % | V_dot>=0 | det sign chg | det min | max V_dot/V |", "|" + "---|" * 14]
-        for r in (r for r in results if r["method"] == m):
-            c = r["certificate"]
+        parts += [f"## {m}", "", f"Mean over seeds {means[m]['seeds']} and the worst seed (highest value).", "",
+                  "| shape | SEA/demo mean | SEA worst | Vrmse demo mean | Vrmse worst | Vrmse repro | DTW mean | DTW worst | "
+                  "final mean | train s | cert | min conv % | V_dot>=0 | det sign chg | det min | max V_dot/V |",
+                  "|" + "---|" * 16]
+        for shape in dict.fromkeys(r["shape"] for r in results if r["method"] == m):
+            rows = [r for r in results if r["method"] == m and r["shape"] == shape]
+            certs = [r["certificate"] for r in rows]
+
+            def mean(k):
+                return float(np.mean([r[k] for r in rows]))
+
+            def worst(k):
+                return float(np.max([r[k] for r in rows]))
+
             parts.append(
-                f"| {r['shape']} | {r['sea']:.1f} | {r['vrmse_demo']:.2f} | {r['vrmse_repro']:.2f} | {r['dtw']:.0f} | "
-                f"{r['final_dist']:.2f} | {r['train_s']:.1f} | {r['training'].get('iterations', '-')} | "
-                f"{'ok' if c['passed'] else 'FAIL'} | {100 * c['converged_fraction']:.1f} | {c['vdot_nonnegative']} | "
-                f"{c.get('det_sign_changes', '-')} | {c.get('det_min', math.nan):.3g} | {c['vdot_over_v_max']:.3g} |")
+                f"| {shape} | {mean('sea'):.1f} | {worst('sea'):.1f} | {mean('vrmse_demo'):.2f} | {worst('vrmse_demo'):.2f} | "
+                f"{mean('vrmse_repro'):.2f} | {mean('dtw'):.0f} | {worst('dtw'):.0f} | {mean('final_dist'):.2f} | "
+                f"{mean('train_s'):.1f} | {sum(bool(c['passed']) for c in certs)}/{len(certs)} | "
+                f"{100 * min(c['converged_fraction'] for c in certs):.1f} | {sum(c['vdot_nonnegative'] for c in certs)} | "
+                f"{sum(c.get('det_sign_changes', 0) for c in certs) if 'det_min' in certs[0] else '-'} | "
+                f"{min(c.get('det_min', math.nan) for c in certs):.3g} | {max(c['vdot_over_v_max'] for c in certs):.3g} |")
         parts.append("")
     return "\n".join(parts)
 
 
-def _grid_figure(path, results, model_dir):
+def _grid_figure(path, results, out: Path):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -294,7 +485,7 @@ def _grid_figure(path, results, model_dir):
     for ax in axes.ravel()[n:]:
         ax.axis("off")
     for ax, r in zip(axes.ravel(), results):
-        model = load_model(model_dir / f"{r['method']}_{r['shape']}.pt")
+        model = load_model(model_file(out, r))
         trajectories = load_shape(r["shape"])
         draw_field(ax, model, trajectories, reproduce(model, trajectories), f"{r['shape']} SEA {r['sea']:.0f}")
     fig.tight_layout()

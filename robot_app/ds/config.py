@@ -7,6 +7,7 @@ from robot_app.errors import UserError
 ARCHITECTURES = ("invertible", "faithful")
 DYNAMICS = ("learned", "linear")
 SCHEDULES = ("cosine", "exponential", "constant")
+OPTIMIZERS = ("lbfgs", "adamw")  # of the frozen-g dynamics phase (every other phase uses AdamW)
 
 
 @dataclass
@@ -52,15 +53,16 @@ class ModelConfig:
 class TrainConfig:
     """Optimisation of the velocity loss (paper eq. 3)."""
 
+    dynamics_optimizer: str = "lbfgs" # phase 2 with g frozen: "lbfgs" (full batch, strong-Wolfe line search; ~4x fewer evaluations) or "adamw"
     lr: float = 3e-3                  # AdamW learning rate at the start (5e-3 left NShape in a poor minimum)
     weight_decay: float = 0.0         # AdamW decoupled weight decay
     grad_clip: float = 10.0           # clip the gradient's global norm to this
     schedule: str = "cosine"          # learning-rate schedule over `iterations`
     lr_decay: float = 0.99            # exponential schedule only: factor per `decay_every` iterations
     decay_every: int = 1              # exponential schedule only
-    warmup_iterations: int = 1000     # phase 1: g alone, |g(x)| = remaining demo path length (0: skip)
+    warmup_iterations: int = 500      # phase 1 (AdamW): g alone, |g(x)| = remaining demo path length (0: skip)
     freeze_g: bool = True             # phase 2 trains n alone with g fixed (False: everything jointly)
-    iterations: int = 3000            # phase 2: maximum optimiser steps of the velocity fit
+    iterations: int = 600             # phase 2: the velocity fit's maximum optimiser steps (AdamW) or loss evaluations (L-BFGS)
     finetune_iterations: int = 0      # phase 3: everything jointly (after a frozen-g phase 2)
     finetune_lr: float = 5e-4         # phase 3's starting learning rate
     tube_width: float = 0.03          # phase 2: scatter of extra samples around the demos (normalised units; 0: none)
@@ -81,6 +83,10 @@ class TrainConfig:
             raise UserError(f"schedule must be one of {SCHEDULES}, got '{self.schedule}'")
         if self.stride < 1 or self.batch_size < 0 or self.eval_every < 1 or self.tube_copies < 1:
             raise UserError("need stride >= 1, batch_size >= 0, eval_every >= 1, tube_copies >= 1")
+        if self.dynamics_optimizer not in OPTIMIZERS:
+            raise UserError(f"dynamics_optimizer must be one of {OPTIMIZERS}, got '{self.dynamics_optimizer}'")
+        if self.dynamics_optimizer == "lbfgs" and self.batch_size:
+            raise UserError("the lbfgs optimizer is full-batch: use dynamics_optimizer=adamw with batch_size > 0")
         if self.dtype not in ("float32", "float64"):
             raise UserError(f"dtype must be float32 or float64, got '{self.dtype}'")
 
@@ -99,7 +105,7 @@ def _paper_preset() -> Preset:
     # the faithful g and n without the n(0) fix.
     return Preset(
         ModelConfig(architecture="faithful", center_n=False, blocks=1, n_activation="softplus", smooth_projection=0.0),
-        TrainConfig(warmup_iterations=0, freeze_g=False, lr=1e-5, schedule="exponential", lr_decay=0.99, decay_every=20, iterations=2000,
+        TrainConfig(dynamics_optimizer="adamw", warmup_iterations=0, freeze_g=False, lr=1e-5, schedule="exponential", lr_decay=0.99, decay_every=20, iterations=2000,
                     batch_size=64, stride=1, patience=10**9, min_iterations=0),
         "the paper's own setting: faithful network, AdamW lr 1e-5 x 0.99, 2000 iterations of batch 64",
     )
@@ -115,7 +121,7 @@ PRESETS = {
     "paper": _paper_preset,
     "linear": lambda: Preset(
         ModelConfig(dynamics="linear"),
-        TrainConfig(),
+        TrainConfig(iterations=3000),  # a joint AdamW phase (no frozen-g phase: there is no n)
         "ablation y_dot = -y with the default g and optimiser",
     ),
 }

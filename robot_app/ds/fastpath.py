@@ -250,9 +250,19 @@ class NumpyField:
 
     def energy_rate(self, x):
         """V_dot = y^T (dy/dx) x_dot (N,) at x (N, d), per second, from one pass of g."""
+        return self.lyapunov_quantities(x)["energy_rate"]
+
+    def lyapunov_quantities(self, x):
+        """What the certificate checks at x (N, d), all from one pass of g.
+
+        Returns a dict of (N,) arrays: ``energy`` V, ``energy_rate`` V_dot (1/s), ``y_norm``
+        |g(x)| and ``jacobian_det`` det(dy/dx).
+        """
         y, jac = self.transform(x)
         grad = np.einsum("ni,nik->nk", y, jac)
-        return np.sum(grad * solve_damped(jac, self.y_dot(y)), axis=1)
+        yy = np.sum(y * y, axis=1)
+        return {"energy": 0.5 * yy, "energy_rate": np.sum(grad * solve_damped(jac, self.y_dot(y)), axis=1),
+                "y_norm": np.sqrt(yy), "jacobian_det": np.linalg.det(jac)}
 
     def energy(self, x):
         y, _ = self.transform(x)

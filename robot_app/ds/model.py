@@ -252,6 +252,10 @@ class LyapunovDS:
         """det(dy/dx) (N,) in normalised coordinates."""
         return np.linalg.det(self.fast.transform(self._normalise(x))[1])
 
+    def lyapunov_quantities(self, x) -> dict:
+        """V, V_dot, |y| and det(dy/dx) at x (N, d), each (N,), from one pass of g (the certificate's grid)."""
+        return self.fast.lyapunov_quantities(self._normalise(x))
+
     # ----------------------------------------------------------------------------- files
     def to_dict(self) -> dict:
         return {

@@ -4,6 +4,12 @@ Every layer maps a pair ``(h, t)``: the value ``h`` (N, features) and its tangen
 (N, d, features), ``t[n, k] = dh[n] / dx_k`` with respect to the d inputs of the whole model.
 Value and Jacobian come out of one pass at about (1 + d) times the cost of the value alone,
 far cheaper than autograd Jacobians, and the pass stays differentiable for training.
+
+Lipschitz-bounded layers divide by their weight's spectral norm. Training estimates it by
+power iteration with persistent vectors (`power_iteration`, one matrix-vector pair per
+optimiser step, as ``torch.nn.utils.spectral_norm`` does) instead of an exact SVD per layer
+per step; `exact_spectral_norms` switches back to the exact norm, which the saved model and its
+certificate use.
 """
 
 import math
@@ -17,6 +23,7 @@ from torch.nn import functional as F
 SIGMOID_OVER_ONE_PLUS_SOFTPLUS_MAX = 0.31785
 
 _SOFTPLUS_THRESHOLD = 50.0  # above this softplus(z) == z to double precision
+POWER_ITERATION_START = 30  # power-iteration steps when a layer's estimate starts (then one per call)
 
 
 def with_identity(x: torch.Tensor):
@@ -47,12 +54,32 @@ class Dense(nn.Module):
         self.weight = nn.Parameter(torch.empty(n_out, n_in).uniform_(-bound, bound))
         self.bias = nn.Parameter(torch.empty(n_out).uniform_(-bound, bound)) if bias else None
         self.lipschitz = lipschitz
+        # Left and right singular-vector estimates (power iteration); None: exact norm.
+        self.register_buffer("u", None, persistent=False)
+        self.register_buffer("v", None, persistent=False)
+
+    def norm(self) -> torch.Tensor:
+        """The spectral norm the layer divides by: exact, or ``u^T W v`` while estimating."""
+        if self.u is None:
+            return spectral_norm(self.weight)
+        return self.u @ self.weight @ self.v
 
     def effective_weight(self) -> torch.Tensor:
         if self.lipschitz is None:
             return self.weight
-        scale = torch.clamp(self.lipschitz / spectral_norm(self.weight), max=1.0)
-        return self.weight * scale
+        return self.weight * torch.clamp(self.lipschitz / self.norm(), max=1.0)
+
+    def power_step(self) -> None:
+        """Refine (or start, from a fixed vector) the singular-vector estimates of the weight."""
+        with torch.no_grad():
+            w = self.weight
+            steps = 1
+            if self.u is None:
+                self.u = torch.ones(w.shape[0], dtype=w.dtype) / math.sqrt(w.shape[0])
+                steps = POWER_ITERATION_START
+            for _ in range(steps):
+                self.v = F.normalize(w.T @ self.u, dim=0)
+                self.u = F.normalize(w @ self.v, dim=0)
 
     def forward(self, pair):
         h, t = pair
@@ -132,3 +159,19 @@ class MLP(nn.Module):
     def forward(self, pair):
         """(value (N, in), tangents (N, d, in) or None) -> (value (N, out), tangents or None)."""
         return self.layers(pair)
+
+
+def _bounded_layers(module: nn.Module):
+    return [m for m in module.modules() if isinstance(m, Dense) and m.lipschitz is not None]
+
+
+def power_iteration(module: nn.Module) -> None:
+    """One power-iteration step on every Lipschitz-bounded layer (call once per optimiser step)."""
+    for layer in _bounded_layers(module):
+        layer.power_step()
+
+
+def exact_spectral_norms(module: nn.Module) -> None:
+    """Back to exact spectral norms in every bounded layer (for the saved model and its proof)."""
+    for layer in _bounded_layers(module):
+        layer.u = layer.v = None

@@ -8,13 +8,16 @@ From `N_STARTS` seeded random starts in the same box: the fraction that reach `T
 goal within `horizon_s`, integrated with RK4 (steps capped so no step moves more than
 `MAX_STEP_FRACTION` of the box).
 
-Violations and margins are reported, not only pass/fail; ``passed`` is the conjunction.
+Violations and margins are reported, not only pass/fail; ``passed`` is the conjunction, which
+also asks for finite velocity errors and positive time bounds (`failed_checks` names what failed).
 """
 
+import math
 import time
 
 import numpy as np
 
+from robot_app.ds.metrics import rms_norm
 from robot_app.ds.rollout import rk4_step
 
 BOX_FACTOR = 1.5          # grid and starts cover the demo box scaled by this about its centre
@@ -56,6 +59,17 @@ def energy_rate(model, pts, box_size: float) -> np.ndarray:
     return (model.energy(pts + eps[:, None] * f) - model.energy(pts - eps[:, None] * f)) / (2 * eps)
 
 
+def grid_quantities(model, pts, box_size: float) -> dict:
+    """V and V_dot at the grid points (N,), with |y| and det(dy/dx) for the Lyapunov DS.
+
+    A model with ``lyapunov_quantities`` gives them all from one pass of its map g; any other
+    model answers ``energy`` and the `energy_rate` along its field.
+    """
+    if hasattr(model, "lyapunov_quantities"):
+        return model.lyapunov_quantities(pts)
+    return {"energy": model.energy(pts), "energy_rate": energy_rate(model, pts, box_size)}
+
+
 def grid_checks(model, lo, hi) -> dict:
     """V, V_dot and (Lyapunov DS) det(dy/dx) on the grid; counts of violations and margins."""
     pts = grid_points(lo, hi)
@@ -63,8 +77,8 @@ def grid_checks(model, lo, hi) -> dict:
     dist = np.linalg.norm(pts - model.goal, axis=1)
     away = dist > 1e-9 * size
     outside_ball = dist > GOAL_BALL_FRACTION * size
-    energy = model.energy(pts)
-    rate = energy_rate(model, pts, size)
+    q = grid_quantities(model, pts, size)
+    energy, rate = q["energy"], q["energy_rate"]
     out = {
         "grid_points": int(len(pts)),
         "goal_ball_radius": GOAL_BALL_FRACTION * size,
@@ -75,10 +89,10 @@ def grid_checks(model, lo, hi) -> dict:
         # V_dot / V: an exponential decay rate; the learned dynamics guarantee <= -2 beta.
         "vdot_over_v_max": float(np.max(rate[outside_ball] / energy[outside_ball])),
     }
-    if hasattr(model, "jacobian_det"):
+    if "jacobian_det" in q:
         sv_bound = float(model.net.jacobian_singular_value_bound())
-        out.update(convergence_time_bound(model, pts, sv_bound))
-        det = model.jacobian_det(pts)
+        out.update(convergence_time_bound(model, float(np.max(q["y_norm"])), sv_bound))
+        det = q["jacobian_det"]
         out.update({
             "det_min": float(np.min(det)),
             "det_max": float(np.max(det)),
@@ -101,21 +115,22 @@ def sphere_points(centre, radius: float, n: int = 720) -> np.ndarray:
     return centre + radius * dirs
 
 
-def convergence_time_bound(model, pts, singular_value_bound: float) -> dict:
+def convergence_time_bound(model, y_box: float, singular_value_bound: float) -> dict:
     """Time within which every grid start is guaranteed to be within `TOL_M` of the goal.
 
     With V_dot <= -2 beta V, |y(t)| <= |y(0)| exp(-beta t). The sublevel set |y| < r_tol, with
     r_tol the least |y| on the tolerance sphere, lies inside that sphere when g is a
-    homeomorphism (the invertible architecture), so ``ln(max |y(x0)| / r_tol) / beta`` bounds the
-    time from any grid point; NaN if the architecture gives no such guarantee
+    homeomorphism (the invertible architecture), so ``ln(y_box / r_tol) / beta``, with `y_box`
+    the largest |y| on the grid, bounds the time from any grid point; NaN (and
+    ``convergence_time_bound_proven`` false) if the architecture gives no such guarantee
     (`singular_value_bound`, the provable lower bound on dy/dx's singular values, is 0).
     """
     tol = TOL_M / METRES_PER_UNIT.get(model.units, 1.0)
-    y_box = float(np.max(np.linalg.norm(model.transform(pts), axis=1)))
     y_tol = float(np.min(np.linalg.norm(model.transform(sphere_points(model.goal, tol)), axis=1)))
     proven = singular_value_bound > 0 and model.net.cfg.dynamics == "learned"
     bound = float(np.log(y_box / y_tol) / model.net.cfg.beta) if proven else float("nan")
-    return {"y_max_on_grid": y_box, "y_min_on_tolerance_sphere": y_tol, "convergence_time_bound_s": bound}
+    return {"y_max_on_grid": y_box, "y_min_on_tolerance_sphere": y_tol, "convergence_time_bound_s": bound,
+            "convergence_time_bound_proven": bool(proven)}
 
 
 def converge_from(model, starts, tol: float, horizon_s: float, box_size: float) -> dict:
@@ -158,8 +173,8 @@ def certify(model, trajectories, seed: int = 0) -> dict:
     Returns
     -------
     dict
-        Grid checks, random-start convergence, the stated tolerance and horizon, seconds taken
-        and ``passed`` (no V or V_dot violation, one det sign, 100 % of starts converged).
+        Grid checks, random-start convergence, velocity errors, the stated tolerance and horizon,
+        seconds taken, ``failed_checks`` (names, see `failed_checks`) and ``passed`` (none failed).
     """
     start = time.perf_counter()
     lo, hi = certificate_box(trajectories)
@@ -169,11 +184,11 @@ def certify(model, trajectories, seed: int = 0) -> dict:
     starts = rng.uniform(lo, hi, size=(N_STARTS, len(lo)))
     grid = grid_checks(model, lo, hi)
     conv = converge_from(model, starts, tol, horizon_s, float(np.max(hi - lo)))
-    passed = (grid["v_nonpositive"] == 0 and grid["vdot_nonnegative"] == 0
-              and grid.get("det_sign_changes", 0) == 0 and grid.get("det_nonfinite", 0) == 0
-              and conv["not_converged"] == 0)
+    errors = velocity_errors(model, trajectories)
+    failed = failed_checks(grid, conv, errors, horizon_s)
     return {
-        "passed": bool(passed),
+        "passed": not failed,
+        "failed_checks": failed,
         "box_lo": lo.tolist(),
         "box_hi": hi.tolist(),
         "tolerance": tol,
@@ -182,15 +197,51 @@ def certify(model, trajectories, seed: int = 0) -> dict:
         "seed": seed,
         **grid,
         **conv,
+        **errors,
         "seconds": time.perf_counter() - start,
     }
+
+
+def velocity_errors(model, trajectories) -> dict:
+    """RMS velocity error at every demo sample (units/s), and training's held-out one if recorded."""
+    x = np.concatenate([tr.x for tr in trajectories])
+    x_dot = np.concatenate([tr.x_dot for tr in trajectories])
+    out = {"demo_rms_velocity": rms_norm(model.velocity(x) - x_dot)}
+    training = getattr(model, "training", None) or {}
+    if "val_rms_velocity" in training:
+        out["val_rms_velocity"] = float(training["val_rms_velocity"])
+    return out
+
+
+def failed_checks(grid: dict, conv: dict, errors: dict, horizon_s: float) -> list:
+    """Names of the certificate's checks that fail; ``passed`` means none.
+
+    V > 0 and V_dot < 0 on the grid (outside the goal ball), one det(dy/dx) sign and finite
+    values, every random start converged, a finite velocity error at the demos and on training's
+    held-out samples (where the method keeps some), a positive horizon and, where the
+    architecture proves one, a finite positive convergence-time bound.
+    """
+    bound = grid.get("convergence_time_bound_s", math.nan)
+    checks = {
+        "V > 0": grid["v_nonpositive"] == 0,
+        "V_dot < 0": grid["vdot_nonnegative"] == 0,
+        "det(dy/dx) one sign": grid.get("det_sign_changes", 0) == 0 and grid.get("det_nonfinite", 0) == 0,
+        "random starts converge": conv["not_converged"] == 0,
+        "finite demo velocity error": math.isfinite(errors["demo_rms_velocity"]),
+        "finite validation error": "val_rms_velocity" not in errors or math.isfinite(errors["val_rms_velocity"]),
+        "positive horizon": math.isfinite(horizon_s) and horizon_s > 0,
+        "positive convergence-time bound": (not grid.get("convergence_time_bound_proven", False)
+                                            or (math.isfinite(bound) and bound > 0)),
+    }
+    return [name for name, ok in checks.items() if not ok]
 
 
 def format_certificate(cert: dict) -> str:
     """A few human-readable lines."""
     u = cert["units"]
     lines = [
-        f"certificate: {'PASSED' if cert['passed'] else 'FAILED'} ({cert['seconds']:.1f} s)",
+        f"certificate: {'PASSED' if cert['passed'] else 'FAILED: ' + ', '.join(cert['failed_checks'])} "
+        f"({cert['seconds']:.1f} s)",
         f"  grid {cert['grid_points']} pts over 1.5x demo box: V<=0 at {cert['v_nonpositive']}, "
         f"V_dot>=0 at {cert['vdot_nonnegative']} (outside r={cert['goal_ball_radius']:.3g} {u}); "
         f"max V_dot/V = {cert['vdot_over_v_max']:.3g} 1/s",

@@ -29,11 +29,13 @@ from tqdm import tqdm
 from robot_app.ds import config as cfgmod
 from robot_app.ds.data import check_same_dim, common_goal
 from robot_app.ds.model import LyapunovDS, LyapunovNet
+from robot_app.ds.nets import exact_spectral_norms, power_iteration
 from robot_app.io.atomic import write_bytes_atomic
 
 MIN_IMPROVEMENT = 0.005    # early stopping: relative validation improvement that resets patience
 VALIDATION_POINTS = 1000   # with stride 1, validate on this many of the training points
 MAX_RECOVERIES = 5         # non-finite losses survived (each halves the learning rate) before stopping
+LBFGS_HISTORY = 20         # L-BFGS: curvature pairs kept
 LOG_HEADER = ["phase", "iteration", "train_loss", "val_loss", "lr", "seconds"]
 
 
@@ -148,12 +150,15 @@ class FrozenG:
 
 
 def _optimise(net, params, batch_loss, val_loss, n_points: int, iterations: int, lr0: float,
-              tc: cfgmod.TrainConfig, phase: str, log: list, bar, start: float) -> dict:
+              tc: cfgmod.TrainConfig, phase: str, log: list, bar, start: float, trains_g: bool) -> dict:
     """One AdamW phase with early stopping on `val_loss()`; leaves `net` at its best state.
 
-    `batch_loss(idx)` gives the loss on training samples idx (None: all of them).
+    `batch_loss(idx)` gives the loss on training samples idx (None: all of them). When the
+    phase `trains_g`, its bounded layers estimate their spectral norms by power iteration
+    (one step per iteration) and return to exact norms at the end.
     """
     params = list(params)
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     gen = torch.Generator().manual_seed(tc.seed)
     opt = torch.optim.AdamW(params, lr=lr0, weight_decay=tc.weight_decay)
     best = (math.inf, _snapshot(net), 0)  # (validation loss, state, iteration)
@@ -165,6 +170,8 @@ def _optimise(net, params, batch_loss, val_loss, n_points: int, iterations: int,
         for group in opt.param_groups:
             group["lr"] = lr
         idx = torch.randint(0, n_points, (tc.batch_size,), generator=gen) if tc.batch_size else None
+        if trains_g:
+            power_iteration(net)
         opt.zero_grad(set_to_none=True)
         loss = batch_loss(idx)
         if not torch.isfinite(loss):
@@ -192,8 +199,69 @@ def _optimise(net, params, batch_loss, val_loss, n_points: int, iterations: int,
                 break
     bar.update(iterations - it)
     net.load_state_dict(best[1])
+    exact_spectral_norms(net)
     return {"iterations": it, "best_iteration": best[2], "best_val_loss": best[0],
-            "stopped_early": it < iterations, "divergence_recoveries": recoveries, "skipped_steps": skipped}
+            "stopped_early": it < iterations, "divergence_recoveries": recoveries, "skipped_steps": skipped,
+            "seconds": time.perf_counter() - wall0, "cpu_seconds": time.process_time() - cpu0}
+
+
+def _lbfgs(net, params, batch_loss, val_loss, iterations: int, tc: cfgmod.TrainConfig, phase: str, log: list,
+           bar, start: float) -> dict:
+    """One full-batch L-BFGS phase (strong-Wolfe line search); leaves `net` at its best state.
+
+    Runs `iterations` evaluations of loss and gradient (its unit of cost) in rounds of
+    `eval_every`, validating after each round with the same early stopping as `_optimise`.
+    A non-finite loss restores the best state and restarts the optimiser. Used for the
+    frozen-g dynamics phase, whose parameters (n's) carry no spectral-norm estimate.
+    """
+    params = list(params)
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+
+    def fresh():
+        return torch.optim.LBFGS(params, lr=1.0, max_iter=tc.eval_every, max_eval=tc.eval_every,
+                                 history_size=LBFGS_HISTORY, line_search_fn="strong_wolfe",
+                                 tolerance_grad=0.0, tolerance_change=0.0)
+
+    evaluations = [0]
+
+    def closure():
+        evaluations[0] += 1
+        opt.zero_grad(set_to_none=True)
+        loss = batch_loss(None)
+        if torch.isfinite(loss):
+            loss.backward()
+        return loss
+
+    opt = fresh()
+    best = (math.inf, _snapshot(net), 0)  # (validation loss, state, evaluation)
+    recoveries, it = 0, 0
+    bar.set_description(phase)
+    while it < iterations:
+        for group in opt.param_groups:  # the last round stops at `iterations`
+            group["max_iter"] = group["max_eval"] = min(tc.eval_every, iterations - it)
+        loss = float(opt.step(closure).detach())
+        bar.update(evaluations[0] - it)
+        done_in_round, it = evaluations[0] - it, evaluations[0]
+        with torch.no_grad():
+            val = float(val_loss())
+        if not (math.isfinite(loss) and math.isfinite(val)):
+            recoveries += 1
+            net.load_state_dict(best[1])
+            if recoveries > MAX_RECOVERIES:
+                break
+            opt = fresh()
+            continue
+        log.append((phase, it, loss, val, 1.0, time.perf_counter() - start))
+        bar.set_postfix(loss=f"{loss:.3e}", val=f"{val:.3e}")
+        if val < best[0] * (1 - MIN_IMPROVEMENT):
+            best = (val, _snapshot(net), it)
+        if done_in_round < 2 or (it >= min(tc.min_iterations, iterations) and it - best[2] >= tc.patience):
+            break  # converged (no descent direction left) or no recent improvement
+    bar.update(max(0, iterations - it))
+    net.load_state_dict(best[1])
+    return {"iterations": it, "best_iteration": best[2], "best_val_loss": best[0],
+            "stopped_early": it < iterations, "divergence_recoveries": recoveries, "skipped_steps": 0,
+            "seconds": time.perf_counter() - wall0, "cpu_seconds": time.process_time() - cpu0}
 
 
 def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progress: bool = True,
@@ -251,8 +319,11 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
                 args = (net.parameters(), lambda idx: velocity_loss(net, _subset(train_set, idx)),
                         lambda: velocity_loss(net, val_set), lr0)
             params, batch_loss, val_loss, lr0 = args
-            phases[phase] = _optimise(net, params, batch_loss, val_loss, len(fit_set.x), iterations, lr0, tc,
-                                      phase, log, bar, start)
+            if phase == "dynamics" and tc.dynamics_optimizer == "lbfgs":
+                phases[phase] = _lbfgs(net, params, batch_loss, val_loss, iterations, tc, phase, log, bar, start)
+            else:
+                phases[phase] = _optimise(net, params, batch_loss, val_loss, len(fit_set.x), iterations, lr0, tc,
+                                          phase, log, bar, start, trains_g=phase != "dynamics")
     seconds = time.perf_counter() - start
     net = net.double()
     if log_path is not None:
