@@ -36,11 +36,13 @@ LATENCY_CALLS = 2000  # single-state velocity calls timed per method
 
 
 def add_parser(suites):
+    from robot_app.argtypes import int_at_least
+
     p = suites.add_parser("lasa", help="all 30 LASA shapes, several methods (see --preset)")
     p.add_argument("--shapes", help="comma-separated shape names (default: all 30)")
     p.add_argument("--preset", "--methods", dest="methods", default=",".join(DEFAULT_METHODS),
                    help=f"comma-separated methods/presets (default: {','.join(DEFAULT_METHODS)})")
-    p.add_argument("--jobs", type=int, default=2, help="parallel worker processes (one torch thread each)")
+    p.add_argument("--jobs", type=int_at_least(1), default=2, help="parallel worker processes (one torch thread each)")
     p.add_argument("--seeds", default=",".join(map(str, DEFAULT_SEEDS)),
                    help="comma-separated training seeds; tables give mean and spread over them (default: 0,1,2)")
     p.add_argument("--executor", choices=EXECUTORS, default="process",
@@ -109,7 +111,9 @@ def job_times(training: dict, cert_s: float, cert_cpu_s: float, train_s: float, 
 def main(args):
     from robot_app.ds.lasa import shape_names
     from robot_app.errors import UserError
+    from robot_app.io.paths import check_output_dir
 
+    check_output_dir(args.out, "--out")
     shapes = args.shapes.split(",") if args.shapes else shape_names()
     unknown = sorted(set(shapes) - set(shape_names()))
     if unknown:
