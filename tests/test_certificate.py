@@ -15,7 +15,9 @@ UNITS = "mm"
 
 
 def tiny_preset(stride=5):
-    return Preset(ModelConfig(width=8, n_width=16), TrainConfig(warmup_iterations=20, iterations=40, stride=stride))
+    # L-BFGS fits the small field in 40 evaluations well enough for every random start to arrive.
+    return Preset(ModelConfig(width=8, n_width=16),
+                  TrainConfig(warmup_iterations=20, iterations=40, stride=stride, dynamics_optimizer="lbfgs"))
 
 
 @pytest.fixture(scope="module")

@@ -53,16 +53,16 @@ class ModelConfig:
 class TrainConfig:
     """Optimisation of the velocity loss (paper eq. 3)."""
 
-    dynamics_optimizer: str = "lbfgs" # phase 2 with g frozen: "lbfgs" (full batch, strong-Wolfe line search; ~4x fewer evaluations) or "adamw"
+    dynamics_optimizer: str = "adamw" # phase 2 with g frozen: "adamw" or "lbfgs" (full batch, strong-Wolfe line search; the `fast` preset)
     lr: float = 3e-3                  # AdamW learning rate at the start (5e-3 left NShape in a poor minimum)
     weight_decay: float = 0.0         # AdamW decoupled weight decay
     grad_clip: float = 10.0           # clip the gradient's global norm to this
     schedule: str = "cosine"          # learning-rate schedule over `iterations`
     lr_decay: float = 0.99            # exponential schedule only: factor per `decay_every` iterations
     decay_every: int = 1              # exponential schedule only
-    warmup_iterations: int = 500      # phase 1 (AdamW): g alone, |g(x)| = remaining demo path length (0: skip)
+    warmup_iterations: int = 1000     # phase 1 (AdamW): g alone, |g(x)| = remaining demo path length (0: skip)
     freeze_g: bool = True             # phase 2 trains n alone with g fixed (False: everything jointly)
-    iterations: int = 600             # phase 2: the velocity fit's maximum optimiser steps (AdamW) or loss evaluations (L-BFGS)
+    iterations: int = 3000            # phase 2: the velocity fit's maximum optimiser steps (AdamW) or loss evaluations (L-BFGS)
     finetune_iterations: int = 0      # phase 3: everything jointly (after a frozen-g phase 2)
     finetune_lr: float = 5e-4         # phase 3's starting learning rate
     tube_width: float = 0.03          # phase 2: scatter of extra samples around the demos (normalised units; 0: none)
@@ -119,9 +119,15 @@ PRESETS = {
         "the paper's network exactly (no Lipschitz bounds, n(0) != 0) with the tuned optimiser",
     ),
     "paper": _paper_preset,
+    "fast": lambda: Preset(
+        ModelConfig(),
+        TrainConfig(warmup_iterations=500, dynamics_optimizer="lbfgs", iterations=600),
+        "the default network, 500 energy iterations and a 600-evaluation L-BFGS velocity fit (about 3x faster, "
+        "less accurate on some shapes: see README)",
+    ),
     "linear": lambda: Preset(
         ModelConfig(dynamics="linear"),
-        TrainConfig(iterations=3000),  # a joint AdamW phase (no frozen-g phase: there is no n)
+        TrainConfig(),
         "ablation y_dot = -y with the default g and optimiser",
     ),
 }

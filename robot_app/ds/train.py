@@ -13,6 +13,11 @@ early stopping on held-out demo samples, gradient clipping and recovery from div
    back onto them (``tube_width``, ``tube_gain``). Without ``freeze_g`` (the paper's setting,
    or the y_dot = -y ablation that has no n) all parameters train jointly on the velocity loss.
 3. ``finetune`` (``finetune_iterations``): everything jointly at ``finetune_lr``.
+
+While a phase trains g, its Lipschitz layers use power-iteration estimates of their spectral
+norms (`robot_app.ds.nets.power_iteration`), exact again at the phase's end. The frozen-g
+dynamics phase may use full-batch L-BFGS instead of AdamW (``dynamics_optimizer``; the
+``fast`` preset).
 """
 
 import csv
