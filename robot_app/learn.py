@@ -101,7 +101,6 @@ def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tun
     into place together at the end: an interrupted or failed run leaves the old files (and
     no sidecar of a model that does not exist); an existing model is kept unless `force`.
     """
-    import_s = seconds_since_process_start()
     out = Path(out)
     paths = check_request(out, force, seed, iterations, overrides)
     methods.check_method(preset_name, overrides)
@@ -119,13 +118,14 @@ def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tun
     print_fn(f"training '{preset_name}' on {len(trajectories)} demo(s) from {provenance['source']}")
     if iterations is not None:
         overrides = [*overrides, f"train.iterations={iterations}"]
+    startup_s = seconds_since_process_start()  # interpreter, imports (torch) and data
     with StagedFiles(paths) as staged:
         model = methods.fit(preset_name, trajectories, units, seed=seed, overrides=overrides, log_path=staged["log"],
                             progress=progress, provenance=provenance)
         print_fn(training_line(model, units))
         model.certificate = certify(model, trajectories, seed=seed)
         print_fn(format_certificate(model.certificate))
-        split = {"import": import_s, **{k: p["seconds"] for k, p in model.training.get("phases", {}).items()},
+        split = {"startup": startup_s, **{k: p["seconds"] for k, p in model.training.get("phases", {}).items()},
                  "certificate": model.certificate["seconds"]}
         model.training["time_split_s"] = split
         model.save(staged["model"])
@@ -139,7 +139,7 @@ def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tun
     written = [p for p in paths.values() if p.exists()]
     print_fn(f"wrote {', '.join(map(str, written))}")
     print_fn("time (wall s): " + ", ".join(f"{k} {v:.1f}" for k, v in split.items())
-             + " (import and files in place: since process start)")
+             + " (startup and files in place: since process start)")
     return model
 
 
