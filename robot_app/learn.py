@@ -2,6 +2,8 @@
 
 import datetime
 import math
+import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -116,20 +118,39 @@ def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tun
     print_fn(f"training '{preset_name}' on {len(trajectories)} demo(s) from {provenance['source']}")
     if iterations is not None:
         overrides = [*overrides, f"train.iterations={iterations}"]
+    startup_s = seconds_since_process_start()  # interpreter, imports (torch) and data
     with StagedFiles(paths) as staged:
         model = methods.fit(preset_name, trajectories, units, seed=seed, overrides=overrides, log_path=staged["log"],
                             progress=progress, provenance=provenance)
         print_fn(training_line(model, units))
         model.certificate = certify(model, trajectories, seed=seed)
         print_fn(format_certificate(model.certificate))
+        split = {"startup": startup_s, **{k: p["seconds"] for k, p in model.training.get("phases", {}).items()},
+                 "certificate": model.certificate["seconds"]}
+        model.training["time_split_s"] = split
         model.save(staged["model"])
         if figure and model.dim == 2:
             from robot_app.ds.plots import save_model_figure
+            t0 = time.perf_counter()
             save_model_figure(staged["figure"], model, trajectories, reproduce(model, trajectories),
                               f"{provenance['source']} ({preset_name})")
+            split["figure"] = time.perf_counter() - t0
+    split["files in place"] = seconds_since_process_start()
     written = [p for p in paths.values() if p.exists()]
     print_fn(f"wrote {', '.join(map(str, written))}")
+    print_fn("time (wall s): " + ", ".join(f"{k} {v:.1f}" for k, v in split.items())
+             + " (startup and files in place: since process start)")
     return model
+
+
+def seconds_since_process_start() -> float:
+    """Wall seconds since this process started (from Linux's /proc; NaN elsewhere)."""
+    try:
+        fields = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
+        uptime_s = float(Path("/proc/uptime").read_text().split()[0])
+        return uptime_s - int(fields[19]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return math.nan
 
 
 def training_line(model, units: str) -> str:
