@@ -26,7 +26,6 @@ from robot_app.sim import guide as guides
 from robot_app.sim.calibrate import calibrate_board
 from robot_app.sim.recorder import EpisodeBuffer, RecordConfig, check_guide, record_episode
 from robot_app.sim.scene import ARM_FRICTION_NM_S, Scene, SceneConfig, default_board
-from robot_app.signals import sigterm_as_interrupt  # noqa: F401  (the teleop session imports it from here)
 from robot_app.sim_defaults import LASA_SCALE_M_PER_MM
 
 MAX_NOISE = 3.0  # --noise above this (0.9 mm tremor, +-45 % speed) shakes the pen off the board
@@ -87,6 +86,10 @@ class RecordRequest:
     force: bool = False
     gui: bool = False
     progress: bool = True
+    teleop_speed_m_s: float = 0.08  # teleop: hand speed of held keys, m/s
+    host: str = "127.0.0.1"  # browser pad: interface to bind
+    port: int = 0  # browser pad: port (0: a free one)
+    trace: Path = None  # teleop: write a timing trace (JSON) here, for benchmark teleop
 
     def __post_init__(self):
         for name, value in (("--scale", self.scale_m_per_mm), ("--rate-hz", self.rate_hz),
@@ -120,7 +123,7 @@ def build_guides(req: RecordRequest) -> list:
     elif kind == "path":
         base = [guides.csv_guide(arg, req.speed_m_s)]
     else:
-        raise UserError(f"--source {kind} is interactive and needs --gui")
+        raise UserError(f"--source {kind} is interactive")
     return [guides.add_noise(g, req.noise, np.random.default_rng([req.seed, i])) for i, g in enumerate(base)]
 
 
@@ -178,18 +181,25 @@ def skill_folder(req: RecordRequest) -> Path:
     return folder
 
 
-def run_record(req: RecordRequest) -> dict:
-    """Record a skill from `req.source`; returns a summary dict (folder, files, timing)."""
+def run_record(req: RecordRequest, views=None) -> dict:
+    """Record a skill from `req.source`; returns a summary dict (folder, files, timing).
+
+    `views`: for an interactive source, its view processes if already started
+    (`robot_app.teleop.run.start_views`).
+    """
     folder = skill_folder(req)
     skill = folder.name
     cal, scene_config = load_calibration_for_sim(req.calibration_path)
     config = RecordConfig(rate_hz=req.rate_hz, sim_hz=scene_config.sim_hz)
     kind, _ = guides.parse_source(req.source)
     kin = PandaKinematics(pen_offset_m=cal.pen_offset_m)
-    if kind in ("keyboard", "mouse"):
-        from robot_app.sim.teleop import run_teleop_session
+    if kind in guides.INTERACTIVE_SOURCES:
+        from robot_app.teleop.run import run_teleop_session
 
-        return run_teleop_session(req, kind, skill, folder, cal, scene_config, config, kin)
+        cal_sha = calio.file_sha256(req.calibration_path)
+        return run_teleop_session(req, kind, folder, cal, scene_config, config, kin,
+                                  session_meta(req, skill, cal, config, kin), lambda: episode_info(kind, req, cal_sha),
+                                  views=views)
     all_guides = build_guides(req)
     q_starts = [check_guide(kin, cal.board, g) for g in all_guides]
     scene_config = replace(scene_config, gui=req.gui)
