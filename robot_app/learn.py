@@ -79,6 +79,12 @@ def check_request(out, force: bool, seed: int, iterations, overrides) -> dict:
         raise UserError(f"--seed {seed}: must be >= 0")
     if iterations is not None and iterations < 1:
         raise UserError(f"--iterations {iterations}: must be >= 1")
+    check_overrides_finite(overrides)
+    return paths
+
+
+def check_overrides_finite(overrides) -> None:
+    """Refuse ``--set section.field=nan`` (or inf): every numeric setting must be finite."""
     for text in overrides:
         value = text.partition("=")[2].strip()
         try:
@@ -87,7 +93,6 @@ def check_request(out, force: bool, seed: int, iterations, overrides) -> dict:
             continue  # not a number: the preset's own parser reports it
         if not finite:
             raise UserError(f"--set {text}: must be a finite number")
-    return paths
 
 
 def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tuned", seed=0,

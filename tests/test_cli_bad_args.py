@@ -100,6 +100,7 @@ CASES = [
     (PATH, ["benchmark", "execute", "--out", "/proc/ex"], "cannot create files in /proc"),
     (None, ["benchmark", "lasa", "--jobs", "0"], "--jobs: must be >= 1"),
     (None, ["benchmark", "lasa", "--seed", "-1"], "--seed: must be >= 0"),
+    (None, ["benchmark", "lasa", "--set", "train.lr=inf"], "--set train.lr=inf: must be a finite number"),
     (None, ["benchmark", "execute", "--workers", "0"], "--workers: must be >= 1"),
     # demo
     (None, ["demo", "--workers", "0"], "--workers: must be >= 1"),

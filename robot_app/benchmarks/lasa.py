@@ -79,6 +79,9 @@ def main(args):
     if unknown:
         raise UserError(f"unknown LASA shapes {unknown}")
     from robot_app.ds.methods import BASELINES, check_method
+    from robot_app.learn import check_overrides_finite
+
+    check_overrides_finite(args.set)
     methods = args.methods.split(",")
     for m in methods:  # validate names and overrides before starting any work
         check_method(m, () if m in BASELINES else args.set)
