@@ -54,7 +54,7 @@ def load_model_dict(path) -> dict:
     if not isinstance(d, dict) or not isinstance(d.get("method"), str) or "schema" not in d:
         raise file_error(path, "not a robot_app model file (no 'method'/'schema' entries)")
     if not isinstance(d["schema"], int) or d["schema"] not in SUPPORTED_SCHEMAS:
-        raise file_error(path, f"model schema {str(d['schema'])[:20]!r} is not supported (supported: {SUPPORTED_SCHEMAS})")
+        raise file_error(path, f"model schema {str(d['schema'])[:20]} is not supported (supported: {SUPPORTED_SCHEMAS})")
     for key in WEIGHT_ENTRIES:
         bad = _non_finite(d.get(key), key)
         if bad:
