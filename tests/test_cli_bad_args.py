@@ -72,6 +72,11 @@ CASES = [
     (None, ["record", "--source", "lasa:GShape", "--seed", "-1"], "--seed: must be >= 0"),
     (None, ["record", "--source", "lasa:GShape", "--rate-hz", "0"], "--rate-hz: must be > 0"),
     (None, ["record", "--source", "lasa:GShape", "--center", "nan,0"], "expected finite numbers"),
+    (None, ["record", "--source", "keyboard"], "--source keyboard is interactive: add --gui"),
+    (None, ["record", "--source", "browser", "--teleop-speed", "0"], "--teleop-speed: must be between"),
+    (None, ["record", "--source", "browser", "--port", "70000"], "--port: must be <= 65535"),
+    (PATH, ["record", "--source", "browser", "--trace", "trace.txt"], "--trace trace.txt: expected a .json file"),
+    (PATH, ["record", "--source", "browser", "--trace", "/proc/t.json"], "cannot create files in /proc"),
     # execute
     (PATH, ["execute", "m.pt", E, "--start", "0,0", "--runs-dir", "/proc/runs"], "cannot create files in /proc"),
     (PATH, ["execute", "m.pt", E, "--start", "0,0", "--runs-dir", "README.md/r"], "goes through README.md"),
@@ -99,7 +104,7 @@ CASES = [
     (PATH, ["benchmark", "record", "--out", "README.md/rec"], "goes through README.md"),
     (PATH, ["benchmark", "execute", "--out", "/proc/ex"], "cannot create files in /proc"),
     (None, ["benchmark", "lasa", "--jobs", "0"], "--jobs: must be >= 1"),
-    (None, ["benchmark", "lasa", "--seed", "-1"], "--seed: must be >= 0"),
+    (None, ["benchmark", "lasa", "--seeds", "-1"], "--seeds expects distinct comma-separated integers >= 0"),
     (None, ["benchmark", "lasa", "--set", "train.lr=inf"], "--set train.lr=inf: must be a finite number"),
     (None, ["benchmark", "execute", "--workers", "0"], "--workers: must be >= 1"),
     # demo

@@ -115,7 +115,7 @@ def test_bad_files_give_one_line_errors(model, tmp_path):
     model.save(path)
     payload = torch.load(path, weights_only=True)
     for name, change, match in [
-        ("future.pt", {"schema": 99}, "schema '99' is not supported"),
+        ("future.pt", {"schema": 99}, "schema 99 is not supported"),
         ("clfdm.pt", {"method": "clfdm"}, "is a 'clfdm' model, not 'seds'"),
         ("noparams.pt", {"params": {}}, "parameter 'log_priors' is missing"),
     ]:
