@@ -28,14 +28,24 @@ def temporary_sibling(path, suffix: str = ".tmp"):
     return fd, tmp
 
 
-def write_bytes_atomic(path, data: bytes) -> None:
-    """Write `data` to `path` through a temporary file in the same folder and a rename."""
+def _synced_sibling(path, data: bytes) -> str:
+    """A temporary sibling of `path` holding `data`, flushed to disk; its path."""
     fd, tmp = temporary_sibling(path)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+    except BaseException:
+        os.unlink(tmp)
+        raise
+    return tmp
+
+
+def write_bytes_atomic(path, data: bytes) -> None:
+    """Write `data` to `path` through a temporary file in the same folder and a rename."""
+    tmp = _synced_sibling(path, data)
+    try:
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -49,12 +59,8 @@ def write_bytes_exclusive(path, data: bytes) -> None:
     The bytes go to a temporary sibling first, then a hard link claims the name: like
     ``O_EXCL``, exactly one of several processes racing for a name gets it.
     """
-    fd, tmp = temporary_sibling(path)
+    tmp = _synced_sibling(path, data)
     try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
         os.link(tmp, path)
     finally:
         os.unlink(tmp)
