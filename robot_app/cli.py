@@ -28,6 +28,8 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+CONTROL_RATES_HZ = (1000, 500, 250, 200, 125, 100)  # divisors of the 1 kHz physics offered by execute --control-hz
+
 _SUBCOMMANDS = []
 
 
@@ -252,6 +254,9 @@ def _execute(sub):
     p.add_argument("--speed-scale", type=positive_float, default=1.0, help="multiply the field's speed (default: 1)")
     p.add_argument("--max-speed", type=positive_float, metavar="M_S", help="cap the commanded pen speed, m/s")
     p.add_argument("--time-limit", type=positive_float, default=60.0, help="longest field phase per start, s (default: 60)")
+    p.add_argument("--control-hz", type=int_between(1, 1000), default=500, choices=CONTROL_RATES_HZ, metavar="HZ",
+                   help="control loop and log rate; divides the 1 kHz physics "
+                        f"({', '.join(map(str, CONTROL_RATES_HZ))}; default: %(default)s)")
     p.add_argument("--calibration", default="calibration/board.json", help="board calibration (default: %(default)s)")
     p.add_argument("--runs-dir", default="runs", help="root of the run folders (default: %(default)s)")
     p.add_argument("--name", help="run folder name (default: the model's name, numbered if taken)")
@@ -286,7 +291,7 @@ def _execute(sub):
             calibration_path=Path(args.calibration), runs_root=Path(args.runs_dir), name=args.name,
             force=args.force, allow_uncertified=args.allow_uncertified, speed_scale=args.speed_scale,
             max_speed_m_s=args.max_speed,
-            time_limit_s=args.time_limit, video=_wants_video(args), video_per_start=args.video_per_start,
+            time_limit_s=args.time_limit, control_hz=float(args.control_hz), video=_wants_video(args), video_per_start=args.video_per_start,
             workers=args.workers, skip_infeasible=args.skip_infeasible, progress=not args.quiet, grid=args.grid,
             report=not args.no_report))
 

@@ -61,6 +61,7 @@ class ExecuteRequest:
     speed_scale: float = 1.0
     max_speed_m_s: float = None
     time_limit_s: float = 60.0
+    control_hz: float = 500.0  # control loop and log rate (divides the 1 kHz physics)
     skip_infeasible: bool = False  # drop starts that fail the checks (reported) instead of stopping
     video: bool = True
     video_per_start: bool = False
@@ -373,7 +374,7 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
     cal, scene_config = load_calibration_for_sim(req.calibration_path)
     placement = default_placement(model, req.scale, req.goal)
     field = BoardField(model, placement, req.speed_scale, req.max_speed_m_s)
-    config = ExecuteConfig(time_limit_s=req.time_limit_s)
+    config = ExecuteConfig(time_limit_s=req.time_limit_s, control_hz=req.control_hz)
     kin = PandaKinematics(pen_offset_m=cal.pen_offset_m)
     demos_board = [placement.to_board(d) for d in model_demos(model)]
     starts, labels = gather_starts(req, kin, cal.board, field, model, demos_board, config)
@@ -454,12 +455,12 @@ def run_grid(req: ExecuteRequest, print_fn=print) -> dict:
     cal, scene_config = load_calibration_for_sim(req.calibration_path)
     placement = default_placement(model, req.scale, req.goal)
     field = BoardField(model, placement, req.speed_scale, req.max_speed_m_s)
-    config = ExecuteConfig(time_limit_s=req.time_limit_s, rest_s=0.0)
+    config = ExecuteConfig(time_limit_s=req.time_limit_s, rest_s=0.0, control_hz=req.control_hz)
     starts = grid_points(req.grid, cal.board.size_m)
     check_point(PandaKinematics(pen_offset_m=cal.pen_offset_m), cal.board, field.goal_board_m, "the goal")
     settings = GridSettings(scale=placement.scale_m_per_unit, goal_board_m=tuple(placement.goal_board_m.tolist()),
                             speed_scale=req.speed_scale, max_speed_m_s=req.max_speed_m_s,
-                            time_limit_s=req.time_limit_s, pushes=tuple(req.pushes))
+                            time_limit_s=req.time_limit_s, control_hz=req.control_hz, pushes=tuple(req.pushes))
     wall0, cpu0 = time.perf_counter(), time.process_time()
     workers = default_workers() if req.workers is None else req.workers
     paths = rollouts(field, starts, settings)
@@ -551,7 +552,7 @@ def run_summary(req, model, cal, scene_config, field, config, pushes, skipped_li
         "calibration": {"path": str(req.calibration_path), "sha256": file_sha256(req.calibration_path),
                         "T_base_board": cal.board.T_world_board.tolist(), "board_size_m": list(cal.board.size_m)},
         "config": {"time_limit_s": config.time_limit_s, "goal_tol_mm": config.goal_tol_m * 1e3,
-                   "speed_tol_mm_s": config.speed_tol_m_s * 1e3, "control_hz": scene_config.sim_hz,
+                   "speed_tol_mm_s": config.speed_tol_m_s * 1e3, "control_hz": config.control_hz, "physics_hz": scene_config.sim_hz,
                    "control": {k: getattr(config.control, k) for k in config.control.__dataclass_fields__}},
         "pushes": [vars(ps) for ps in pushes],
         "skipped_starts": skipped_list,

@@ -36,6 +36,7 @@ class GridSettings:
     speed_scale: float = 1.0  # multiplier on the field's speed
     max_speed_m_s: float = None  # cap on the commanded speed, m/s
     time_limit_s: float = 60.0  # longest field phase, s
+    control_hz: float = 500.0  # control loop rate, Hz
     pushes: tuple = ()  # Push objects (applied to every start)
     log_stride: int = LOG_STRIDE  # keep every this many log ticks (and each start's last)
 
@@ -78,7 +79,8 @@ def _context(model_path, calibration_path, settings: GridSettings) -> dict:
         field = BoardField(model, Placement(settings.scale, model.goal, settings.goal_board_m), settings.speed_scale,
                            settings.max_speed_m_s)
         _CONTEXT[key] = {"cal": cal, "field": field, "kin": PandaKinematics(pen_offset_m=cal.pen_offset_m),
-                         "config": ExecuteConfig(time_limit_s=settings.time_limit_s, rest_s=0.0),
+                         "config": ExecuteConfig(time_limit_s=settings.time_limit_s, rest_s=0.0,
+                                                 control_hz=settings.control_hz),
                          "scene": Scene(scene_config)}
     return _CONTEXT[key]
 

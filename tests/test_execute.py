@@ -90,6 +90,30 @@ def test_four_starts_converge_on_the_plane_along_the_closed_form_path(tmp_path, 
     assert_allclose(uvw[:, 2], log["w_board_m"][k], atol=1e-9)
 
 
+def test_the_control_rate_sets_the_tick_and_a_slower_loop_still_follows_the_closed_form(tmp_path, calibration):
+    start = (0.12, 0.08)
+    summary, log = _run(tmp_path, calibration, [start], control_hz=250.0)
+    assert summary["config"]["control_hz"] == 250.0 and summary["config"]["physics_hz"] == 1000.0
+    idx = _field_ticks(log, 0)
+    assert_allclose(np.diff(log["t_s"][idx]), 1 / 250.0, atol=1e-9)  # one log row per control tick
+    s = summary["starts"][0]
+    assert s["converged"] and s["final_error_mm"] <= 1.0 and s["max_off_plane_mm"] < 0.1
+    p = log["p_board_m"][idx]
+    exact = SpiralField().solution(p[0], np.linspace(0.0, log["t_s"][idx[-1]] - log["t_s"][idx[0]], 4000))
+    assert path_distance(p, exact).max() < 1e-3
+
+
+def test_a_control_rate_must_divide_the_physics_rate():
+    from robot_app.errors import UserError
+    from robot_app.sim.execute import physics_steps_per_tick
+
+    assert physics_steps_per_tick(1000.0, 1000.0) == 1 and physics_steps_per_tick(1000.0, 250.0) == 4
+    with pytest.raises(UserError, match="must divide the physics rate"):
+        physics_steps_per_tick(1000.0, 300.0)
+    with pytest.raises(UserError, match="must divide the physics rate"):
+        physics_steps_per_tick(1000.0, 2000.0)
+
+
 def test_retargeted_goal_on_a_moved_tilted_board(tmp_path):
     moved = BoardFrame(upright_board_transform([0.55, 0.05, 0.70], 32.0, 6.0), (0.5, 0.4))
     cal = write_default_calibration(tmp_path / "default.json")

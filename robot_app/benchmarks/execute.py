@@ -140,7 +140,7 @@ def micro_step(paths) -> dict:
 
     torch.set_num_threads(1)
     cal = load_calibration(paths["calibration"])
-    model = load_board_model(paths["gshape"], force=False)
+    model = load_board_model(paths["gshape"], allow_uncertified=False)
     field = BoardField(model, default_placement(model))
     kin = PandaKinematics(pen_offset_m=cal.pen_offset_m)
     ctrl = PlaneController(kin, cal.board)

@@ -3,12 +3,10 @@
 The same mathematics as `robot_app.ds.model` on frozen float64 weights, with value and
 tangents stacked in one array (N, 1 + d, features) so each layer is one matrix product,
 without torch's per-call overhead: this is what the rollouts call. A single state (what a
-1 kHz controller asks for) takes `NumpyField.velocity_one`, the same steps on a (1 + d,
-features) stack with as few NumPy calls as possible, since at that size the call overhead
-is the whole cost. `tests/test_model.py` checks both against torch autograd.
+controller asks for at every tick) takes `NumpyField.velocity_one`, the same steps on a (1 + d,
+features) stack compiled by Numba (`robot_app.ds.kernel`), since at that size NumPy's call
+overhead is the whole cost. `tests/test_model.py` checks both against torch autograd.
 """
-
-import math
 
 import numpy as np
 from scipy.special import expit
@@ -104,7 +102,7 @@ def _squash(h):
 def solve_damped(jac, rhs):
     """NumPy twin of `robot_app.ds.model.solve_damped`: jac (N, d, d), rhs (N, d) -> (N, d).
 
-    In 2-D the undamped rows use the closed-form inverse (what a 1 kHz caller needs).
+    In 2-D the undamped rows use the closed-form inverse (what a per-tick caller needs).
     """
     if jac.shape[1] == 2:
         a, b, c, d = jac[:, 0, 0], jac[:, 0, 1], jac[:, 1, 0], jac[:, 1, 1]
@@ -115,22 +113,6 @@ def solve_damped(jac, rhs):
             r0, r1 = rhs[:, 0], rhs[:, 1]
             return np.stack([d * r0 - b * r1, a * r1 - c * r0], axis=1) / det[:, None]
     return _solve_damped_general(jac, rhs)
-
-
-def _solve_one(jac, rhs):
-    """`solve_damped` for one system jac (d, d), rhs (d,); closed form in 2-D when undamped."""
-    if jac.shape[0] == 2:
-        (a, b), (c, d) = jac.tolist()
-        det = a * d - b * c
-        frob = a * a + b * b + c * c + d * d
-        if 0.5 * (frob - math.sqrt(max(frob * frob - 4 * det * det, 0.0))) >= SIGMA_DAMP**2:
-            r0, r1 = rhs.tolist()
-            return np.array([d * r0 - b * r1, a * r1 - c * r0]) / det
-    return solve_damped(jac[None], rhs[None])[0]
-
-
-def _softplus_scalar(z: float) -> float:
-    return max(z, 0.0) + math.log1p(math.exp(-abs(z)))
 
 
 def _solve_damped_general(jac, rhs):
@@ -160,6 +142,7 @@ class NumpyField:
         if n is not None and center_n:
             dim = m1[0][0][1].shape[0]
             self.n0 = run_value(n, np.zeros((1, dim)))
+        self._kernel_args = None  # built on the first single-state call
 
     @classmethod
     def from_net(cls, net) -> "NumpyField":
@@ -186,49 +169,31 @@ class NumpyField:
         dy = scale * h[:, 1:] + h[:, :1] * dm2      # dy[n, k, i] = dy_i / dx_k
         return y, np.swapaxes(dy, 1, 2)
 
+    def _kernel(self) -> tuple:
+        """The weights packed for the compiled single-state kernel (`robot_app.ds.kernel`), built once."""
+        if self._kernel_args is None:
+            from robot_app.ds.kernel import pack
+
+            params, table, ranges = pack(self.m1, self.m2, self.n)
+            dim = self.m1[0][0][1].shape[0]
+            offsets = np.array(self.m1_offsets, dtype=float).reshape(-1, dim)
+            n0 = np.zeros(dim) if self.n0 is None else self.n0[0].copy()
+            self._kernel_args = ((params, table, ranges, offsets, self.invertible),
+                                 (n0, self.n0 is not None, float(self.beta), float(self.smooth_projection), YY_TINY))
+        return self._kernel_args
+
     def transform_one(self, x):
-        """`transform` for one state x (d,): y (d,) and dy/dx (d, d).
+        """`transform` for one state x (d,): y (d,) and dy/dx (d, d), compiled (`robot_app.ds.kernel`)."""
+        from robot_app.ds import kernel
 
-        The same steps with the squash and solve on Python scalars: ~13 us less per call than
-        the stacked code on a (1, 1 + d, d) stack, which the 1 kHz controller feels.
-        """
-        d = x.shape[0]
-        h = np.empty((1 + d, d))
-        h[0] = x
-        h[1:] = np.eye(d)
-        for block, offset in zip(self.m1, self.m1_offsets):
-            h = h + run_stack(block, h)
-            h[0] -= offset
-        if self.invertible:
-            y = h[0]
-            r = math.sqrt(y @ y)
-            s = h / (1 + r)
-            if r > 0:
-                s[1:] -= np.outer(h[1:] @ y, y / (r * (1 + r) ** 2))
-        else:
-            s = h
-        z = run_stack(self.m2, s)
-        scale = 1 + np.logaddexp(0.0, z[0])             # (d,): 1 + m2
-        dy = scale * h[1:] + expit(z[0]) * z[1:] * h[0]  # dy[k, i] = dy_i / dx_k
-        return scale * h[0], dy.T
-
-    def y_dot_one(self, y):
-        """`y_dot` for one state y (d,) -> (d,)."""
-        if self.n is None:
-            return -y
-        nv = run_value(self.n, y)
-        if self.n0 is not None:
-            nv = nv - self.n0[0]
-        yy = float(y @ y)
-        excess = (float(y @ nv) / yy if yy > YY_TINY else 0.0) + self.beta
-        tau = self.smooth_projection
-        cut = max(excess, 0.0) if tau == 0 else tau * _softplus_scalar(excess / tau)
-        return nv - cut * y
+        return kernel.transform_one(np.asarray(x, dtype=float), *self._kernel()[0])
 
     def velocity_one(self, x):
-        """`velocity` for one normalised state x (d,) -> (d,)."""
-        y, jac = self.transform_one(x)
-        return _solve_one(jac, self.y_dot_one(y))
+        """`velocity` for one normalised state x (d,) -> (d,), compiled: what the controller calls every tick."""
+        from robot_app.ds import kernel
+
+        g_args, n_args = self._kernel()
+        return kernel.velocity_one(np.asarray(x, dtype=float), *g_args, *n_args, SIGMA_DAMP, LAMBDA_MAX)
 
     def y_dot(self, y):
         if self.n is None:

@@ -229,6 +229,7 @@ def write_report(folder, model=None, print_fn=None) -> Path:
     title = f"{folder.name}: {Path(s['model']['path']).name}"
     html = page.REPORT.substitute(
         title=page.esc(title), style=page.STYLE, script=page.SEEK_SCRIPT, version=page.esc(__version__),
+        control_hz=page.esc(f"{s['config'].get('control_hz', 1000):g} Hz"),
         subtitle=page.esc(f"{sum(st['converged'] for st in s['starts'])}/{n} starts converged · "
                           f"{s.get('run', {}).get('date_utc', '')}"),
         meta=page.meta_list(meta_items(s)), video=video_html, grid=grid_html,

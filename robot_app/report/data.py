@@ -16,7 +16,7 @@ from robot_app.errors import file_error
 APPROACH, FIELD, PUSH, REST = 0, 1, 2, 3
 V_RISE_REL_TOL = 1e-3  # a rise of V smaller than this fraction of V where it began is numerical noise
 V_MIN_DIST_M = 1e-3  # inside this distance of the goal (the convergence tolerance) V is not checked, m
-SPEED_WINDOW_S = 0.01  # pen speed: central difference over this time (the 1 kHz positions are noisy), s
+SPEED_WINDOW_S = 0.01  # pen speed: central difference over this time (per-tick positions are noisy), s
 
 
 @dataclass

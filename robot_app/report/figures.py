@@ -20,7 +20,7 @@ LINE_MAX_STARTS = 12  # above this many starts, paths are drawn thin and unlabel
 STREAM_POINTS = 60  # per axis: streamlines and level sets
 V_LEVELS = 10
 TIMING_TOP_PERCENTILE = 99.9  # the histogram spans up to twice this percentile; slower steps go in the last bin
-PLOT_POINTS = 1500  # lines are drawn through at most this many samples per start (the log has 1 kHz)
+PLOT_POINTS = 1500  # lines are drawn through at most this many samples per start (the log has one per control tick)
 
 
 def thin(n: int, most: int = PLOT_POINTS) -> np.ndarray:
@@ -215,7 +215,7 @@ def timing_figure(step_us, field_us, kinematics_us, solve_us):
         ax.text(0.99, 0.62, f"{over} step(s) over {top / 1e3:.0f} ms (max {allv.max() / 1e3:.0f} ms)\nshown in the last bin",
                 ha="right", va="top", transform=ax.transAxes, fontsize=7, color="#555555")
     ax.set_xscale("log")
-    ax.set_xlabel("time per 1 kHz control step (µs)")
+    ax.set_xlabel("time per control step (µs)")
     ax.set_ylabel("ticks")
     ax.legend(fontsize=7.5)
     ax.grid(alpha=0.3)

@@ -85,7 +85,7 @@ pen speed on the board, height above the calibrated plane, and the fastest joint
 <figure><img src="report/time.png" alt="distance, speed, height and joint speed against time"></figure></section>
 <section id="energy"><h2>V along each executed path</h2>$energy</section>
 <section id="timing"><h2>Control-step time</h2>
-<p class="note">Every 1 kHz field-phase tick: the whole step and its parts (field evaluation, Pinocchio FK + Jacobian,
+<p class="note">Every field-phase control tick ($control_hz): the whole step and its parts (field evaluation, Pinocchio FK + Jacobian,
 damped least-squares solve).</p><figure><img src="report/timing.png" alt="control-step time histogram"></figure></section>
 <footer>written by robot_app $version &middot; rebuild with <code>python -m robot_app report $folder</code></footer>
 </main>

@@ -16,13 +16,15 @@ Each tick, from measured joint angles q:
 `field_step` takes a gain on the field velocity: the executor ramps it from 0 to 1 when a
 field phase starts from rest, which changes the pen's speed but not its path.
 
-Pure numpy + Pinocchio (through `PandaKinematics`); no simulator.
+Pure numpy + Pinocchio (through `PandaKinematics`); no simulator. Steps 4-6 are compiled with
+Numba (`joint_command`): in NumPy their ~20 small calls cost ~200 us of a 1 ms tick.
 """
 
 import time
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from robot_app.robot.ik import Q_REST_RAD, cross3
 
@@ -93,16 +95,18 @@ class ControlStep:
         return self.field_s + self.kinematics_s + self.solve_s
 
 
+@njit(cache=True)
 def orientation_error(R, R_des) -> np.ndarray:
     """Rotation error (3,) taking R (3, 3) to R_des, world frame: ``1/2 sum_i r_i x r_des_i``.
 
     That is ``vee(M - M^T) / 2`` with ``M = R_des R^T``: ``sin(angle) * axis`` of the error
     rotation, exact in direction and to first order in size.
     """
-    M = R_des @ R.T
+    M = R_des @ np.ascontiguousarray(R.T)
     return 0.5 * np.array([M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]])
 
 
+@njit(cache=True)
 def damping_sq(sigma_min: float, sigma_damp: float, damping_max: float) -> float:
     """lambda^2: zero for ``sigma_min >= sigma_damp``, rising smoothly to ``damping_max^2`` at 0."""
     if sigma_min >= sigma_damp:
@@ -110,6 +114,7 @@ def damping_sq(sigma_min: float, sigma_damp: float, damping_max: float) -> float
     return damping_max**2 * (1.0 - (sigma_min / sigma_damp) ** 2)
 
 
+@njit(cache=True)
 def dls_with_exact_nullspace(J, twist, dq_posture, sigma_damp: float, damping_max: float):
     """``J# twist + N dq_posture`` and the smallest singular value, from one SVD of J (6, 7).
 
@@ -120,14 +125,28 @@ def dls_with_exact_nullspace(J, twist, dq_posture, sigma_damp: float, damping_ma
     U, s, Vt = np.linalg.svd(J)
     lam_sq = damping_sq(s[-1], sigma_damp, damping_max)
     dq_task = Vt[: len(s)].T @ ((s / (s * s + lam_sq)) * (U.T @ twist))
-    V_null = Vt[len(s) if s[-1] > RANK_TOL else int(np.sum(s > RANK_TOL)):]
+    V_null = np.ascontiguousarray(Vt[len(s) if s[-1] > RANK_TOL else int(np.sum(s > RANK_TOL)):])
     return dq_task + V_null.T @ (V_null @ dq_posture), float(s[-1])
 
 
+@njit(cache=True)
 def limit_joint_speed(dq, dq_max):
     """Scale `dq` (7,) uniformly so that ``|dq_i| <= dq_max_i``; returns it and ``max |dq_i| / dq_max_i``."""
     ratio = float(np.max(np.abs(dq) / dq_max))
     return (dq / ratio if ratio > 1.0 else dq), ratio
+
+
+@njit(cache=True)
+def joint_command(J, R, R_hold, v_world, dq_posture, orientation_gain_1_s, sigma_damp, damping_max, dq_limit):
+    """Steps 4-6 of a tick: joint velocities (7,), ``max |dq_i| / dq_limit_i`` before limiting, sigma_min of J.
+
+    J (6, 7) the tip Jacobian, R (3, 3) the tip orientation, `R_hold` the one to hold,
+    `v_world` (3,) the tip velocity wanted (m/s), `dq_posture` (7,) the null-space pull (rad/s).
+    """
+    twist = np.concatenate((v_world, orientation_gain_1_s * orientation_error(R, R_hold)))
+    dq, sigma_min = dls_with_exact_nullspace(J, twist, dq_posture, sigma_damp, damping_max)
+    dq, ratio = limit_joint_speed(dq, dq_limit)
+    return dq, ratio, sigma_min
 
 
 def pen_orientation(board, R_world_tip) -> np.ndarray:
@@ -167,11 +186,10 @@ class PlaneController:
 
     def _solve(self, q, T, J, v_world, t0):
         cfg = self.config
-        twist = np.concatenate([v_world, cfg.orientation_gain_1_s * orientation_error(T[:3, :3], self.R_hold)])
-        dq, sigma_min = dls_with_exact_nullspace(J, twist, cfg.posture_gain_1_s * (self.q_rest - q),
-                                                 cfg.sigma_damp, cfg.damping_max)
-        dq, ratio = limit_joint_speed(dq, self.dq_limit)
-        return dq, ratio * self.config.joint_speed_fraction, sigma_min, time.perf_counter() - t0
+        dq, ratio, sigma_min = joint_command(J, np.ascontiguousarray(T[:3, :3]), self.R_hold, v_world,
+                                             cfg.posture_gain_1_s * (self.q_rest - q), cfg.orientation_gain_1_s,
+                                             cfg.sigma_damp, cfg.damping_max, self.dq_limit)
+        return dq, ratio * cfg.joint_speed_fraction, sigma_min, time.perf_counter() - t0
 
     def field_step(self, q_rad, field, gain: float = 1.0) -> ControlStep:
         """One tick driven by `field` (``velocity((1, 2) board m) -> (1, 2) m/s``) times `gain`."""

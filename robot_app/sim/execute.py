@@ -1,8 +1,8 @@
-"""Executing a board field on the simulated arm: approach, field phase, pushes, the 1 kHz log.
+"""Executing a board field on the simulated arm: approach, field phase, pushes, the per-tick log.
 
 For each start the pen lifts off the board (`hover_m`), moves above the start, touches down,
-settles, then the field runs (`PlaneController.field_step` every physics step, sent with
-VELOCITY_CONTROL through a `JointVelocityServo`; the field's velocity is ramped in over
+settles, then the field runs (`PlaneController.field_step` every control tick, `control_hz`,
+a divisor of the physics rate; sent with VELOCITY_CONTROL through a `JointVelocityServo`; the field's velocity is ramped in over
 `ramp_s` because the arm starts from rest) until the tip is within `goal_tol_m` of the goal and slower than
 `speed_tol_m_s`, or `time_limit_s`. A push is a person's hand: the arm goes compliant
 (gravity-compensated, motors off), a virtual hand (`Scene.grab_pen`) drags the pen by
@@ -13,6 +13,7 @@ and is reachable with the pen perpendicular (IK with joint margins), and the fie
 from it stays on the board and within reach.
 """
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -46,6 +47,7 @@ class ExecuteConfig:
     push_duration_s: float = 0.3  # a push moves the hand over this time, s
     push_force_n: float = 200.0  # strength of the pushing hand, N
     servo_gain_1_s: float = 50.0  # joint-velocity servo: feedback on the integrated command, 1/s
+    control_hz: float = 500.0  # rate of the control loop and of the log; the physics runs at its own rate, Hz
     control: ControlConfig = field(default_factory=ControlConfig)
 
     def __post_init__(self):
@@ -55,6 +57,16 @@ class ExecuteConfig:
                 raise UserError(f"{name.replace('_', '-')} must be positive, got {getattr(self, name)}")
         if self.settle_s < 0 or self.rest_s < 0 or self.ramp_s < 0:
             raise UserError("settle, ramp and rest times must be >= 0")
+        if not self.control_hz > 0:
+            raise UserError(f"control rate must be positive, got {self.control_hz}")
+
+
+def physics_steps_per_tick(sim_hz: float, control_hz: float) -> int:
+    """Physics steps per control tick; the control rate must divide the physics rate."""
+    n = round(sim_hz / control_hz)
+    if n < 1 or abs(n * control_hz - sim_hz) > 1e-6 * sim_hz:
+        raise UserError(f"control rate {control_hz:g} Hz must divide the physics rate {sim_hz:g} Hz")
+    return n
 
 
 @dataclass(frozen=True)
@@ -268,7 +280,7 @@ class JointVelocityServo:
 
     def command(self, dq_cmd, q_rad) -> np.ndarray:
         """Target velocities (7,) for this step; advances the reference by ``dq_cmd dt``."""
-        out = np.clip(dq_cmd + self.gain * (self.q_ref - q_rad), -self.dq_max, self.dq_max)
+        out = np.minimum(np.maximum(dq_cmd + self.gain * (self.q_ref - q_rad), -self.dq_max), self.dq_max)
         self.q_ref = self.q_ref + dq_cmd * self.dt
         return out
 
@@ -291,7 +303,9 @@ class Executor:
     def __init__(self, scene, kin, board, field, config: ExecuteConfig, on_start_done=None):
         self.scene, self.kin, self.board, self.field, self.config = scene, kin, board, field, config
         self.ctrl = PlaneController(kin, board, config.control)
-        self.servo = JointVelocityServo(config.servo_gain_1_s, kin.dq_max_rad_s, scene.dt_s)
+        self.substeps = physics_steps_per_tick(1.0 / scene.dt_s, config.control_hz)
+        self.dt_s = self.substeps * scene.dt_s  # control period, s
+        self.servo = JointVelocityServo(config.servo_gain_1_s, kin.dq_max_rad_s, self.dt_s)
         self.log = RunLog()
         self.on_start_done = on_start_done
         self.results = []
@@ -301,7 +315,7 @@ class Executor:
         q, dq = self._q, self._dq
         self.log.add(self.scene.time_s, start, phase, q, dq, step=step, p_cmd=p_cmd, v_field=v_field)
         self.scene.set_joint_velocities(self.servo.command(step.dq_cmd_rad_s, q))
-        self.scene.step()
+        self.scene.step(self.substeps)
         self._read()
 
     def _read(self):
@@ -309,9 +323,9 @@ class Executor:
 
     def _track(self, start, phase, path, duration_s):
         """Follow ``path(t) -> (p_world, v_world)`` for `duration_s`."""
-        n = int(round(duration_s / self.scene.dt_s))
+        n = int(round(duration_s / self.dt_s))
         for k in range(n):
-            p_ref, v_ref = path((k + 1) * self.scene.dt_s)
+            p_ref, v_ref = path((k + 1) * self.dt_s)
             step = self.ctrl.track_step(self._q, p_ref, v_ref)
             self._tick(start, phase, step, p_cmd=self.board.world_to_board(p_ref))
 
@@ -340,14 +354,14 @@ class Executor:
         scene.grab_pen(cfg.push_force_n)
         p0 = self.kin.tip_position(self._q)
         delta = self.board.velocity_board_to_world([push.du_m, push.dv_m])
-        n = int(round(cfg.push_duration_s / scene.dt_s))
+        n = int(round(cfg.push_duration_s / self.dt_s))
         for k in range(n):
-            target, _ = min_jerk(p0, p0 + delta, cfg.push_duration_s, (k + 1) * scene.dt_s)
+            target, _ = min_jerk(p0, p0 + delta, cfg.push_duration_s, (k + 1) * self.dt_s)
             T = self.kin.tip_pose(self._q)
             self.log.add(scene.time_s, i, PUSH, self._q, self._dq, tip_world=T[:3, 3],
                          uvw=self.board.world_to_board_uvw(T[:3, 3]), p_cmd=self.board.world_to_board(target))
             scene.move_hand(target)
-            scene.step()
+            scene.step(self.substeps)
             self._read()
         scene.release_pen()
         self.servo.reset(self._q)
@@ -366,13 +380,13 @@ class Executor:
                 t_rest = scene.time_s - t0
                 continue
             step = self.ctrl.field_step(self._q, self.field, smoothstep((t - t_rest) / cfg.ramp_s) if cfg.ramp_s else 1.0)
-            dist = float(np.linalg.norm(step.uvw_board_m[:2] - goal))
-            speed = float(np.linalg.norm(step.v_field_board_m_s))
+            dist = math.hypot(step.uvw_board_m[0] - goal[0], step.uvw_board_m[1] - goal[1])
+            speed = math.hypot(*step.v_field_board_m_s)
             if not pending and dist <= cfg.goal_tol_m and speed <= cfg.speed_tol_m_s:
                 return {"converged": True, "time_to_converge_s": t, "final_error_m": dist, "pushes": pushed_at}
             if t >= cfg.time_limit_s:
                 return {"converged": False, "time_to_converge_s": None, "final_error_m": dist, "pushes": pushed_at}
-            self._tick(i, FIELD, step, p_cmd=step.uvw_board_m[:2] + step.v_cmd_board_m_s * scene.dt_s,
+            self._tick(i, FIELD, step, p_cmd=step.uvw_board_m[:2] + step.v_cmd_board_m_s * self.dt_s,
                        v_field=step.v_field_board_m_s)
 
     def rest(self, i):

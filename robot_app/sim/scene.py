@@ -161,6 +161,7 @@ class Scene:
             raise UserError("--gui needs a display (DISPLAY is not set); run headless without --gui")
         with quiet_c_output():
             self.client = BulletClient(connection_mode=p.GUI if self.config.gui else p.DIRECT)
+        self._cid = self.client._client  # per-tick calls skip BulletClient's per-access wrapper (~3 us each)
         self.urdf_path = pen_urdf_path(self.config.pen_offset_m)
         self.reset()
 
@@ -236,7 +237,7 @@ class Scene:
 
     def joint_state(self):
         """Measured arm joint angles (7,) rad and velocities (7,) rad/s."""
-        states = self.client.getJointStates(self.robot, self.arm_idx)
+        states = p.getJointStates(self.robot, self.arm_idx, physicsClientId=self._cid)
         return np.array([s[0] for s in states]), np.array([s[1] for s in states])
 
     def _movable_state(self):
@@ -268,9 +269,9 @@ class Scene:
     def set_joint_velocities(self, dq_rad_s, max_force_n_m=87.0) -> None:
         """VELOCITY_CONTROL targets (7,) rad/s for the arm (leaves compliant mode)."""
         self.compliant = False
-        self.client.setJointMotorControlArray(self.robot, self.arm_idx, p.VELOCITY_CONTROL,
-                                              targetVelocities=np.asarray(dq_rad_s, dtype=float).tolist(),
-                                              forces=[float(max_force_n_m)] * 7)
+        p.setJointMotorControlArray(self.robot, self.arm_idx, p.VELOCITY_CONTROL,
+                                    targetVelocities=np.asarray(dq_rad_s, dtype=float).tolist(),
+                                    forces=[float(max_force_n_m)] * 7, physicsClientId=self._cid)
 
     def _apply_gravity_compensation(self) -> None:
         q, dq = self._movable_state()
@@ -283,7 +284,7 @@ class Scene:
         for _ in range(n):
             if self.compliant:
                 self._apply_gravity_compensation()
-            self.client.stepSimulation()
+            p.stepSimulation(physicsClientId=self._cid)
             self.step_count += 1
 
     # ----- the virtual hand -----------------------------------------------------------------
