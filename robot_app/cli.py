@@ -265,6 +265,11 @@ def _execute(sub):
     p.add_argument("--grid", type=int, metavar="N",
                    help="convergence map: an N x N grid of starts over the board (unreachable ones skipped), "
                         "simulated in --workers processes, without video unless --video")
+    p.add_argument("--executor", choices=("process", "ray"), default="process",
+                   help="where --grid starts run: process (a local pool of --workers) or ray (one Ray task per start; "
+                        "pip install -r requirements-cluster.txt)")
+    p.add_argument("--address", help="with --executor ray: a running cluster, e.g. ray://head:10001 or auto "
+                                     "(default: a local Ray instance started and stopped here)")
     p.add_argument("--no-video", action="store_true", help="skip the review video")
     p.add_argument("--video", action="store_true", help="render the review video of a --grid run too")
     p.add_argument("--video-per-start", action="store_true", help="one video file per start")
@@ -293,7 +298,7 @@ def _execute(sub):
             max_speed_m_s=args.max_speed,
             time_limit_s=args.time_limit, control_hz=float(args.control_hz), video=_wants_video(args), video_per_start=args.video_per_start,
             workers=args.workers, skip_infeasible=args.skip_infeasible, progress=not args.quiet, grid=args.grid,
-            report=not args.no_report))
+            report=not args.no_report, executor=args.executor, address=args.address))
 
     p.set_defaults(run=run)
 

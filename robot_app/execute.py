@@ -69,6 +69,8 @@ class ExecuteRequest:
     progress: bool = True
     grid: int = None  # run an N x N grid of starts over the board instead (robot_app.grid)
     report: bool = True  # write report.html and refresh the runs' index.html
+    executor: str = "process"  # where --grid jobs run: "process" (local pool of `workers`) or "ray"
+    address: str = None  # with executor "ray": a running cluster (default: a local instance)
 
 
 # ----- model and placement --------------------------------------------------------------------
@@ -357,6 +359,8 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
     ``provenance``) instead of being read from ``req.model_path`` (which then only names it).
     """
     check_outputs(req.runs_root, req.name, req.force)  # before the slow imports below
+    if req.grid is None and (req.executor != "process" or req.address is not None):
+        raise UserError("--executor and --address apply to --grid runs only")
     import torch
     from tqdm import tqdm
 
@@ -439,8 +443,8 @@ def write_reports(folder: Path, model, print_fn) -> None:
 
 def run_grid(req: ExecuteRequest, print_fn=print) -> dict:
     """``execute --grid N``: an N x N grid of starts over the board, simulated in parallel processes."""
-    from robot_app.grid import (GridSettings, default_workers, grid_points, grid_run_parts, merge_logs, model_file,
-                                rollouts, run_grid_jobs)
+    from robot_app.grid import (GridInputs, GridSettings, default_workers, grid_points, grid_run_parts, merge_logs,
+                                model_file, run_grid_jobs)
     from robot_app.robot.field import BoardField
     from robot_app.robot.kinematics import PandaKinematics
     from robot_app.sim.execute import ExecuteConfig, check_point
@@ -463,8 +467,8 @@ def run_grid(req: ExecuteRequest, print_fn=print) -> dict:
                             time_limit_s=req.time_limit_s, control_hz=req.control_hz, pushes=tuple(req.pushes))
     wall0, cpu0 = time.perf_counter(), time.process_time()
     workers = default_workers() if req.workers is None else req.workers
-    paths = rollouts(field, starts, settings)
-    results = run_grid_jobs(req.model_path, req.calibration_path, starts, settings, workers, req.progress, paths)
+    inputs = GridInputs.from_files(req.model_path, req.calibration_path)
+    results = run_grid_jobs(inputs, starts, settings, workers, req.progress, req.executor, req.address)
     wall_s = time.perf_counter() - wall0
     kept, metrics, logs, rollouts, skipped = grid_run_parts(starts, results)
     if not kept:
@@ -477,6 +481,7 @@ def run_grid(req: ExecuteRequest, print_fn=print) -> dict:
                           sum(r.get("simulated_s", 0.0) for r in results), wall_s)
     summary["grid"] = {"n": req.grid, "requested": len(starts), "executed": len(kept), "skipped": len(skipped),
                        "converged": sum(m["converged"] for m in metrics), "workers": workers,
+                       "executor": req.executor,
                        "wall_s": wall_s, "cpu_s_workers": sum(r["cpu_s"] for r in results),
                        "cpu_s_parent": time.process_time() - cpu0, "log_stride_ticks": settings.log_stride}
     summary["control_step_note"] = f"from every {settings.log_stride}th logged tick; per-start figures use every tick"

@@ -1,10 +1,12 @@
 """The convergence map: ``execute MODEL --grid N`` runs an N x N grid of starts over the board.
 
-Each start is one independent job, `run_grid_start(model_path, calibration_path, start, settings)`:
-a plain module-level function of picklable arguments that plans the start (reach checks), runs it
-on the simulated arm from rest above it and returns its metrics and its (decimated) log. Jobs
-run in a process pool (`run_grid_jobs`); another executor only has to map the same function.
-Each worker process keeps one scene and one model for all its jobs.
+Each start is one independent job, `run_grid_start(inputs, start, settings, rollout)`: a plain
+module-level function of picklable arguments (the model and calibration files travel as bytes,
+`GridInputs`) that plans the start (reach checks), runs it on the simulated arm from rest above
+it and returns its metrics and its (decimated) log. The field's rollouts come first, one batch
+per worker (`grid_rollouts`). Jobs run in a local process pool or as Ray tasks
+(`run_grid_jobs`); each worker keeps one scene and one model for all its jobs, and every job
+rebuilds the simulated world, so a start's result does not depend on where or after what it ran.
 
 Starts that fail the reach checks are skipped (listed in ``summary.json`` with the reason),
 never fatal: a grid over the whole board always has some.
@@ -56,12 +58,55 @@ def grid_points(n: int, board_size_m) -> np.ndarray:
     return np.column_stack([U.ravel(), V.ravel()])
 
 
-# ----- the job (runs in a worker process) ---------------------------------------------------------
-_CONTEXT = {}  # (model path, calibration path, settings) -> what a worker builds once
+# ----- the jobs (run in a worker process) ---------------------------------------------------------
+@dataclass(frozen=True)
+class GridInputs:
+    """The two files every grid job reads, carried as bytes: a job runs wherever it is sent
+    (a local process or a Ray node without this machine's files), and each worker writes them
+    once to its own temporary folder and opens them with the ordinary loaders."""
+
+    model_name: str  # file name of the model (its suffix picks nothing; kept for messages)
+    model_bytes: bytes
+    calibration_name: str
+    calibration_bytes: bytes
+
+    @classmethod
+    def from_files(cls, model_path, calibration_path) -> "GridInputs":
+        from robot_app.errors import reading
+
+        paths = (Path(model_path), Path(calibration_path))
+        for path, what in zip(paths, ("model file", "calibration file")):
+            with reading(path, what):
+                path.read_bytes()
+        return cls(paths[0].name, paths[0].read_bytes(), paths[1].name, paths[1].read_bytes())
+
+    @property
+    def digest(self) -> str:
+        import hashlib
+
+        return hashlib.sha256(self.model_bytes + b"\0" + self.calibration_bytes).hexdigest()
 
 
-def _context(model_path, calibration_path, settings: GridSettings) -> dict:
-    key = (str(model_path), str(calibration_path), settings)
+_CONTEXT = {}  # (inputs digest, settings) -> what a worker builds once
+
+
+def _materialise(inputs: GridInputs) -> tuple:
+    """The inputs as files in this process's temporary folder (removed at exit): (model, calibration)."""
+    import shutil
+    import tempfile
+
+    folder = Path(tempfile.mkdtemp(prefix="robot_app_grid_"))
+    atexit.register(shutil.rmtree, folder, True)
+    model, cal = folder / Path(inputs.model_name).name, folder / Path(inputs.calibration_name).name
+    if model.name == cal.name:
+        cal = folder / ("calibration_" + cal.name)
+    model.write_bytes(inputs.model_bytes)
+    cal.write_bytes(inputs.calibration_bytes)
+    return model, cal
+
+
+def _context(inputs: GridInputs, settings: GridSettings) -> dict:
+    key = (inputs.digest, settings)
     if key not in _CONTEXT:
         import torch
 
@@ -74,6 +119,7 @@ def _context(model_path, calibration_path, settings: GridSettings) -> dict:
 
         torch.set_num_threads(1)
         close_contexts()  # one scene per process
+        model_path, calibration_path = _materialise(inputs)
         model = load_board_model(model_path, allow_uncertified=True)  # the parent checked the certificate
         cal, scene_config = load_calibration_for_sim(calibration_path)
         field = BoardField(model, Placement(settings.scale, model.goal, settings.goal_board_m), settings.speed_scale,
@@ -99,10 +145,25 @@ def decimate_log(a: dict, stride: int) -> dict:
     return {k: v[keep] for k, v in a.items()}
 
 
-def run_grid_start(model_path, calibration_path, start_board_m, settings: GridSettings, rollout=None) -> dict:
+def grid_rollouts(inputs: GridInputs, starts_board_m, settings: GridSettings) -> list:
+    """The field's RK4 paths from starts (S, 2) at once: list of (K_s, 2), board m.
+
+    One batched integration per job instead of one per start: a single-state field call costs
+    about as much as a 100-state one.
+    """
+    from robot_app.robot.paths import rollout_to_goal
+    from robot_app.sim.execute import ROLLOUT_DT_S
+
+    ctx = _context(inputs, settings)
+    field, config = ctx["field"], ctx["config"]
+    return rollout_to_goal(field.velocity, np.asarray(starts_board_m, dtype=float).reshape(-1, 2),
+                           field.goal_board_m, ROLLOUT_DT_S, config.time_limit_s, config.goal_tol_m)
+
+
+def run_grid_start(inputs: GridInputs, start_board_m, settings: GridSettings, rollout=None) -> dict:
     """Plan and execute one grid start in this process.
 
-    `rollout` (K, 2) is the field's own RK4 path from the start (`rollouts` below), if the
+    `rollout` (K, 2) is the field's own RK4 path from the start (`grid_rollouts`), if the
     caller computed it; else it is computed here.
 
     Returns
@@ -116,7 +177,7 @@ def run_grid_start(model_path, calibration_path, start_board_m, settings: GridSe
     from robot_app.sim.execute import Executor, plan
 
     cpu0 = time.process_time()
-    ctx = _context(model_path, calibration_path, settings)
+    ctx = _context(inputs, settings)
     kin, board, field, config = ctx["kin"], ctx["cal"].board, ctx["field"], ctx["config"]
     start = np.asarray(start_board_m, dtype=float).reshape(1, 2)
     kept, q_hover, rollouts, skipped = plan(kin, board, field, start, config, skip_infeasible=True,
@@ -133,19 +194,8 @@ def run_grid_start(model_path, calibration_path, start_board_m, settings: GridSe
             "cpu_s": time.process_time() - cpu0}
 
 
-# ----- the pool (runs in the parent) --------------------------------------------------------------
-def rollouts(field, starts, settings: GridSettings) -> list:
-    """The field's RK4 paths from all starts (S, 2) at once: list of (K_s, 2), board m.
-
-    One batched integration instead of one per job: for a 10 x 10 grid this is most of the
-    planning time saved (a single-state field call costs about as much as a 100-state one).
-    """
-    from robot_app.robot.paths import rollout_to_goal
-    from robot_app.sim.execute import ROLLOUT_DT_S, ExecuteConfig
-
-    config = ExecuteConfig(time_limit_s=settings.time_limit_s)
-    return rollout_to_goal(field.velocity, np.asarray(starts, dtype=float), field.goal_board_m, ROLLOUT_DT_S,
-                           config.time_limit_s, config.goal_tol_m)
+# ----- executors (the parent) ---------------------------------------------------------------------
+EXECUTORS = ("process", "ray")
 
 
 def _init_worker() -> None:
@@ -156,40 +206,104 @@ def default_workers() -> int:
     return max(1, min(os.cpu_count() or 1, 4))
 
 
-def run_grid_jobs(model_path, calibration_path, starts, settings: GridSettings, workers: int = None,
-                  progress: bool = True, paths=None) -> list:
-    """`run_grid_start` for every start (S, 2), in `workers` processes (0: in this one); results in order.
+class _InProcess:
+    """Runs each call here, in order (``--workers 0`` of the API: tests, debugging)."""
 
-    `paths` are the starts' rollouts (`rollouts`), passed on to the jobs.
+    def map_unordered(self, fn, calls):
+        for i, args in enumerate(calls):
+            yield i, fn(*args)
+
+    def close(self):
+        close_contexts()
+
+
+class _Processes:
+    """A local pool of spawned processes; each keeps its scene for all the jobs it runs."""
+
+    def __init__(self, workers: int):
+        self.pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker)
+
+    def map_unordered(self, fn, calls):
+        futures = {self.pool.submit(fn, *args): i for i, args in enumerate(calls)}
+        try:
+            for f in as_completed(futures):
+                yield futures[f], f.result()
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
+
+    def close(self):
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+class _Ray:
+    """Every call a Ray task (one CPU each); the inputs travel once, through Ray's object store."""
+
+    def __init__(self, address=None):
+        from robot_app.cluster import ray_session
+
+        self.session = ray_session(address)
+        self.ray = self.session.__enter__()
+        self.refs = {}
+
+    def _ref(self, value):
+        if isinstance(value, GridInputs):
+            if value.digest not in self.refs:
+                self.refs[value.digest] = self.ray.put(value)
+            return self.refs[value.digest]
+        return value
+
+    def map_unordered(self, fn, calls):
+        task = self.ray.remote(num_cpus=1)(fn)
+        pending = {task.remote(*map(self._ref, args)): i for i, args in enumerate(calls)}
+        while pending:
+            done, _ = self.ray.wait(list(pending), num_returns=1)
+            yield pending.pop(done[0]), self.ray.get(done[0])
+
+    def close(self):
+        self.session.__exit__(None, None, None)
+
+
+def make_executor(executor: str = "process", workers: int = None, address=None):
+    """Where grid jobs run: ``process`` (`workers` local processes; 0: this process) or ``ray``."""
+    if executor == "ray":
+        return _Ray(address)
+    if executor != "process":
+        raise UserError(f"--executor {executor!r}: expected one of {', '.join(EXECUTORS)}")
+    workers = default_workers() if workers is None else int(workers)
+    return _InProcess() if workers == 0 else _Processes(workers)
+
+
+def run_grid_jobs(inputs: GridInputs, starts, settings: GridSettings, workers: int = None, progress: bool = True,
+                  executor: str = "process", address=None) -> list:
+    """Rollouts, then `run_grid_start` for every start (S, 2); results in the order of `starts`.
+
+    The rollouts are split into one batch per worker; the starts then run longest rollout
+    first, so that no long start is left running alone at the end.
     """
     from tqdm import tqdm
 
+    starts = np.asarray(starts, dtype=float).reshape(-1, 2)
     workers = default_workers() if workers is None else int(workers)
-    results = [None] * len(starts)
+    runner = make_executor(executor, workers, address)
     bar = tqdm(total=len(starts), desc="grid", unit="start", disable=not progress, file=sys.stderr)
     try:
-        if workers == 0:
-            for i, s in enumerate(starts):
-                results[i] = run_grid_start(model_path, calibration_path, tuple(s), settings,
-                                            None if paths is None else paths[i])
-                bar.update()
-            close_contexts()
-            return results
-        with ProcessPoolExecutor(min(workers, len(starts)), mp_context=mp.get_context("spawn"),
-                                 initializer=_init_worker) as pool:
-            futures = {pool.submit(run_grid_start, str(model_path), str(calibration_path), tuple(map(float, s)),
-                                   settings, None if paths is None else paths[i]): i for i, s in enumerate(starts)}
-            try:
-                for f in as_completed(futures):
-                    results[futures[f]] = f.result()
-                    bar.update()
-            except BaseException:
-                for f in futures:
-                    f.cancel()
-                raise
+        parts = np.array_split(np.arange(len(starts)), max(1, min(len(starts), workers)))
+        paths = [None] * len(starts)
+        for j, batch in runner.map_unordered(grid_rollouts, [(inputs, starts[idx], settings) for idx in parts]):
+            for i, path in zip(parts[j], batch):
+                paths[i] = path
+        order = sorted(range(len(starts)), key=lambda i: -len(paths[i]))
+        results = [None] * len(starts)
+        calls = [(inputs, tuple(map(float, starts[i])), settings, paths[i]) for i in order]
+        for j, r in runner.map_unordered(run_grid_start, calls):
+            results[order[j]] = r
+            bar.update()
         return results
     finally:
         bar.close()
+        runner.close()
 
 
 def merge_logs(logs) -> dict:

@@ -75,7 +75,7 @@ def _velocities(r, x, tmp_path):
 
 def test_ray_tasks_give_the_process_pool_results_value_for_value(tmp_path):
     ray = pytest.importorskip("ray")
-    from robot_app.benchmarks.lasa import ray_runtime_env
+    from robot_app.cluster import ray_runtime_env
 
     jobs = make_jobs(["tuned", "clfdm"], ["Angle", "Line"], [0], QUICK)
     # Two demos of every tenth sample keep each job short.

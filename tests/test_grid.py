@@ -11,8 +11,8 @@ from sim_fixtures import write_default_calibration
 from robot_app.cli import main
 from robot_app.errors import UserError
 from robot_app.execute import ExecuteRequest, default_placement, load_board_model, run_execute
-from robot_app.grid import (GridSettings, close_contexts, decimate_log, grid_points, grid_run_parts, merge_logs,
-                            run_grid_start)
+from robot_app.grid import (GridInputs, GridSettings, close_contexts, decimate_log, grid_points, grid_run_parts,
+                            merge_logs, run_grid_start)
 
 BOARD_M = (0.5, 0.4)
 TIME_LIMIT_S = 4.0
@@ -53,7 +53,7 @@ def test_a_start_off_the_board_is_skipped_with_its_reason(cell):
     placement = default_placement(load_board_model(model, allow_uncertified=True))
     settings = GridSettings(scale=placement.scale_m_per_unit, goal_board_m=tuple(placement.goal_board_m))
     try:
-        r = run_grid_start(model, cal, (0.3, 0.0), settings)
+        r = run_grid_start(GridInputs.from_files(model, cal), (0.3, 0.0), settings)
     finally:
         close_contexts()
     assert set(r) == {"skipped", "cpu_s"} and "outside" in r["skipped"] and "board" in r["skipped"]
@@ -118,3 +118,52 @@ def test_batched_rollouts_equal_one_start_at_a_time():
         assert_allclose(path, alone, rtol=0, atol=1e-15)
         assert np.linalg.norm(path[-1]) <= 1e-3 < np.linalg.norm(path[-2])
     assert len({len(p) for p in batch}) > 3
+
+
+def _grid_request(cell, name, **kw):
+    tmp, cal, model = cell
+    return ExecuteRequest(model_path=model, grid=2, calibration_path=cal, runs_root=tmp / "runs", name=name,
+                          allow_uncertified=True, video=False, report=False, progress=False, time_limit_s=TIME_LIMIT_S,
+                          speed_scale=SPEED_SCALE, workers=2, **kw)
+
+
+def test_grid_on_ray_gives_the_process_pool_results_value_for_value(cell):
+    ray = pytest.importorskip("ray")
+    from robot_app.cluster import ray_runtime_env
+
+    tmp = cell[0]
+    local = run_execute(_grid_request(cell, "local"), print_fn=lambda *_: None)
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="WARNING", runtime_env=ray_runtime_env())
+    try:
+        remote = run_execute(_grid_request(cell, "ray", executor="ray"), print_fn=lambda *_: None)
+    finally:
+        ray.shutdown()
+    assert remote["grid"]["executor"] == "ray" and local["grid"]["executor"] == "process"
+    assert remote["skipped_starts"] == local["skipped_starts"]
+    assert len(remote["starts"]) == len(local["starts"]) > 0
+    for a, b in zip(local["starts"], remote["starts"]):  # everything but the wall-clock timings
+        assert {k: v for k, v in a.items() if k != "control_step"} == {k: v for k, v in b.items() if k != "control_step"}
+    timings = {"step_s", "field_s", "kinematics_s", "solve_s"}
+    with np.load(tmp / "runs" / "local" / "log.npz") as za, np.load(tmp / "runs" / "ray" / "log.npz") as zb:
+        assert za.files == zb.files
+        for k in set(za.files) - timings:
+            np.testing.assert_array_equal(za[k], zb[k], err_msg=k)
+
+
+def test_grid_inputs_carry_the_files_so_a_job_needs_none_of_them(cell, tmp_path, monkeypatch):
+    """A worker elsewhere has neither file: the job opens the bytes it was sent."""
+    _, cal, model = cell
+    inputs = GridInputs.from_files(model, cal)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    placement = default_placement(load_board_model(model, allow_uncertified=True))
+    settings = GridSettings(scale=placement.scale_m_per_unit, goal_board_m=tuple(placement.goal_board_m),
+                            time_limit_s=TIME_LIMIT_S, speed_scale=SPEED_SCALE)
+    try:
+        r = run_grid_start(inputs, (0.0, 0.05), settings)
+    finally:
+        close_contexts()
+    assert r["metrics"]["converged"] and len(r["rollout"]) > 1
+    with pytest.raises(UserError, match="missing.pt"):
+        GridInputs.from_files(tmp_path / "missing.pt", cal)

@@ -245,38 +245,19 @@ def _indexed_job(item):
     return i, run_job(job)
 
 
-def ray_runtime_env() -> dict:
-    """What a Ray worker needs besides the packages of requirements.txt: this package's code."""
-    import robot_app
-
-    return {"py_modules": [str(Path(robot_app.__file__).parent)]}
-
-
 def _run_ray(jobs, address, collect) -> None:
-    """Every job as a Ray task (one CPU each) on `address`, or on a Ray instance already started
-    in this process, or else on a local instance started and stopped here.
+    """Every job as a Ray task (one CPU each) (`robot_app.cluster.ray_session`).
 
-    The code travels with the tasks (this package as a ``py_modules`` entry of the runtime
-    environment); the data travel inside the jobs; the model files come back as bytes.
+    The code travels with the tasks; the data travel inside the jobs; the model files come back as bytes.
     """
-    from robot_app.errors import UserError
+    from robot_app.cluster import ray_session
 
-    try:
-        import ray
-    except ImportError:
-        raise UserError("--executor ray needs Ray: pip install -r requirements-cluster.txt")
-    started_here = not ray.is_initialized()
-    if started_here:
-        ray.init(address=address, include_dashboard=False, logging_level="WARNING", runtime_env=ray_runtime_env())
-    try:
+    with ray_session(address) as ray:
         task = ray.remote(num_cpus=1)(_indexed_job)
         pending = [task.remote(item) for item in enumerate(jobs)]
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
             collect(*ray.get(done[0]))
-    finally:
-        if started_here:
-            ray.shutdown()
 
 
 def _progress_line(r, done, total, start):
