@@ -14,6 +14,8 @@ from scipy.special import expit
 from robot_app.ds.model import LAMBDA_MAX, SIGMA_DAMP, YY_TINY
 from robot_app.ds.nets import Dense, PReLU, Softplus, Tanh
 
+KERNEL_ROWS_MAX = 12  # velocity() of at most this many states runs the compiled kernel (measured crossover)
+
 
 def _softplus(z):
     return np.maximum(z, 0.0) + np.log1p(np.exp(-np.abs(z)))
@@ -209,7 +211,16 @@ class NumpyField:
         return nv - y * cut[:, None]
 
     def velocity(self, x):
-        """x_dot (N, d) at x (N, d), normalised units."""
+        """x_dot (N, d) at x (N, d), normalised units.
+
+        Up to `KERNEL_ROWS_MAX` states go through the compiled kernel one by one (the stacked
+        NumPy code costs ~0.5 ms however few states it is given), more through the stacked code.
+        """
+        if len(x) <= KERNEL_ROWS_MAX:
+            from robot_app.ds import kernel
+
+            g_args, n_args = self._kernel()
+            return kernel.velocity_rows(np.ascontiguousarray(x, dtype=float), *g_args, *n_args, SIGMA_DAMP, LAMBDA_MAX)
         y, jac = self.transform(x)
         return solve_damped(jac, self.y_dot(y))
 

@@ -162,3 +162,14 @@ def velocity_one(x, params, table, ranges, m1_offsets, invertible, n0, has_n0, b
     y, jac = transform_one(x, params, table, ranges, m1_offsets, invertible)
     return solve_damped_one(jac, y_dot_one(y, params, table, ranges, n0, has_n0, beta, tau, yy_tiny), sigma_damp,
                             lambda_max)
+
+
+@njit(cache=True)
+def velocity_rows(x, params, table, ranges, m1_offsets, invertible, n0, has_n0, beta, tau, yy_tiny, sigma_damp,
+                  lambda_max):
+    """`velocity_one` for each row of x (N, d) -> (N, d)."""
+    out = np.empty_like(x)
+    for k in range(x.shape[0]):
+        out[k] = velocity_one(x[k], params, table, ranges, m1_offsets, invertible, n0, has_n0, beta, tau, yy_tiny,
+                              sigma_damp, lambda_max)
+    return out

@@ -396,7 +396,7 @@ class Executor:
 
     def run(self, starts, q_hover, pushes=()) -> list:
         """Execute every start; returns one outcome dict per start (the log is `self.log`)."""
-        self.scene.reset(q_hover[0])
+        self.scene.restart(q_hover[0])
         self.scene.set_pen_board_collision(False)
         self._read()
         self.servo.reset(self._q)

@@ -169,6 +169,7 @@ class Scene:
     def reset(self, q_rad=Q_START_RAD) -> None:
         """Rebuild the world from scratch with the arm at `q_rad` (7,) at rest, compliant off."""
         c = self.client
+        self._fresh_state = None
         c.resetSimulation()
         c.setGravity(0.0, 0.0, -9.81)
         c.setTimeStep(1.0 / self.config.sim_hz)
@@ -183,6 +184,23 @@ class Scene:
         self.compliant = False
         self.step_count = 0
         self.set_pen_board_collision(False)
+        self.set_joint_state(q_rad)
+        self.set_joint_velocities(np.zeros(7))
+
+    def restart(self, q_rad) -> None:
+        """`reset` without rebuilding: the world as it was just after the last rebuild, arm at `q_rad`.
+
+        PyBullet's saveState / restoreState bring back every body's state and the contact
+        cache, so what follows does not depend on what ran before (~20x cheaper than `reset`).
+        """
+        if self._fresh_state is None:
+            self.reset(q_rad)
+            self._fresh_state = self.client.saveState()
+            return
+        self.release_pen()
+        self.client.restoreState(stateId=self._fresh_state)
+        self.compliant = False
+        self.step_count = 0
         self.set_joint_state(q_rad)
         self.set_joint_velocities(np.zeros(7))
 
