@@ -254,7 +254,7 @@ def _execute(sub):
     p.add_argument("--speed-scale", type=positive_float, default=1.0, help="multiply the field's speed (default: 1)")
     p.add_argument("--max-speed", type=positive_float, metavar="M_S", help="cap the commanded pen speed, m/s")
     p.add_argument("--time-limit", type=positive_float, default=60.0, help="longest field phase per start, s (default: 60)")
-    p.add_argument("--control-hz", type=int_between(1, 1000), default=500, choices=CONTROL_RATES_HZ, metavar="HZ",
+    p.add_argument("--control-hz", type=int_between(1, 1000), default=250, choices=CONTROL_RATES_HZ, metavar="HZ",
                    help="control loop and log rate; divides the 1 kHz physics "
                         f"({', '.join(map(str, CONTROL_RATES_HZ))}; default: %(default)s)")
     p.add_argument("--calibration", default="calibration/board.json", help="board calibration (default: %(default)s)")

@@ -61,7 +61,7 @@ class ExecuteRequest:
     speed_scale: float = 1.0
     max_speed_m_s: float = None
     time_limit_s: float = 60.0
-    control_hz: float = 500.0  # control loop and log rate (divides the 1 kHz physics)
+    control_hz: float = 250.0  # control loop and log rate (divides the 1 kHz physics)
     skip_infeasible: bool = False  # drop starts that fail the checks (reported) instead of stopping
     video: bool = True
     video_per_start: bool = False

@@ -38,7 +38,7 @@ class GridSettings:
     speed_scale: float = 1.0  # multiplier on the field's speed
     max_speed_m_s: float = None  # cap on the commanded speed, m/s
     time_limit_s: float = 60.0  # longest field phase, s
-    control_hz: float = 500.0  # control loop rate, Hz
+    control_hz: float = 250.0  # control loop rate, Hz
     pushes: tuple = ()  # Push objects (applied to every start)
     log_stride: int = LOG_STRIDE  # keep every this many log ticks (and each start's last)
 

@@ -90,17 +90,17 @@ def test_four_starts_converge_on_the_plane_along_the_closed_form_path(tmp_path, 
     assert_allclose(uvw[:, 2], log["w_board_m"][k], atol=1e-9)
 
 
-def test_the_control_rate_sets_the_tick_and_a_slower_loop_still_follows_the_closed_form(tmp_path, calibration):
+def test_the_control_rate_sets_the_tick_and_a_1_khz_loop_also_follows_the_closed_form(tmp_path, calibration):
     start = (0.12, 0.08)
-    summary, log = _run(tmp_path, calibration, [start], control_hz=250.0)
-    assert summary["config"]["control_hz"] == 250.0 and summary["config"]["physics_hz"] == 1000.0
+    summary, log = _run(tmp_path, calibration, [start], control_hz=1000.0)
+    assert summary["config"]["control_hz"] == 1000.0 and summary["config"]["physics_hz"] == 1000.0
     idx = _field_ticks(log, 0)
-    assert_allclose(np.diff(log["t_s"][idx]), 1 / 250.0, atol=1e-9)  # one log row per control tick
+    assert_allclose(np.diff(log["t_s"][idx]), 1 / 1000.0, atol=1e-9)  # one log row per control tick
     s = summary["starts"][0]
     assert s["converged"] and s["final_error_mm"] <= 1.0 and s["max_off_plane_mm"] < 0.1
     p = log["p_board_m"][idx]
     exact = SpiralField().solution(p[0], np.linspace(0.0, log["t_s"][idx[-1]] - log["t_s"][idx[0]], 4000))
-    assert path_distance(p, exact).max() < 1e-3
+    assert path_distance(p, exact).max() < 5e-4
 
 
 def test_a_control_rate_must_divide_the_physics_rate():

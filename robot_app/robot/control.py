@@ -191,15 +191,21 @@ class PlaneController:
                                              cfg.sigma_damp, cfg.damping_max, self.dq_limit)
         return dq, ratio * cfg.joint_speed_fraction, sigma_min, time.perf_counter() - t0
 
-    def field_step(self, q_rad, field, gain: float = 1.0) -> ControlStep:
-        """One tick driven by `field` (``velocity((1, 2) board m) -> (1, 2) m/s``) times `gain`."""
+    def field_step(self, q_rad, field, gain: float = 1.0, ahead_board_m=None) -> ControlStep:
+        """One tick driven by `field` (``velocity((1, 2) board m) -> (1, 2) m/s``) times `gain`.
+
+        The field is evaluated ``ahead_board_m`` (2,) beyond the measured tip, if given: where
+        the tip will be half-way through the tick, so that the held command integrates the
+        field by the midpoint rule instead of forward Euler.
+        """
         t0 = time.perf_counter()
         q = np.asarray(q_rad, dtype=float)
         T, J = self.kin.pose_and_jacobian(q)
         p = T[:3, 3]
         uvw = (p - self._origin) @ self._R
         t1 = time.perf_counter()
-        v_field = field.velocity(uvw[None, :2])[0]
+        p_eval = uvw[:2] if ahead_board_m is None else uvw[:2] + ahead_board_m
+        v_field = field.velocity(p_eval[None])[0]
         t2 = time.perf_counter()
         v_board = gain * v_field
         v_world = self._R[:, :2] @ v_board - self.config.normal_gain_1_s * uvw[2] * self._R[:, 2]

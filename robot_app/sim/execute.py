@@ -47,7 +47,7 @@ class ExecuteConfig:
     push_duration_s: float = 0.3  # a push moves the hand over this time, s
     push_force_n: float = 200.0  # strength of the pushing hand, N
     servo_gain_1_s: float = 50.0  # joint-velocity servo: feedback on the integrated command, 1/s
-    control_hz: float = 500.0  # rate of the control loop and of the log; the physics runs at its own rate, Hz
+    control_hz: float = 250.0  # rate of the control loop and of the log; the physics runs at its own rate, Hz
     control: ControlConfig = field(default_factory=ControlConfig)
 
     def __post_init__(self):
@@ -313,6 +313,7 @@ class Executor:
     # one tick of each kind -------------------------------------------------------------------
     def _tick(self, start, phase, step, p_cmd=None, v_field=None):
         q, dq = self._q, self._dq
+        self._v_cmd = step.v_cmd_board_m_s
         self.log.add(self.scene.time_s, start, phase, q, dq, step=step, p_cmd=p_cmd, v_field=v_field)
         self.scene.set_joint_velocities(self.servo.command(step.dq_cmd_rad_s, q))
         self.scene.step(self.substeps)
@@ -365,6 +366,7 @@ class Executor:
             self._read()
         scene.release_pen()
         self.servo.reset(self._q)
+        self._v_cmd = np.zeros(2)  # the hand let go of a pen at rest
 
     def run_field(self, i, pushes):
         """The field phase of start `i`; returns its outcome."""
@@ -379,7 +381,8 @@ class Executor:
                 self.push(i, pending.pop(0))
                 t_rest = scene.time_s - t0
                 continue
-            step = self.ctrl.field_step(self._q, self.field, smoothstep((t - t_rest) / cfg.ramp_s) if cfg.ramp_s else 1.0)
+            step = self.ctrl.field_step(self._q, self.field, smoothstep((t - t_rest) / cfg.ramp_s) if cfg.ramp_s else 1.0,
+                                        0.5 * self.dt_s * self._v_cmd)
             dist = math.hypot(step.uvw_board_m[0] - goal[0], step.uvw_board_m[1] - goal[1])
             speed = math.hypot(*step.v_field_board_m_s)
             if not pending and dist <= cfg.goal_tol_m and speed <= cfg.speed_tol_m_s:
@@ -400,6 +403,7 @@ class Executor:
         self.scene.set_pen_board_collision(False)
         self._read()
         self.servo.reset(self._q)
+        self._v_cmd = np.zeros(2)  # last commanded in-plane velocity, m/s (the field looks half a tick ahead)
         self.ctrl.hold_orientation(self.kin.tip_pose(self._q)[:3, :3])
         for i, s in enumerate(starts):
             self.approach(i, np.asarray(s, dtype=float))
