@@ -324,6 +324,7 @@ def video_captions(a, ticks, starts, labels, goal_board_m, model_label) -> list:
 def build_video(folder, a, starts, labels, field, demos_board, board, scene_config, model_label, per_start,
                 workers, progress) -> dict:
     """Render the review video(s) of a run from its log arrays."""
+    from robot_app.report.data import per_start_video_name
     from robot_app.sim.review import (DEMO_SPACING_M, INK_CONTACT_M, VideoJob, decimate, field_inset, frame_ticks,
                                       ink_strokes, render_videos, review_camera)
 
@@ -332,7 +333,7 @@ def build_video(folder, a, starts, labels, field, demos_board, board, scene_conf
     if per_start:
         groups = [np.flatnonzero(a["start"] == i) for i in range(len(starts))]
         ticks = [frame_ticks(a["t_s"], VIDEO_FPS, a["t_s"][g[0]], a["t_s"][g[-1]]) for g in groups]
-        paths = [folder / f"video_start{i:02d}.mp4" for i in range(len(starts))]
+        paths = [folder / per_start_video_name(i) for i in range(len(starts))]
     else:
         ticks, paths = [frame_ticks(a["t_s"], VIDEO_FPS)], [folder / "video.mp4"]
     tick = np.concatenate(ticks)

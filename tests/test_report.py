@@ -291,3 +291,40 @@ def test_index_in_chromium(short_run, browser, tmp_path):
     link.click()  # the link opens the run's report
     assert browser.current_url.endswith(f"{folder.name}/report.html")
     assert _console_errors(browser) == []
+
+
+@pytest.fixture(scope="module")
+def grid_video_run(tmp_path_factory):
+    """A 2 x 2 grid run with one video per start: (folder, summary)."""
+    tmp = tmp_path_factory.mktemp("gridvideo")
+    cal = write_default_calibration(tmp / "board.json")
+    model = tiny_model_file(tmp / "tiny.pt")
+    req = ExecuteRequest(model_path=model, grid=2, calibration_path=cal, runs_root=tmp / "runs", name="grid",
+                         allow_uncertified=True, progress=False, time_limit_s=TIME_LIMIT_S, speed_scale=SPEED_SCALE,
+                         video=True, video_per_start=True, workers=2)
+    return tmp / "runs" / "grid", run_execute(req, print_fn=lambda *_: None)
+
+
+@needs_chromium
+def test_grid_run_with_a_video_per_start_plays_each_start_from_its_chapter(grid_video_run, browser):
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    folder, summary = grid_video_run
+    n = len(summary["starts"])
+    files = [folder / data.per_start_video_name(i) for i in range(n)]
+    assert n >= 2 and [Path(f).name for f in summary["video"]["files"]] == [f.name for f in files]
+    browser.get((folder / "report.html").resolve().as_uri())
+    chapters = browser.find_elements(By.CSS_SELECTOR, "[data-seek]")
+    assert [el.get_attribute("data-src") for el in chapters] == [f.name for f in files]
+    fps = summary["video"]["fps"]
+    for el, path in reversed(list(zip(chapters, files))):  # the last start first: a real switch
+        el.click()
+        WebDriverWait(browser, LOAD_TIMEOUT_S).until(lambda d: d.execute_script(
+            "var v = document.getElementById('review'); return v.readyState >= 2 && !v.seeking"))
+        src, duration, now = browser.execute_script(
+            "var v = document.getElementById('review'); return [v.getAttribute('src'), v.duration, v.currentTime]")
+        assert src == path.name
+        assert duration == pytest.approx(_file_duration_s(path), abs=1.0 / fps)
+        assert now == pytest.approx(0.0, abs=SEEK_TOL_S)
+    assert _console_errors(browser) == []

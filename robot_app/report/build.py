@@ -211,11 +211,14 @@ def write_report(folder, model=None, print_fn=None) -> Path:
     if "grid" in s:
         grid_html = _grid(s, model, placement, board_size, run.goal_board_m, starts, demos_board, figdir)
     video_html = ""
+    labels = [(f"start {i + 1} · {st['label']} · {'converged' if st['converged'] else 'NOT converged'}",
+               _hex(colours[i])) for i, st in enumerate(s["starts"])]
+    per_start = [data.per_start_video_name(i) for i in range(n)]
     if (folder / "video.mp4").is_file():
         seek = data.video_seek_s(run.log)
-        video_html = page.video_section("video.mp4", [(seek[i], f"start {i + 1} · {st['label']} · "
-                                                       f"{'converged' if st['converged'] else 'NOT converged'}",
-                                                       _hex(colours[i])) for i, st in enumerate(s["starts"])])
+        video_html = page.video_section(["video.mp4"], [(seek[i], *labels[i]) for i in range(n)])
+    elif n and all((folder / name).is_file() for name in per_start):
+        video_html = page.video_section(per_start, [(0.0, *labels[i]) for i in range(n)])
     skipped = s.get("skipped_starts", [])
     skipped_html = ""
     if skipped:

@@ -79,6 +79,11 @@ def start_ticks(log, i: int) -> np.ndarray:
     return np.flatnonzero(mine)
 
 
+def per_start_video_name(i: int) -> str:
+    """File name of start `i`'s video in a ``--video-per-start`` run."""
+    return f"video_start{i:02d}.mp4"
+
+
 def video_seek_s(log) -> np.ndarray:
     """Video time (s) at which each start's ticks begin (the video starts at the first tick)."""
     n = int(log["start"].max()) + 1 if len(log["start"]) else 0

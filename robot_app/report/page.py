@@ -56,7 +56,15 @@ SEEK_SCRIPT = """
 document.querySelectorAll('[data-seek]').forEach(function (el) {
   el.addEventListener('click', function () {
     var v = document.getElementById('review');
-    if (v) { v.currentTime = parseFloat(el.dataset.seek); }
+    if (!v) { return; }
+    var t = parseFloat(el.dataset.seek), src = el.dataset.src;
+    if (src && v.getAttribute('src') !== src) {  // a run with one video per start: switch files
+      v.addEventListener('loadedmetadata', function () { v.currentTime = t; }, {once: true});
+      v.setAttribute('src', src);
+      v.load();
+    } else {
+      v.currentTime = t;
+    }
   });
 });
 """
@@ -137,15 +145,23 @@ def table(header, rows) -> str:
     return "<tr>" + head + "</tr>\n" + "\n".join(body)
 
 
-def video_section(video_name: str, chapters) -> str:
-    """The review video with one chapter button (``data-seek``) per start: chapters = (seconds, label, css colour)."""
+def video_section(video_names, chapters) -> str:
+    """The review video with one chapter button (``data-seek``) per start.
+
+    chapters = (seconds, label, css colour) per start. With one file per start (`video_names`
+    as long as `chapters`), each button also carries ``data-src`` and switches the player to its file.
+    """
+    per_start = len(video_names) > 1
     items = "".join(
-        f'<li><button type="button" data-seek="{t:.3f}"><span class="sw" style="background:{c}"></span>'
-        f'<span class="t">{int(t // 60)}:{t % 60:04.1f}</span>{esc(label)}</button></li>' for t, label, c in chapters)
-    return (f'<section id="video"><h2>Review video</h2><div class="videorow">'
-            f'<video id="review" controls preload="auto" src="{esc(video_name)}"></video>'
+        f'<li><button type="button" data-seek="{t:.3f}"'
+        + (f' data-src="{esc(video_names[i])}"' if per_start else "")
+        + f'><span class="sw" style="background:{c}"></span>'
+        f'<span class="t">{int(t // 60)}:{t % 60:04.1f}</span>{esc(label)}</button></li>'
+        for i, (t, label, c) in enumerate(chapters))
+    return (f'<section id="video"><h2>Review video{"s, one per start" if per_start else ""}</h2><div class="videorow">'
+            f'<video id="review" controls preload="auto" src="{esc(video_names[0])}"></video>'
             f'<ol class="chapters">{items}</ol></div>'
-            f'<p class="note">Click a start to jump to it in the video.</p></section>')
+            f'<p class="note">Click a start to {"play its video" if per_start else "jump to it in the video"}.</p></section>')
 
 
 def grid_section(note: str) -> str:
