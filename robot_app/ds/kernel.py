@@ -53,7 +53,7 @@ def pack(m1_blocks, m2, n) -> tuple:
             np.array(ranges, dtype=np.int64))
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True)
 def _softplus(z):
     return max(z, 0.0) + np.log1p(np.exp(-abs(z)))
 
@@ -104,7 +104,7 @@ def transform_one(x, params, table, ranges, m1_offsets, invertible):
     for b in range(ranges.shape[0] - 2):
         h = h + run_rows(h, params, table, ranges[b, 0], ranges[b, 1], True)
         h[0] -= m1_offsets[b]
-    s = h.copy()
+    s = h
     if invertible:  # s = y1 / (1 + |y1|) and its tangents
         y1 = h[0]
         r = np.sqrt(np.sum(y1 * y1))
