@@ -24,8 +24,9 @@ DETAIL_CHARS = 100  # longest library message quoted in an error line
 
 
 def file_error(path, problem: str) -> UserError:
-    """Build a `UserError` whose message starts with the file's path."""
-    return UserError(f"{path}: {problem}")
+    """Build a `UserError` whose message starts with the file's path, on one line (values quoted
+    from a damaged file may hold line breaks)."""
+    return UserError(f"{path}: {' '.join(str(problem).split())}")
 
 
 def describe(exc: BaseException) -> str:
