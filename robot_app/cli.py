@@ -206,7 +206,8 @@ def _show(sub):
 
 
 BENCHMARK_SUITES = {"lasa": "robot_app.benchmarks.lasa", "record": "robot_app.benchmarks.record",
-                    "execute": "robot_app.benchmarks.execute", "teleop": "robot_app.benchmarks.teleop"}
+                    "execute": "robot_app.benchmarks.execute", "teleop": "robot_app.benchmarks.teleop",
+                    "grid": "robot_app.benchmarks.grid"}
 
 
 @subcommand
