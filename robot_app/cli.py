@@ -69,7 +69,8 @@ def _learn(sub):
     p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override a preset setting, e.g. --set model.beta=0.2 --set train.lr=1e-3 (repeatable)")
     p.add_argument("--force", action="store_true", help="overwrite an existing model file")
-    p.add_argument("--no-figure", action="store_true", help="do not write the field figure")
+    p.add_argument("--figure", action="store_true",
+                   help="also write the field figure (<model>.png: streamlines, level sets, reproductions)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     def run(args):

@@ -98,7 +98,7 @@ def check_overrides_finite(overrides) -> None:
 
 
 def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tuned", seed=0,
-          iterations=None, overrides=(), force=False, figure=True, progress=True, print_fn=print):
+          iterations=None, overrides=(), force=False, figure=False, progress=True, print_fn=print):
     """Train, certify and save a model; returns it.
 
     Every argument and output path is checked, and the data read and checked, before training.
@@ -173,4 +173,4 @@ def training_line(model, units: str) -> str:
 def main_learn(args):
     learn(args.out, source_folder=args.demo_folder, lasa_shape=args.lasa, demos=parse_indices(args.demos),
           preset_name=args.preset, seed=args.seed, iterations=args.iterations, overrides=args.set, force=args.force,
-          figure=not args.no_figure, progress=not args.quiet)
+          figure=args.figure, progress=not args.quiet)

@@ -9,7 +9,7 @@ from robot_app.io.demos import SCHEMA, SCHEMA_VERSION, DemoWriter
 from strokes import synthetic_stroke
 
 RATE_HZ = 100.0
-TINY = ["--set", "model.width=16", "--set", "model.n_width=32", "--set", "train.lr=1e-2",
+TINY = ["--set", "model.width=16", "--set", "model.n_width=32", "--set", "train.lr=1e-2", "--set", "train.energy_lr=1e-2",
         "--set", "train.warmup_iterations=200", "--iterations", "300", "--quiet"]
 
 
@@ -29,7 +29,7 @@ def write_skill(folder, n_demos=2):
 def test_learn_from_demo_folder_writes_model_log_and_figure(tmp_path, capsys):
     skill = write_skill(tmp_path / "demos" / "stroke")
     out = tmp_path / "models" / "stroke.pt"
-    assert main(["learn", str(skill), "-o", str(out), *TINY]) == 0
+    assert main(["learn", str(skill), "-o", str(out), "--figure", *TINY]) == 0
     printed = capsys.readouterr().out
     assert "certificate:" in printed and "random starts" in printed
     model = load_model(out)
@@ -44,7 +44,7 @@ def test_learn_from_demo_folder_writes_model_log_and_figure(tmp_path, capsys):
     assert (tmp_path / "models" / "stroke.png").stat().st_size > 10_000
     # Single-demo training.
     one = tmp_path / "models" / "one.pt"
-    assert main(["learn", str(skill), "--demos", "0", "-o", str(one), "--no-figure", *TINY]) == 0
+    assert main(["learn", str(skill), "--demos", "0", "-o", str(one), *TINY]) == 0
     assert load_model(one).training["demos"] == 1
 
 

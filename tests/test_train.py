@@ -22,7 +22,7 @@ def small_preset(seed=0, dynamics_optimizer="adamw"):
     # AdamW at lr 1e-2 throughout, as these tests were set up (with L-BFGS in phase 2 this small net
     # brings 95.7 % of the certificate's random starts home within its horizon, not 100 %).
     return Preset(ModelConfig(width=16, n_width=32),
-                  TrainConfig(warmup_iterations=300, iterations=600, lr=1e-2, stride=5, seed=seed,
+                  TrainConfig(warmup_iterations=300, iterations=600, lr=1e-2, energy_lr=1e-2, stride=5, seed=seed,
                               dynamics_optimizer=dynamics_optimizer))
 
 
@@ -113,3 +113,33 @@ def test_bad_trajectories_are_rejected():
         Trajectory(t[::-1], np.zeros((10, 2)), np.zeros((10, 2)))
     with pytest.raises(UserError, match="no demonstrations"):
         train([], small_preset(), UNITS, progress=False)
+
+
+def test_rollout_loss_matches_an_independent_rk4():
+    """YRollout's windows against rollout.rk4_step in NumPy on the same y-space field."""
+    from robot_app.ds.model import LyapunovNet
+    from robot_app.ds.rollout import rk4_step
+    from robot_app.ds.train import YRollout, fit_normalisation
+
+    demos = synthetic_stroke(n_demos=2, k=60)
+    torch.manual_seed(0)
+    net = LyapunovNet(ModelConfig(width=8, n_width=16)).double()
+    norm = fit_normalisation(demos)
+    tc = TrainConfig(stride=5, rollout_steps=3)
+    with torch.no_grad():
+        got = float(YRollout(net, demos, norm, tc, torch.float64).loss(net))
+
+        def field(y):
+            return net.y_dot(torch.tensor(y)).numpy()
+
+        errors = []
+        for tr in demos:
+            y = net.transform(torch.tensor((tr.x - norm.goal) / norm.scale), jacobian=False)[0].numpy()
+            dt, span = tc.stride * tr.dt_s, tc.stride * tc.rollout_steps
+            for k0 in range(0, len(y) - span, tc.stride):
+                state, err = y[k0:k0 + 1], 0.0
+                for h in range(1, tc.rollout_steps + 1):
+                    state = rk4_step(field, state, dt)
+                    err += np.sum((state[0] - y[k0 + h * tc.stride]) ** 2)
+                errors.append(err / tc.rollout_steps / (dt * tc.rollout_steps) ** 2)
+    assert got == pytest.approx(np.mean(errors), rel=1e-12)

@@ -61,9 +61,13 @@ class TrainConfig:
     lr_decay: float = 0.99            # exponential schedule only: factor per `decay_every` iterations
     decay_every: int = 1              # exponential schedule only
     warmup_iterations: int = 1000     # phase 1 (AdamW): g alone, |g(x)| = remaining demo path length (0: skip)
+    energy_lr: float = 3e-3           # phase 1's starting learning rate
     freeze_g: bool = True             # phase 2 trains n alone with g fixed (False: everything jointly)
     iterations: int = 3000            # phase 2: the velocity fit's maximum optimiser steps (AdamW) or loss evaluations (L-BFGS)
-    finetune_iterations: int = 0      # phase 3: everything jointly (after a frozen-g phase 2)
+    rollout_iterations: int = 0       # phase 3 (AdamW, n alone, g frozen): velocity loss + y-space rollout loss (0: none)
+    rollout_steps: int = 4            # phase 3: RK4 steps per window, each `stride` demo samples long
+    rollout_weight: float = 1.0       # phase 3: weight of the rollout loss (position error / window duration, squared)
+    finetune_iterations: int = 0      # phase 4: everything jointly (after a frozen-g phase 2)
     finetune_lr: float = 5e-4         # phase 3's starting learning rate
     tube_width: float = 0.03          # phase 2: scatter of extra samples around the demos (normalised units; 0: none)
     tube_gain: float = 3.0            # phase 2: their velocity pulls back onto the demo at this rate, 1/s
@@ -77,10 +81,12 @@ class TrainConfig:
     dtype: str = "float32"            # torch dtype of training (the saved model is float64)
 
     def __post_init__(self):
-        if self.lr <= 0 or self.finetune_lr <= 0 or self.iterations < 1 or min(self.warmup_iterations, self.finetune_iterations) < 0:
+        if min(self.lr, self.energy_lr, self.finetune_lr) <= 0 or self.iterations < 1 or min(self.warmup_iterations, self.finetune_iterations) < 0:
             raise UserError(f"need lr > 0 and iterations >= 1, got {self.lr}, {self.iterations}")
         if self.schedule not in SCHEDULES:
             raise UserError(f"schedule must be one of {SCHEDULES}, got '{self.schedule}'")
+        if self.rollout_iterations < 0 or self.rollout_steps < 1 or self.rollout_weight < 0:
+            raise UserError("need rollout_iterations >= 0, rollout_steps >= 1 and rollout_weight >= 0")
         if self.stride < 1 or self.batch_size < 0 or self.eval_every < 1 or self.tube_copies < 1:
             raise UserError("need stride >= 1, batch_size >= 0, eval_every >= 1, tube_copies >= 1")
         if self.dynamics_optimizer not in OPTIMIZERS:

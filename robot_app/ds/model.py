@@ -116,11 +116,17 @@ class LyapunovNet(nn.Module):
         With ``jacobian=False`` only y is computed (the Jacobian comes back as None).
         """
         y1, dy1 = with_identity(x) if jacobian else (x, None)
+        centred = self.cfg.m1_bias and self.invertible
+        if centred:  # a zero row rides along, so m1_k(0) comes from the same pass: y1(0) = 0
+            y1 = torch.cat([y1, torch.zeros_like(y1[:1])])
+            dy1 = None if dy1 is None else torch.cat([dy1, dy1[:1]])
         for block in self.m1:
             h, dh = block((y1, dy1))
-            if self.cfg.m1_bias and self.invertible:
-                h = h - block((torch.zeros_like(y1[:1]), None))[0]  # keep y1(0) = 0
+            if centred:
+                h = h - h[-1:]
             y1, dy1 = y1 + h, None if dy1 is None else dy1 + dh
+        if centred:
+            y1, dy1 = y1[:-1], None if dy1 is None else dy1[:-1]
         z, dz = self.m2(squash(y1, dy1) if self.invertible else (y1, dy1))
         m2 = softplus(z)
         y = (1 + m2) * y1
@@ -133,9 +139,11 @@ class LyapunovNet(nn.Module):
         """Eq. (13) (or -y for the linear ablation)."""
         if self.n is None:
             return -y
-        n = self.n((y, None))[0]
-        if self.cfg.center_n:
-            n = n - self.n((torch.zeros_like(y[:1]), None))[0]
+        if self.cfg.center_n:  # n(y) - n(0), n(0) from the same pass
+            n = self.n((torch.cat([y, torch.zeros_like(y[:1])]), None))[0]
+            n = n[:-1] - n[-1:]
+        else:
+            n = self.n((y, None))[0]
         yy = torch.sum(y * y, dim=1)
         excess = safe_ratio(torch.sum(y * n, dim=1), yy) + self.cfg.beta  # 1/s
         tau = self.cfg.smooth_projection

@@ -101,8 +101,10 @@ class PReLU(nn.Module):
 
     def forward(self, pair):
         h, t = pair
+        if t is None:  # values only (the energy phase): torch's fused kernel
+            return F.prelu(h, self.effective_slope()), None
         factor = torch.where(h > 0, 1.0, self.effective_slope())
-        return h * factor, None if t is None else t * factor[:, None, :]
+        return h * factor, t * factor[:, None, :]
 
 
 class Softplus(nn.Module):

@@ -21,9 +21,9 @@ from robot_app.ds.metrics import rms_norm
 from robot_app.ds.rollout import rk4_step
 
 BOX_FACTOR = 1.5          # grid and starts cover the demo box scaled by this about its centre
-GRID_POINTS = 40_000      # total grid points (200 x 200 in 2-D)
+GRID_POINTS = 22_500      # total grid points (150 x 150 in 2-D; 40k took 1.5-1.8 CPU-s on LASA)
 GOAL_BALL_FRACTION = 0.01 # V_dot is not checked within this fraction of the box size of the goal
-N_STARTS = 1000           # random starts
+N_STARTS = 250            # random starts (1000 took 8-9 CPU-s on LASA, most of the certificate)
 TOL_M = 1e-3              # convergence tolerance: 1 mm in physical units
 HORIZON_FACTOR = 10.0     # horizon = this times the longest demo duration
 DT_S = 0.05               # nominal RK4 step for the random starts

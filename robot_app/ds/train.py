@@ -154,6 +154,47 @@ class FrozenG:
         return _mse(x_dot, v)
 
 
+class YRollout:
+    """Multiple shooting in y-space: short RK4 windows of y_dot from demo points, against the demo.
+
+    With g frozen, the demos map once to y_k = g(x_k). A window starts at every `stride`-th
+    sample of a demo and takes `rollout_steps` RK4 steps of `stride` samples (that demo's time
+    step); the loss is the mean squared distance between the window's states and the demo's
+    y at the same samples, divided by the squared window duration (so it reads as a squared
+    velocity, like the velocity loss). Each step costs four passes of n and nothing of g.
+    """
+
+    def __init__(self, net, trajectories, norm: Normalisation, tc: cfgmod.TrainConfig, dtype):
+        span = tc.stride * tc.rollout_steps
+        starts, targets, dts = [], [], []
+        with torch.no_grad():
+            for tr in trajectories:
+                if len(tr.x) <= span:
+                    continue
+                x = torch.tensor((tr.x - norm.goal) / norm.scale, dtype=dtype)
+                y = net.transform(x, jacobian=False)[0]
+                k0 = torch.arange(0, len(tr.x) - span, tc.stride)
+                starts.append(y[k0])
+                targets.append(torch.stack([y[k0 + h * tc.stride] for h in range(1, tc.rollout_steps + 1)], dim=1))
+                dts.append(torch.full((len(k0), 1), tc.stride * float(tr.dt_s), dtype=dtype))
+        self.empty = not starts
+        if not self.empty:
+            self.y0, self.targets, self.dt = torch.cat(starts), torch.cat(targets), torch.cat(dts)
+
+    def loss(self, net) -> torch.Tensor:
+        """Mean over windows and steps of |y_window - y_demo|^2 / window duration^2."""
+        y, err = self.y0, 0.0
+        for h in range(self.targets.shape[1]):
+            k1 = net.y_dot(y)
+            k2 = net.y_dot(y + 0.5 * self.dt * k1)
+            k3 = net.y_dot(y + 0.5 * self.dt * k2)
+            k4 = net.y_dot(y + self.dt * k3)
+            y = y + self.dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+            err = err + torch.sum((y - self.targets[:, h]) ** 2, dim=1)
+        duration = self.dt[:, 0] * self.targets.shape[1]
+        return torch.mean(err / self.targets.shape[1] / duration ** 2)
+
+
 def _optimise(net, params, batch_loss, val_loss, n_points: int, iterations: int, lr0: float,
               tc: cfgmod.TrainConfig, phase: str, log: list, bar, start: float, trains_g: bool) -> dict:
     """One AdamW phase with early stopping on `val_loss()`; leaves `net` at its best state.
@@ -165,7 +206,7 @@ def _optimise(net, params, batch_loss, val_loss, n_points: int, iterations: int,
     params = list(params)
     wall0, cpu0 = time.perf_counter(), time.process_time()
     gen = torch.Generator().manual_seed(tc.seed)
-    opt = torch.optim.AdamW(params, lr=lr0, weight_decay=tc.weight_decay)
+    opt = _adamw(params, lr0, tc)
     best = (math.inf, _snapshot(net), 0)  # (validation loss, state, iteration)
     lr_scale, recoveries, skipped, it = 1.0, 0, 0, 0
     bar.set_description(phase)
@@ -185,7 +226,7 @@ def _optimise(net, params, batch_loss, val_loss, n_points: int, iterations: int,
             if recoveries > MAX_RECOVERIES:
                 break
             net.load_state_dict(best[1])
-            opt = torch.optim.AdamW(params, lr=lr0, weight_decay=tc.weight_decay)
+            opt = _adamw(params, lr0, tc)
             lr_scale *= 0.5
             continue
         loss.backward()
@@ -208,6 +249,11 @@ def _optimise(net, params, batch_loss, val_loss, n_points: int, iterations: int,
     return {"iterations": it, "best_iteration": best[2], "best_val_loss": best[0],
             "stopped_early": it < iterations, "divergence_recoveries": recoveries, "skipped_steps": skipped,
             "seconds": time.perf_counter() - wall0, "cpu_seconds": time.process_time() - cpu0}
+
+
+def _adamw(params, lr0: float, tc: cfgmod.TrainConfig):
+    """AdamW with torch's fused CPU kernel (one call per step instead of several per parameter)."""
+    return torch.optim.AdamW(params, lr=lr0, weight_decay=tc.weight_decay, fused=True)
 
 
 def _lbfgs(net, params, batch_loss, val_loss, iterations: int, tc: cfgmod.TrainConfig, phase: str, log: list,
@@ -301,7 +347,7 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
     net = LyapunovNet(mc).to(dtype)
     frozen = tc.freeze_g and net.n is not None
     plan = [("energy", tc.warmup_iterations), ("dynamics" if frozen else "joint", tc.iterations),
-            ("finetune", tc.finetune_iterations if frozen else 0)]
+            ("rollout", tc.rollout_iterations if frozen else 0), ("finetune", tc.finetune_iterations if frozen else 0)]
     log, phases = [], {}
     start = time.perf_counter()
     with tqdm(total=sum(n for _, n in plan), unit="it", file=sys.stderr, disable=not progress,
@@ -313,12 +359,20 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
             if phase == "energy":
                 args = (list(net.m1.parameters()) + list(net.m2.parameters()),
                         lambda idx: energy_loss(net, _subset(train_set, idx)),
-                        lambda: energy_loss(net, val_set), tc.lr)
+                        lambda: energy_loss(net, val_set), tc.energy_lr)
             elif phase == "dynamics":
                 if tc.tube_width > 0:
                     fit_set = _concat(train_set, tube_samples(train_set, tc))
-                fit, check = FrozenG(net, fit_set), FrozenG(net, val_set)
+                fit, check, dynamics_set = FrozenG(net, fit_set), FrozenG(net, val_set), fit_set
                 args = (net.n.parameters(), lambda idx: fit.loss(net, idx), lambda: check.loss(net), tc.lr)
+            elif phase == "rollout":
+                shooting, fit_set = YRollout(net, trajectories, norm, tc, dtype), dynamics_set
+                if shooting.empty:
+                    continue
+                # Validated on the held-out velocity loss plus the rollout loss of the training windows.
+                args = (net.n.parameters(),
+                        lambda idx: fit.loss(net, idx) + tc.rollout_weight * shooting.loss(net),
+                        lambda: check.loss(net) + tc.rollout_weight * shooting.loss(net), tc.finetune_lr)
             else:
                 lr0 = tc.finetune_lr if phase == "finetune" else tc.lr
                 args = (net.parameters(), lambda idx: velocity_loss(net, _subset(train_set, idx)),
@@ -328,7 +382,7 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
                 phases[phase] = _lbfgs(net, params, batch_loss, val_loss, iterations, tc, phase, log, bar, start)
             else:
                 phases[phase] = _optimise(net, params, batch_loss, val_loss, len(fit_set.x), iterations, lr0, tc,
-                                          phase, log, bar, start, trains_g=phase != "dynamics")
+                                          phase, log, bar, start, trains_g=phase not in ("dynamics", "rollout"))
     seconds = time.perf_counter() - start
     net = net.double()
     if log_path is not None:
