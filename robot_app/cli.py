@@ -62,7 +62,7 @@ def _learn(sub):
     p.add_argument("--demos", help="comma-separated demo indices to use (default: all), e.g. 0")
     p.add_argument("-o", "--out", required=True, help="model file to write, e.g. models/lasa_GShape.pt")
     p.add_argument("--preset", "--method", dest="preset", default="tuned",
-                   help="lyapunov = tuned (default), faithful, paper or linear (presets of the Lyapunov DS), "
+                   help="lyapunov = tuned (default), accurate, faithful, paper or linear (presets of the Lyapunov DS), "
                         "or the baselines seds and clfdm")
     p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of initialisation and sampling")
     p.add_argument("--iterations", type=int_at_least(1), help="override the preset's maximum iterations")

@@ -19,7 +19,7 @@ class ModelConfig:
     dynamics: str = "learned"         # "learned": eq. (13) with a network n(y); "linear": the ablation y_dot = -y
     width: int = 64                   # hidden width of m1 and m2 (the networks of g)
     depth: int = 3                    # layers (linear maps) of m1 and m2; the paper uses 3
-    n_width: int = 128                # hidden width of n (cheap: it needs no Jacobian)
+    n_width: int = 64                 # hidden width of n (the accurate preset: 128)
     n_depth: int = 3                  # layers of n
     n_activation: str = "tanh"        # activation of n: "tanh" (fits sharp turns far better) or "softplus" (the paper)
     blocks: int = 2                   # invertible only: residual blocks x + m1_k(x) composed in stage 1
@@ -53,17 +53,17 @@ class ModelConfig:
 class TrainConfig:
     """Optimisation of the velocity loss (paper eq. 3)."""
 
-    dynamics_optimizer: str = "adamw" # phase 2 with g frozen: "adamw" or "lbfgs" (full batch, strong-Wolfe line search; the `fast` preset)
+    dynamics_optimizer: str = "adamw" # phase 2 with g frozen: "adamw" or "lbfgs" (full batch, strong-Wolfe line search; measured worse, see README)
     lr: float = 3e-3                  # AdamW learning rate at the start (5e-3 left NShape in a poor minimum)
     weight_decay: float = 0.0         # AdamW decoupled weight decay
     grad_clip: float = 10.0           # clip the gradient's global norm to this
     schedule: str = "cosine"          # learning-rate schedule over `iterations`
     lr_decay: float = 0.99            # exponential schedule only: factor per `decay_every` iterations
     decay_every: int = 1              # exponential schedule only
-    warmup_iterations: int = 1000     # phase 1 (AdamW): g alone, |g(x)| = remaining demo path length (0: skip)
-    energy_lr: float = 3e-3           # phase 1's starting learning rate
+    warmup_iterations: int = 300      # phase 1 (AdamW): g alone, |g(x)| = remaining demo path length (0: skip)
+    energy_lr: float = 3e-3           # phase 1's starting learning rate (1e-2 with 250 iterations measured worse)
     freeze_g: bool = True             # phase 2 trains n alone with g fixed (False: everything jointly)
-    iterations: int = 3000            # phase 2: the velocity fit's maximum optimiser steps (AdamW) or loss evaluations (L-BFGS)
+    iterations: int = 1000            # phase 2: the velocity fit's maximum optimiser steps (AdamW) or loss evaluations (L-BFGS)
     rollout_iterations: int = 0       # phase 3 (AdamW, n alone, g frozen): velocity loss + y-space rollout loss (0: none)
     rollout_steps: int = 4            # phase 3: RK4 steps per window, each `stride` demo samples long
     rollout_weight: float = 1.0       # phase 3: weight of the rollout loss (position error / window duration, squared)
@@ -72,11 +72,12 @@ class TrainConfig:
     tube_width: float = 0.03          # phase 2: scatter of extra samples around the demos (normalised units; 0: none)
     tube_gain: float = 3.0            # phase 2: their velocity pulls back onto the demo at this rate, 1/s
     tube_copies: int = 1              # phase 2: scattered copies of each training sample (2 measured no better, 14 % slower)
+    time_scaling: bool = False        # fit every demo retimed to the mean duration (velocities scaled by duration / mean)
     batch_size: int = 0               # 0: full batch of the training points; else random mini-batches
     stride: int = 10                  # train on every stride-th demo sample; validate on those offset by stride // 2
     eval_every: int = 25              # iterations between validation checks (and log rows)
-    patience: int = 400               # early stopping: iterations without a 0.5 % validation improvement
-    min_iterations: int = 1200        # never stop before this
+    patience: int = 200               # early stopping: iterations without a 0.5 % validation improvement
+    min_iterations: int = 600         # never stop before this
     seed: int = 0                     # torch and sampling seed
     dtype: str = "float32"            # torch dtype of training (the saved model is float64)
 
@@ -118,19 +119,20 @@ def _paper_preset() -> Preset:
 
 
 PRESETS = {
-    "tuned": lambda: Preset(description="default: invertible-by-construction g, AdamW with cosine decay, full batch"),
+    "tuned": lambda: Preset(description="default: invertible-by-construction g, AdamW with cosine decay, full batch, "
+                                         "sized for a certified fit in about 10 s"),
+    "accurate": lambda: Preset(
+        ModelConfig(n_width=128),
+        TrainConfig(warmup_iterations=1000, iterations=3000, min_iterations=1200, patience=400),
+        "the default network with a 128-wide n, 1000 energy and up to 3000 velocity iterations (the default until "
+        "issue 12: about 5x slower, more accurate; see README)",
+    ),
     "faithful": lambda: Preset(
         ModelConfig(architecture="faithful", center_n=False, blocks=1, n_activation="softplus", smooth_projection=0.0),
         TrainConfig(),
         "the paper's network exactly (no Lipschitz bounds, n(0) != 0) with the tuned optimiser",
     ),
     "paper": _paper_preset,
-    "fast": lambda: Preset(
-        ModelConfig(),
-        TrainConfig(warmup_iterations=500, dynamics_optimizer="lbfgs", iterations=600),
-        "the default network, 500 energy iterations and a 600-evaluation L-BFGS velocity fit (about 3x faster, "
-        "less accurate on some shapes: see README)",
-    ),
     "linear": lambda: Preset(
         ModelConfig(dynamics="linear"),
         TrainConfig(),

@@ -8,7 +8,7 @@ ALIASES = {"lyapunov": "tuned"}  # the method name of the Lyapunov DS stands for
 
 
 def method_names() -> list:
-    """Lyapunov presets (tuned, faithful, paper, linear) then the baselines."""
+    """Lyapunov presets (tuned, accurate, faithful, paper, linear) then the baselines."""
     return list(cfgmod.PRESETS) + list(BASELINES)
 
 

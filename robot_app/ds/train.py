@@ -1,6 +1,6 @@
 """Fitting a `LyapunovDS` to demonstrations: normalisation, phases, AdamW, early stopping, CSV log.
 
-Training runs up to three phases, each an AdamW loop with its own learning-rate schedule,
+Training runs up to four phases, each an AdamW loop with its own learning-rate schedule,
 early stopping on held-out demo samples, gradient clipping and recovery from divergence:
 
 1. ``energy`` (``warmup_iterations``): g alone, so that |g(x)| follows each demo's remaining
@@ -12,7 +12,11 @@ early stopping on held-out demo samples, gradient clipping and recovery from div
    a small MLP pass. The fit also sees samples scattered around the demos whose velocities pull
    back onto them (``tube_width``, ``tube_gain``). Without ``freeze_g`` (the paper's setting,
    or the y_dot = -y ablation that has no n) all parameters train jointly on the velocity loss.
-3. ``finetune`` (``finetune_iterations``): everything jointly at ``finetune_lr``.
+3. ``rollout`` (``rollout_iterations``, after a frozen-g phase 2): n alone on the velocity loss
+   plus a multiple-shooting loss in y-space (`YRollout`), at ``finetune_lr``.
+4. ``finetune`` (``finetune_iterations``): everything jointly at ``finetune_lr``.
+
+With ``time_scaling`` every demo is first retimed to the demos' mean duration.
 
 While a phase trains g, its Lipschitz layers use power-iteration estimates of their spectral
 norms (`robot_app.ds.nets.power_iteration`), exact again at the phase's end. The frozen-g
@@ -32,7 +36,7 @@ import torch
 from tqdm import tqdm
 
 from robot_app.ds import config as cfgmod
-from robot_app.ds.data import check_same_dim, common_goal
+from robot_app.ds.data import Trajectory, check_same_dim, common_goal
 from robot_app.ds.model import LyapunovDS, LyapunovNet
 from robot_app.ds.nets import exact_spectral_norms, power_iteration
 from robot_app.io.atomic import write_bytes_atomic
@@ -61,6 +65,14 @@ def fit_normalisation(trajectories) -> Normalisation:
     extent = max(float(np.max(np.abs(tr.x - goal))) for tr in trajectories)
     scale = np.full(goal.shape, extent if extent > 0 else 1.0)
     return Normalisation(goal, scale)
+
+
+def retimed_to_mean_duration(trajectories) -> list:
+    """Each demo retimed to the demos' mean duration: same path, velocities times duration / mean."""
+    durations = [tr.t_s[-1] - tr.t_s[0] for tr in trajectories]
+    mean = float(np.mean(durations))
+    return [Trajectory(tr.t_s[0] + (tr.t_s - tr.t_s[0]) * mean / d, tr.x, tr.x_dot * d / mean)
+            for tr, d in zip(trajectories, durations)]
 
 
 def remaining_arc_length(x: np.ndarray) -> np.ndarray:
@@ -341,6 +353,8 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
     tc = preset.train
     dtype = getattr(torch, tc.dtype)
     norm = fit_normalisation(trajectories)
+    if tc.time_scaling:
+        trajectories = retimed_to_mean_duration(trajectories)
     train_set, val_set = split_samples(trajectories, norm, tc.stride, dtype)
 
     torch.manual_seed(tc.seed)
