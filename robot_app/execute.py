@@ -61,6 +61,7 @@ class ExecuteRequest:
     speed_scale: float = 1.0
     max_speed_m_s: float = None
     time_limit_s: float = 60.0
+    control_hz: float = 250.0  # control loop and log rate (divides the 1 kHz physics)
     skip_infeasible: bool = False  # drop starts that fail the checks (reported) instead of stopping
     video: bool = True
     video_per_start: bool = False
@@ -68,6 +69,8 @@ class ExecuteRequest:
     progress: bool = True
     grid: int = None  # run an N x N grid of starts over the board instead (robot_app.grid)
     report: bool = True  # write report.html and refresh the runs' index.html
+    executor: str = "process"  # where --grid jobs run: "process" (local pool of `workers`) or "ray"
+    address: str = None  # with executor "ray": a running cluster (default: a local instance)
 
 
 # ----- model and placement --------------------------------------------------------------------
@@ -321,6 +324,7 @@ def video_captions(a, ticks, starts, labels, goal_board_m, model_label) -> list:
 def build_video(folder, a, starts, labels, field, demos_board, board, scene_config, model_label, per_start,
                 workers, progress) -> dict:
     """Render the review video(s) of a run from its log arrays."""
+    from robot_app.report.data import per_start_video_name
     from robot_app.sim.review import (DEMO_SPACING_M, INK_CONTACT_M, VideoJob, decimate, field_inset, frame_ticks,
                                       ink_strokes, render_videos, review_camera)
 
@@ -329,7 +333,7 @@ def build_video(folder, a, starts, labels, field, demos_board, board, scene_conf
     if per_start:
         groups = [np.flatnonzero(a["start"] == i) for i in range(len(starts))]
         ticks = [frame_ticks(a["t_s"], VIDEO_FPS, a["t_s"][g[0]], a["t_s"][g[-1]]) for g in groups]
-        paths = [folder / f"video_start{i:02d}.mp4" for i in range(len(starts))]
+        paths = [folder / per_start_video_name(i) for i in range(len(starts))]
     else:
         ticks, paths = [frame_ticks(a["t_s"], VIDEO_FPS)], [folder / "video.mp4"]
     tick = np.concatenate(ticks)
@@ -356,6 +360,8 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
     ``provenance``) instead of being read from ``req.model_path`` (which then only names it).
     """
     check_outputs(req.runs_root, req.name, req.force)  # before the slow imports below
+    if req.grid is None and (req.executor != "process" or req.address is not None):
+        raise UserError("--executor and --address apply to --grid runs only")
     import torch
     from tqdm import tqdm
 
@@ -373,7 +379,7 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
     cal, scene_config = load_calibration_for_sim(req.calibration_path)
     placement = default_placement(model, req.scale, req.goal)
     field = BoardField(model, placement, req.speed_scale, req.max_speed_m_s)
-    config = ExecuteConfig(time_limit_s=req.time_limit_s)
+    config = ExecuteConfig(time_limit_s=req.time_limit_s, control_hz=req.control_hz)
     kin = PandaKinematics(pen_offset_m=cal.pen_offset_m)
     demos_board = [placement.to_board(d) for d in model_demos(model)]
     starts, labels = gather_starts(req, kin, cal.board, field, model, demos_board, config)
@@ -438,8 +444,8 @@ def write_reports(folder: Path, model, print_fn) -> None:
 
 def run_grid(req: ExecuteRequest, print_fn=print) -> dict:
     """``execute --grid N``: an N x N grid of starts over the board, simulated in parallel processes."""
-    from robot_app.grid import (GridSettings, default_workers, grid_points, grid_run_parts, merge_logs, model_file,
-                                rollouts, run_grid_jobs)
+    from robot_app.grid import (GridInputs, GridSettings, default_workers, grid_points, grid_run_parts, merge_logs,
+                                model_file, run_grid_jobs)
     from robot_app.robot.field import BoardField
     from robot_app.robot.kinematics import PandaKinematics
     from robot_app.sim.execute import ExecuteConfig, check_point
@@ -454,16 +460,16 @@ def run_grid(req: ExecuteRequest, print_fn=print) -> dict:
     cal, scene_config = load_calibration_for_sim(req.calibration_path)
     placement = default_placement(model, req.scale, req.goal)
     field = BoardField(model, placement, req.speed_scale, req.max_speed_m_s)
-    config = ExecuteConfig(time_limit_s=req.time_limit_s, rest_s=0.0)
+    config = ExecuteConfig(time_limit_s=req.time_limit_s, rest_s=0.0, control_hz=req.control_hz)
     starts = grid_points(req.grid, cal.board.size_m)
     check_point(PandaKinematics(pen_offset_m=cal.pen_offset_m), cal.board, field.goal_board_m, "the goal")
     settings = GridSettings(scale=placement.scale_m_per_unit, goal_board_m=tuple(placement.goal_board_m.tolist()),
                             speed_scale=req.speed_scale, max_speed_m_s=req.max_speed_m_s,
-                            time_limit_s=req.time_limit_s, pushes=tuple(req.pushes))
+                            time_limit_s=req.time_limit_s, control_hz=req.control_hz, pushes=tuple(req.pushes))
     wall0, cpu0 = time.perf_counter(), time.process_time()
     workers = default_workers() if req.workers is None else req.workers
-    paths = rollouts(field, starts, settings)
-    results = run_grid_jobs(req.model_path, req.calibration_path, starts, settings, workers, req.progress, paths)
+    inputs = GridInputs.from_files(req.model_path, req.calibration_path)
+    results = run_grid_jobs(inputs, starts, settings, workers, req.progress, req.executor, req.address)
     wall_s = time.perf_counter() - wall0
     kept, metrics, logs, rollouts, skipped = grid_run_parts(starts, results)
     if not kept:
@@ -476,6 +482,7 @@ def run_grid(req: ExecuteRequest, print_fn=print) -> dict:
                           sum(r.get("simulated_s", 0.0) for r in results), wall_s)
     summary["grid"] = {"n": req.grid, "requested": len(starts), "executed": len(kept), "skipped": len(skipped),
                        "converged": sum(m["converged"] for m in metrics), "workers": workers,
+                       "executor": req.executor,
                        "wall_s": wall_s, "cpu_s_workers": sum(r["cpu_s"] for r in results),
                        "cpu_s_parent": time.process_time() - cpu0, "log_stride_ticks": settings.log_stride}
     summary["control_step_note"] = f"from every {settings.log_stride}th logged tick; per-start figures use every tick"
@@ -551,7 +558,7 @@ def run_summary(req, model, cal, scene_config, field, config, pushes, skipped_li
         "calibration": {"path": str(req.calibration_path), "sha256": file_sha256(req.calibration_path),
                         "T_base_board": cal.board.T_world_board.tolist(), "board_size_m": list(cal.board.size_m)},
         "config": {"time_limit_s": config.time_limit_s, "goal_tol_mm": config.goal_tol_m * 1e3,
-                   "speed_tol_mm_s": config.speed_tol_m_s * 1e3, "control_hz": scene_config.sim_hz,
+                   "speed_tol_mm_s": config.speed_tol_m_s * 1e3, "control_hz": config.control_hz, "physics_hz": scene_config.sim_hz,
                    "control": {k: getattr(config.control, k) for k in config.control.__dataclass_fields__}},
         "pushes": [vars(ps) for ps in pushes],
         "skipped_starts": skipped_list,

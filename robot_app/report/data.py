@@ -16,7 +16,7 @@ from robot_app.errors import file_error
 APPROACH, FIELD, PUSH, REST = 0, 1, 2, 3
 V_RISE_REL_TOL = 1e-3  # a rise of V smaller than this fraction of V where it began is numerical noise
 V_MIN_DIST_M = 1e-3  # inside this distance of the goal (the convergence tolerance) V is not checked, m
-SPEED_WINDOW_S = 0.01  # pen speed: central difference over this time (the 1 kHz positions are noisy), s
+SPEED_WINDOW_S = 0.01  # pen speed: central difference over this time (per-tick positions are noisy), s
 
 
 @dataclass
@@ -77,6 +77,11 @@ def start_ticks(log, i: int) -> np.ndarray:
     """Log indices of start `i` from its field phase on (field and push ticks, in order)."""
     mine = (log["start"] == i) & ((log["phase"] == FIELD) | (log["phase"] == PUSH))
     return np.flatnonzero(mine)
+
+
+def per_start_video_name(i: int) -> str:
+    """File name of start `i`'s video in a ``--video-per-start`` run."""
+    return f"video_start{i:02d}.mp4"
 
 
 def video_seek_s(log) -> np.ndarray:
