@@ -64,14 +64,15 @@ def _learn(sub):
     p.add_argument("--demos", help="comma-separated demo indices to use (default: all), e.g. 0")
     p.add_argument("-o", "--out", required=True, help="model file to write, e.g. models/lasa_GShape.pt")
     p.add_argument("--preset", "--method", dest="preset", default="tuned",
-                   help="lyapunov = tuned (default), faithful, paper or linear (presets of the Lyapunov DS), "
+                   help="lyapunov = tuned (default), accurate, faithful, paper or linear (presets of the Lyapunov DS), "
                         "or the baselines seds and clfdm")
     p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of initialisation and sampling")
     p.add_argument("--iterations", type=int_at_least(1), help="override the preset's maximum iterations")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override a preset setting, e.g. --set model.beta=0.2 --set train.lr=1e-3 (repeatable)")
     p.add_argument("--force", action="store_true", help="overwrite an existing model file")
-    p.add_argument("--no-figure", action="store_true", help="do not write the field figure")
+    p.add_argument("--figure", action="store_true",
+                   help="also write the field figure (<model>.png: streamlines, level sets, reproductions)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     def run(args):
