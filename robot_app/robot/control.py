@@ -124,7 +124,8 @@ def dls_with_exact_nullspace(J, twist, dq_posture, sigma_damp: float, damping_ma
     """
     U, s, Vt = np.linalg.svd(J)
     lam_sq = damping_sq(s[-1], sigma_damp, damping_max)
-    dq_task = np.ascontiguousarray(Vt[: len(s)].T) @ ((s / (s * s + lam_sq)) * (np.ascontiguousarray(U.T) @ twist))
+    V_task, Ut = np.ascontiguousarray(Vt[: len(s)].T), np.ascontiguousarray(U.T)
+    dq_task = V_task @ ((s / (s * s + lam_sq)) * (Ut @ twist))
     V_null = np.ascontiguousarray(Vt[len(s) if s[-1] > RANK_TOL else int(np.sum(s > RANK_TOL)):])
     return dq_task + V_null.T @ (V_null @ dq_posture), float(s[-1])
 
