@@ -74,11 +74,11 @@ class GridInputs:
     def from_files(cls, model_path, calibration_path) -> "GridInputs":
         from robot_app.errors import reading
 
-        paths = (Path(model_path), Path(calibration_path))
-        for path, what in zip(paths, ("model file", "calibration file")):
+        contents = []
+        for path, what in ((Path(model_path), "model file"), (Path(calibration_path), "calibration file")):
             with reading(path, what):
-                path.read_bytes()
-        return cls(paths[0].name, paths[0].read_bytes(), paths[1].name, paths[1].read_bytes())
+                contents += [path.name, path.read_bytes()]
+        return cls(*contents)
 
     @property
     def digest(self) -> str:
@@ -241,10 +241,12 @@ class _Ray:
     """Every call a Ray task (one CPU each); the inputs travel once, through Ray's object store."""
 
     def __init__(self, address=None):
+        from contextlib import ExitStack
+
         from robot_app.cluster import ray_session
 
-        self.session = ray_session(address)
-        self.ray = self.session.__enter__()
+        self._stack = ExitStack()
+        self.ray = self._stack.enter_context(ray_session(address))
         self.refs = {}
 
     def _ref(self, value):
@@ -262,7 +264,7 @@ class _Ray:
             yield pending.pop(done[0]), self.ray.get(done[0])
 
     def close(self):
-        self.session.__exit__(None, None, None)
+        self._stack.close()
 
 
 def make_executor(executor: str = "process", workers: int = None, address=None):

@@ -303,7 +303,7 @@ class Executor:
     def __init__(self, scene, kin, board, field, config: ExecuteConfig, on_start_done=None):
         self.scene, self.kin, self.board, self.field, self.config = scene, kin, board, field, config
         self.ctrl = PlaneController(kin, board, config.control)
-        self.substeps = physics_steps_per_tick(1.0 / scene.dt_s, config.control_hz)
+        self.substeps = physics_steps_per_tick(scene.config.sim_hz, config.control_hz)
         self.dt_s = self.substeps * scene.dt_s  # control period, s
         self.servo = JointVelocityServo(config.servo_gain_1_s, kin.dq_max_rad_s, self.dt_s)
         self.log = RunLog()
