@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from robot_app.benchmarks.execute import CACHE_DIR, prepare
+from robot_app.benchmarks.execute import CACHE_DIR, _load, prepare
 
 OUT_DIR = Path("results/grid")
 TARGET_WALL_S = 180.0
@@ -33,10 +33,6 @@ def add_parser(suites):
     p.add_argument("--cache", default=str(CACHE_DIR), help=f"skill, model, calibration (default: {CACHE_DIR})")
     p.add_argument("--out", default=str(OUT_DIR), help=f"results folder (default: {OUT_DIR})")
     p.set_defaults(run=main)
-
-
-def _load() -> float:
-    return round(os.getloadavg()[0], 2)
 
 
 def time_grid(paths, n: int, workers: int, executor: str) -> dict:
