@@ -39,6 +39,7 @@ from robot_app.ds import config as cfgmod
 from robot_app.ds.data import Trajectory, check_same_dim, common_goal
 from robot_app.ds.model import LyapunovDS, LyapunovNet
 from robot_app.ds.nets import exact_spectral_norms, power_iteration
+from robot_app.ds.optim import FlatAdamW
 from robot_app.io.atomic import write_bytes_atomic
 
 MIN_IMPROVEMENT = 0.005    # early stopping: relative validation improvement that resets patience
@@ -225,12 +226,11 @@ def _optimise(net, params, batch_loss, val_loss, n_points: int, iterations: int,
     for it in range(1, iterations + 1):
         bar.update(1)
         lr = lr_scale * learning_rate(tc, lr0, it - 1, iterations)
-        for group in opt.param_groups:
-            group["lr"] = lr
+        opt.lr = lr
         idx = torch.randint(0, n_points, (tc.batch_size,), generator=gen) if tc.batch_size else None
         if trains_g:
             power_iteration(net)
-        opt.zero_grad(set_to_none=True)
+        opt.zero_grad()
         loss = batch_loss(idx)
         if not torch.isfinite(loss):
             # Diverged: back to the best state with a fresh optimiser and half the step.
@@ -242,10 +242,9 @@ def _optimise(net, params, batch_loss, val_loss, n_points: int, iterations: int,
             lr_scale *= 0.5
             continue
         loss.backward()
-        if not torch.isfinite(torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)):
+        if not opt.step(opt.gradient(), tc.grad_clip):
             skipped += 1  # a non-finite gradient from a finite loss: skip this step
             continue
-        opt.step()
         if it % tc.eval_every == 0 or it == iterations:
             with torch.no_grad():
                 val = float(val_loss())
@@ -263,9 +262,9 @@ def _optimise(net, params, batch_loss, val_loss, n_points: int, iterations: int,
             "seconds": time.perf_counter() - wall0, "cpu_seconds": time.process_time() - cpu0}
 
 
-def _adamw(params, lr0: float, tc: cfgmod.TrainConfig):
-    """AdamW with torch's fused CPU kernel (one call per step instead of several per parameter)."""
-    return torch.optim.AdamW(params, lr=lr0, weight_decay=tc.weight_decay, fused=True)
+def _adamw(params, lr0: float, tc: cfgmod.TrainConfig) -> FlatAdamW:
+    """AdamW on one flat vector of the phase's parameters (`robot_app.ds.optim`)."""
+    return FlatAdamW(params, lr0, tc.weight_decay)
 
 
 def _lbfgs(net, params, batch_loss, val_loss, iterations: int, tc: cfgmod.TrainConfig, phase: str, log: list,
