@@ -7,7 +7,7 @@ import pytest
 import torch
 from numpy.testing import assert_array_almost_equal
 
-from robot_app.ds.optim import FlatAdamW
+from robot_app.ds.optim import FlatAdamW, flat_gradient
 
 MAX_NORM = 1.0
 
@@ -34,9 +34,10 @@ def test_flat_adamw_matches_torch_adamw_with_clipping(weight_decay):
         flat.lr = lr
         for group in reference.param_groups:
             group["lr"] = lr
-        flat.zero_grad()
+        for p in ours:
+            p.grad = None
         _loss(ours, 3.0).backward()
-        assert flat.step(flat.gradient(), MAX_NORM)
+        assert flat.step(flat_gradient(ours), MAX_NORM)
         reference.zero_grad()
         _loss(theirs, 3.0).backward()
         clipped += float(torch.nn.utils.clip_grad_norm_(theirs, MAX_NORM)) > MAX_NORM
@@ -71,9 +72,8 @@ def test_non_finite_gradient_is_refused_and_nothing_moves():
 
 def test_a_parameter_without_gradient_counts_as_zero():
     params = _params(2)
-    opt = FlatAdamW(params, lr=1e-2)
-    opt.zero_grad()
+    FlatAdamW(params, lr=1e-2)
     torch.sum(params[0] ** 2).backward()
-    grad = opt.gradient()
+    grad = flat_gradient(params)
     assert_array_almost_equal(grad[:15].numpy(), 2 * params[0].detach().numpy().ravel())
     assert torch.all(grad[15:] == 0)

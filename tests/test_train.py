@@ -143,3 +143,4 @@ def test_rollout_loss_matches_an_independent_rk4():
                     err += np.sum((state[0] - y[k0 + h * tc.stride]) ** 2)
                 errors.append(err / tc.rollout_steps / (dt * tc.rollout_steps) ** 2)
     assert got == pytest.approx(np.mean(errors), rel=1e-12)
+

@@ -210,13 +210,15 @@ class NumpyField:
         cut = np.maximum(excess, 0.0) if tau == 0 else tau * _softplus(excess / tau)
         return nv - y * cut[:, None]
 
-    def velocity(self, x):
+    def velocity(self, x, compiled: bool = True):
         """x_dot (N, d) at x (N, d), normalised units.
 
         Up to `KERNEL_ROWS_MAX` states go through the compiled kernel one by one (the stacked
-        NumPy code costs ~0.5 ms however few states it is given), more through the stacked code.
+        NumPy code costs ~0.5 ms however few states it is given), more through the stacked
+        code; with ``compiled=False`` every batch takes the stacked code, so the kernel (Numba
+        and its cache: ~1.5 s to load in a fresh process) is never loaded.
         """
-        if len(x) <= KERNEL_ROWS_MAX:
+        if len(x) <= KERNEL_ROWS_MAX and compiled:
             from robot_app.ds import kernel
 
             g_args, n_args = self._kernel()

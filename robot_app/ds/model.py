@@ -244,6 +244,11 @@ class LyapunovDS:
             return (self.fast.velocity_one(x_n[0]) * self.scale)[None]
         return self.fast.velocity(x_n) * self.scale
 
+    def batch_velocity(self, x) -> np.ndarray:
+        """`velocity` without the compiled kernel for small batches (what the certificate integrates:
+        its few small batches gain less than the kernel's first load in a process costs)."""
+        return self.fast.velocity(self._normalise(x), compiled=False) * self.scale
+
     def energy(self, x) -> np.ndarray:
         """Lyapunov function V(x) (N,), dimensionless (computed in normalised coordinates)."""
         return self.fast.energy(self._normalise(x))

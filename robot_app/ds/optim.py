@@ -19,6 +19,12 @@ EPS = 1e-8            # added to the root of the second moment (torch's default)
 CLIP_EPS = 1e-6       # clip factor max_norm / (norm + CLIP_EPS), as clip_grad_norm_ computes it
 
 
+def flat_gradient(params) -> torch.Tensor:
+    """The parameters' gradients as one flat vector (zeros where a parameter got none)."""
+    return torch.cat([torch.zeros(p.numel(), dtype=p.dtype) if p.grad is None else p.grad.reshape(-1)
+                      for p in params])
+
+
 class FlatAdamW:
     """AdamW over `params`, which become views into one flat vector (their values are kept).
 
@@ -46,14 +52,6 @@ class FlatAdamW:
         self.lr = lr
         self.weight_decay = weight_decay
 
-    def zero_grad(self) -> None:
-        for p in self.params:
-            p.grad = None
-
-    def gradient(self) -> torch.Tensor:
-        """The parameters' gradients as one flat vector (zeros where a parameter got none)."""
-        return torch.cat([torch.zeros(p.numel(), dtype=p.dtype) if p.grad is None else p.grad.reshape(-1)
-                          for p in self.params])
 
     @torch.no_grad()
     def step(self, grad: torch.Tensor, max_norm: float) -> bool:

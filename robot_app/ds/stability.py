@@ -14,6 +14,7 @@ also asks for finite velocity errors and positive time bounds (`failed_checks` n
 
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -28,6 +29,7 @@ TOL_M = 1e-3              # convergence tolerance: 1 mm in physical units
 HORIZON_FACTOR = 10.0     # horizon = this times the longest demo duration
 DT_S = 0.05               # nominal RK4 step for the random starts
 MAX_STEP_FRACTION = 0.01  # no RK4 step moves more than this fraction of the box size
+
 
 FD_STEP_FRACTION = 1e-6   # central-difference step of V along f, as a fraction of the box size
 
@@ -133,11 +135,12 @@ def convergence_time_bound(model, y_box: float, singular_value_bound: float) -> 
             "convergence_time_bound_proven": bool(proven)}
 
 
-def converge_from(model, starts, tol: float, horizon_s: float, box_size: float) -> dict:
-    """Integrate each start until it is within `tol` of the goal or `horizon_s` passes.
+def integrate_starts(model, starts, tol: float, horizon_s: float, box_size: float):
+    """RK4 from each start until it is within `tol` of the goal, non-finite, or `horizon_s` passes.
 
-    Returns the fraction converged, times to converge, and counts of failures by kind.
+    Returns the final states (N, d) and each start's time to converge (N,), NaN where it did not.
     """
+    velocity = getattr(model, "batch_velocity", model.velocity)
     x = np.array(starts, dtype=float)
     t_row = np.zeros(len(x))           # each start's own integration time
     t_hit = np.full(len(x), np.nan)
@@ -145,15 +148,24 @@ def converge_from(model, starts, tol: float, horizon_s: float, box_size: float) 
     max_step = MAX_STEP_FRACTION * box_size
     while active.size:
         xa = x[active]
-        k1 = model.velocity(xa)
+        k1 = velocity(xa)
         dt = np.minimum(DT_S, max_step / np.maximum(np.linalg.norm(k1, axis=1), 1e-12))
-        xa = rk4_step(model.velocity, xa, dt[:, None], k1)
+        xa = rk4_step(velocity, xa, dt[:, None], k1)
         x[active] = xa
         t_row[active] += dt
         done = np.linalg.norm(xa - model.goal, axis=1) < tol
         bad = ~np.all(np.isfinite(xa), axis=1)
         t_hit[active[done]] = t_row[active[done]]
         active = active[~done & ~bad & (t_row[active] < horizon_s)]
+    return x, t_hit
+
+
+def converge_from(model, starts, tol: float, horizon_s: float, box_size: float) -> dict:
+    """Integrate each start until it is within `tol` of the goal or `horizon_s` passes.
+
+    Returns the fraction converged, times to converge, and counts of failures by kind.
+    """
+    x, t_hit = integrate_starts(model, starts, tol, horizon_s, box_size)
     nonfinite = int(np.sum(~np.all(np.isfinite(x), axis=1)))
     converged = np.isfinite(t_hit)
     return {
@@ -182,8 +194,13 @@ def certify(model, trajectories, seed: int = 0) -> dict:
     horizon_s = HORIZON_FACTOR * max(tr.t_s[-1] - tr.t_s[0] for tr in trajectories)
     rng = np.random.default_rng(seed)
     starts = rng.uniform(lo, hi, size=(N_STARTS, len(lo)))
-    grid = grid_checks(model, lo, hi)
-    conv = converge_from(model, starts, tol, horizon_s, float(np.max(hi - lo)))
+    # The grid on a second thread beside the random starts: NumPy releases the GIL inside its
+    # array operations (Angle: 2.4 s against 3.6 s one after the other; splitting the starts
+    # over more threads was slower).
+    with ThreadPoolExecutor(1) as pool:
+        grid_future = pool.submit(grid_checks, model, lo, hi)
+        conv = converge_from(model, starts, tol, horizon_s, float(np.max(hi - lo)))
+        grid = grid_future.result()
     errors = velocity_errors(model, trajectories)
     failed = failed_checks(grid, conv, errors, horizon_s)
     return {
