@@ -1,0 +1,50 @@
+"""`benchmark learn`: real `learn` processes timed, their printed split parsed, the files written."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from robot_app.benchmarks.learn import parse_split
+
+PRINTED_ROUNDING_S = 0.05  # learn prints its split with one decimal
+SHORT = ["--set", "train.warmup_iterations=20", "--set", "train.iterations=30", "--set", "train.min_iterations=10"]
+
+
+def test_parse_split_reads_learns_time_line():
+    out = ("wrote m.pt, m.train.csv\n"
+           "time (wall s): startup 2.5, energy 3.7, dynamics 4.8, certificate 2.6, files in place 13.7 "
+           "(startup and files in place: since process start)\n")
+    assert parse_split(out) == {"startup": 2.5, "energy": 3.7, "dynamics": 4.8, "certificate": 2.6,
+                                "files in place": 13.7}
+    assert parse_split("no such line") == {}
+
+
+def test_benchmark_learn_times_each_shape_in_its_own_process(tmp_path):
+    out = tmp_path / "res"
+    proc = subprocess.run([sys.executable, "-m", "robot_app", "benchmark", "learn", "--shapes", "Angle,Sshape",
+                           "--out", str(out), *SHORT], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads((out / "results.json").read_text())
+    assert [row["shape"] for row in r["rows"]] == ["Angle", "Sshape"]
+    for row in r["rows"]:
+        assert row["returncode"] == 0
+        assert set(row["split_s"]) >= {"startup", "energy", "dynamics", "certificate", "files in place"}
+        # the process outlives its last file (the split is printed to 0.1 s), and the phases fit inside it
+        assert row["split_s"]["files in place"] <= row["wall_s"] + PRINTED_ROUNDING_S
+        assert row["split_s"]["energy"] + row["split_s"]["dynamics"] < row["wall_s"]
+        assert row["iterations"] == {"energy": 20, "dynamics": 30}
+        assert row["cpu_s"] > 0
+    assert r["median_wall_s"] == pytest.approx(sorted(row["wall_s"] for row in r["rows"])[0] / 2
+                                               + sorted(row["wall_s"] for row in r["rows"])[1] / 2)
+    assert r["overrides"] == SHORT[1::2]
+    assert "| Angle |" in (out / "table.md").read_text()
+
+
+def test_benchmark_learn_refuses_an_unknown_shape(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "robot_app", "benchmark", "learn", "--shapes", "Nope",
+                           "--out", str(tmp_path / "res")], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().startswith("error:") and "Nope" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
