@@ -144,3 +144,37 @@ def test_rollout_loss_matches_an_independent_rk4():
                 errors.append(err / tc.rollout_steps / (dt * tc.rollout_steps) ** 2)
     assert got == pytest.approx(np.mean(errors), rel=1e-12)
 
+
+
+def test_demo_disagreement_is_the_distance_to_the_nearest_other_demo():
+    from robot_app.ds.train import Normalisation, demo_disagreement
+
+    t = np.linspace(0, 1, 11)
+    a = np.stack([t, np.zeros_like(t)], axis=1)
+    b = np.stack([t, 0.2 * t], axis=1)  # parts from a linearly
+    demos = [Trajectory(t, a, np.gradient(a, t, axis=0)), Trajectory(t, b, np.gradient(b, t, axis=0))]
+    norm = Normalisation(np.zeros(2), np.ones(2))
+    d = demo_disagreement(demos, norm, stride=5)
+    # samples 0, 5, 10 of each demo; the nearest point of the other demo, by brute force
+    for k, (own, other) in enumerate([(a, b)] * 3 + [(b, a)] * 3):
+        p = own[(k % 3) * 5]
+        assert d[k] == pytest.approx(np.min(np.linalg.norm(other - p, axis=1)), rel=1e-12)
+    assert d[0] == 0 and d[2] > d[1] > 0
+    assert np.all(demo_disagreement(demos[:1], norm, stride=5) == 0)
+
+
+def test_focus_copies_go_where_the_demos_disagree():
+    from robot_app.ds.train import Samples, tube_samples
+
+    n = 200
+    data = Samples(torch.zeros((n, 2), dtype=torch.float64), torch.zeros((n, 2), dtype=torch.float64),
+                   torch.arange(n, dtype=torch.float64))  # s marks which sample a copy came from
+    spread = np.zeros(n)
+    spread[150:] = 1.0  # only the last quarter disagrees
+    plain = tube_samples(data, TrainConfig(tube_copies=1), spread)
+    focused = tube_samples(data, TrainConfig(tube_copies=1, tube_focus_copies=2), spread)
+    assert len(plain.x) == n and len(focused.x) == 3 * n
+    assert torch.equal(plain.x, focused.x[:n])  # the plain copies are unchanged by the focus
+    assert torch.all(focused.s[n:] >= 150)
+    # the pull back onto the demo holds for every scattered sample
+    assert torch.allclose(focused.v, -TrainConfig().tube_gain * focused.x)

@@ -138,18 +138,44 @@ def energy_loss(net, data: Samples) -> torch.Tensor:
     return torch.mean((torch.sqrt(torch.sum(y * y, dim=1) + 1e-12) - data.s) ** 2)
 
 
-def tube_samples(data: Samples, tc: cfgmod.TrainConfig) -> Samples:
+def demo_disagreement(trajectories, norm: Normalisation, stride: int) -> np.ndarray:
+    """For each training sample (the order of `split_samples`), the distance to the nearest sample
+    of any other demo, normalised units (M,): large where the demos disagree, 0 with one demo."""
+    per_demo = [(tr.x - norm.goal) / norm.scale for tr in trajectories]
+    out = []
+    for i, x in enumerate(per_demo):
+        others = [o for j, o in enumerate(per_demo) if j != i]
+        if not others:
+            out.append(np.zeros(len(x[::stride])))
+            continue
+        other = np.concatenate(others)
+        out.append(np.sqrt(np.min(np.sum((x[::stride, None, :] - other[None]) ** 2, axis=2), axis=1)))
+    return np.concatenate(out)
+
+
+def tube_samples(data: Samples, tc: cfgmod.TrainConfig, disagreement=None) -> Samples:
     """Samples scattered around the demos whose velocity pulls back onto them.
 
     ``x' = x + delta`` with ``delta ~ N(0, (tube_width)^2)`` (normalised units) and
     ``v' = v - tube_gain * delta``: the demos become a funnel, so a reproduction that starts
     at a demo's edge or drifts off it returns instead of taking another branch of the field.
+    With ``tube_focus_copies = k > 0`` and the `demo_disagreement` of each sample, k times as
+    many further samples are scattered the same way around samples drawn with probability
+    proportional to their disagreement: a denser funnel where the demos part.
     """
     gen = torch.Generator().manual_seed(tc.seed + 1)
-    copies = tc.tube_copies
-    x = data.x.repeat(copies, 1)
-    delta = tc.tube_width * torch.randn(x.shape, generator=gen, dtype=x.dtype)
-    return Samples(x + delta, data.v.repeat(copies, 1) - tc.tube_gain * delta, data.s.repeat(copies))
+    scattered = _scatter(data, torch.arange(len(data.x)).repeat(tc.tube_copies), tc, gen)
+    if tc.tube_focus_copies and disagreement is not None and float(np.sum(disagreement)) > 0:
+        weights = torch.tensor(disagreement, dtype=torch.float64)
+        idx = torch.multinomial(weights, tc.tube_focus_copies * len(data.x), replacement=True, generator=gen)
+        scattered = _concat(scattered, _scatter(data, idx, tc, gen))
+    return scattered
+
+
+def _scatter(data: Samples, idx, tc: cfgmod.TrainConfig, gen) -> Samples:
+    """Samples idx of data moved by N(0, tube_width^2), their velocity pulled back at tube_gain."""
+    delta = tc.tube_width * torch.randn((len(idx), data.x.shape[1]), generator=gen, dtype=data.x.dtype)
+    return Samples(data.x[idx] + delta, data.v[idx] - tc.tube_gain * delta, data.s[idx])
 
 
 class FrozenG:
@@ -390,7 +416,8 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
                         lambda: energy_loss(net, val_set), tc.energy_lr)
             elif phase == "dynamics":
                 if tc.tube_width > 0:
-                    fit_set = _concat(train_set, tube_samples(train_set, tc))
+                    spread = demo_disagreement(trajectories, norm, tc.stride) if tc.tube_focus_copies else None
+                    fit_set = _concat(train_set, tube_samples(train_set, tc, spread))
                 fit, check, dynamics_set = FrozenG(net, fit_set), FrozenG(net, val_set), fit_set
                 params = list(net.n.parameters())
                 loss_fn = (lambda idx: fit.loss(net, idx))
