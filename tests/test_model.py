@@ -161,3 +161,22 @@ def test_physical_units_wrapper_scales_and_shifts():
     assert_array_almost_equal(model.velocity(x[1:]), [[0.0, 0.0]], decimal=12)
     moved = model.with_goal([0.0, 0.0])
     assert_array_almost_equal(moved.velocity(x - goal), model.velocity(x), decimal=12)
+
+
+@pytest.mark.parametrize("scale", [0.2, 5.0])  # below the bound (identity) and above it (scaled)
+def test_bounded_weight_gradient_by_hand_matches_autograd(scale):
+    from robot_app.ds.nets import BoundedByEstimate
+
+    gen = torch.Generator().manual_seed(11)
+    w = (scale * torch.randn((6, 4), generator=gen, dtype=torch.float64)).requires_grad_()
+    u = torch.nn.functional.normalize(torch.randn(6, generator=gen, dtype=torch.float64), dim=0)
+    v = torch.nn.functional.normalize(torch.randn(4, generator=gen, dtype=torch.float64), dim=0)
+    u, v = torch.sign(u @ w.detach() @ v) * u, v  # an estimate with u^T W v > 0, as power iteration gives
+    probe = torch.randn((6, 4), generator=gen, dtype=torch.float64)
+    ours = BoundedByEstimate.apply(w, u, v, 0.9)
+    reference = w * torch.clamp(0.9 / (u @ w @ v), max=1.0)
+    assert_allclose(ours.detach().numpy(), reference.detach().numpy(), rtol=1e-14)
+    (g_ours,) = torch.autograd.grad(torch.sum(torch.sin(ours) * probe), w)
+    (g_ref,) = torch.autograd.grad(torch.sum(torch.sin(reference) * probe), w)
+    assert_allclose(g_ours.numpy(), g_ref.numpy(), rtol=1e-12, atol=1e-14)
+    assert bool(0.9 / (u @ w.detach() @ v) < 1.0) == (scale > 1)

@@ -41,6 +41,35 @@ def spectral_norm(w: torch.Tensor) -> torch.Tensor:
     return torch.linalg.matrix_norm(w, ord=2)
 
 
+class BoundedByEstimate(torch.autograd.Function):
+    """``W * min(1, c / (u^T W v))`` for fixed singular-vector estimates u, v, with its gradient by hand.
+
+    Where the bound is active, ``dL/dW = f (G - (<G, W> / sigma) u v^T)`` with
+    ``sigma = u^T W v``, ``f = c / sigma`` and G the gradient at the output; elsewhere G.
+    Autograd would record five operations (two products, a division, a clamp, a product) and
+    replay about ten, per bounded layer per step; `tests/test_model.py` checks the two agree.
+    """
+
+    @staticmethod
+    def forward(ctx, w, u, v, c):
+        sigma = torch.dot(u, w @ v)
+        factor = c / sigma
+        ctx.active = bool(factor < 1.0)
+        if not ctx.active:
+            return w.clone()
+        ctx.save_for_backward(w, u, v, sigma)
+        ctx.c = c
+        return w * factor
+
+    @staticmethod
+    def backward(ctx, grad):
+        if not ctx.active:
+            return grad, None, None, None
+        w, u, v, sigma = ctx.saved_tensors
+        projected = torch.addr(grad, u, v, alpha=-float(torch.sum(grad * w) / sigma))
+        return projected * (ctx.c / sigma), None, None, None
+
+
 class Dense(nn.Module):
     """Linear layer on a value/tangent pair, optionally with a bound on its spectral norm.
 
@@ -67,6 +96,8 @@ class Dense(nn.Module):
     def effective_weight(self) -> torch.Tensor:
         if self.lipschitz is None:
             return self.weight
+        if self.u is not None:  # estimating: the same map with a three-operation backward pass
+            return BoundedByEstimate.apply(self.weight, self.u, self.v, self.lipschitz)
         return self.weight * torch.clamp(self.lipschitz / self.norm(), max=1.0)
 
     def power_step(self) -> None:
