@@ -171,7 +171,7 @@ def test_focus_copies_go_where_the_demos_disagree():
                    torch.arange(n, dtype=torch.float64))  # s marks which sample a copy came from
     spread = np.zeros(n)
     spread[150:] = 1.0  # only the last quarter disagrees
-    plain = tube_samples(data, TrainConfig(tube_copies=1), spread)
+    plain = tube_samples(data, TrainConfig(tube_copies=1, tube_focus_copies=0), spread)
     focused = tube_samples(data, TrainConfig(tube_copies=1, tube_focus_copies=2), spread)
     assert len(plain.x) == n and len(focused.x) == 3 * n
     assert torch.equal(plain.x, focused.x[:n])  # the plain copies are unchanged by the focus

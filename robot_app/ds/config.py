@@ -72,7 +72,7 @@ class TrainConfig:
     tube_width: float = 0.03          # phase 2: scatter of extra samples around the demos (normalised units; 0: none)
     tube_gain: float = 3.0            # phase 2: their velocity pulls back onto the demo at this rate, 1/s
     tube_copies: int = 1              # phase 2: scattered copies of each training sample (2 measured no better, 14 % slower)
-    tube_focus_copies: int = 0        # phase 2: this many times the samples again, scattered around samples drawn in proportion to how far the nearest other demo is
+    tube_focus_copies: int = 1        # phase 2: this many times the samples again, scattered around samples drawn in proportion to how far the nearest other demo is
     time_scaling: bool = False        # fit every demo retimed to the mean duration (velocities scaled by duration / mean)
     batch_size: int = 0               # 0: full batch of the training points; else random mini-batches
     stride: int = 10                  # train on every stride-th demo sample; validate on those offset by stride // 2
