@@ -28,7 +28,7 @@ N_STARTS = 250            # random starts (1000 took 8-9 CPU-s on LASA, most of 
 TOL_M = 1e-3              # convergence tolerance: 1 mm in physical units
 HORIZON_FACTOR = 10.0     # horizon = this times the longest demo duration
 DT_S = 0.05               # nominal RK4 step for the random starts
-MAX_STEP_FRACTION = 0.01  # no RK4 step moves more than this fraction of the box size
+MAX_STEP_FRACTION = 0.02  # no RK4 step moves more than this fraction of the box size (0.01: 35 % more field evaluations, times to converge within 0.05 s)
 
 
 FD_STEP_FRACTION = 1e-6   # central-difference step of V along f, as a fraction of the box size
