@@ -89,8 +89,8 @@ class TrainConfig:
             raise UserError(f"schedule must be one of {SCHEDULES}, got '{self.schedule}'")
         if self.rollout_iterations < 0 or self.rollout_steps < 1 or self.rollout_weight < 0:
             raise UserError("need rollout_iterations >= 0, rollout_steps >= 1 and rollout_weight >= 0")
-        if self.stride < 1 or self.batch_size < 0 or self.eval_every < 1 or self.tube_copies < 1 or self.tube_focus_copies < 0:
-            raise UserError("need stride >= 1, batch_size >= 0, eval_every >= 1, tube_copies >= 1, tube_focus_copies >= 0")
+        if self.stride < 1 or self.batch_size < 0 or self.eval_every < 1 or min(self.tube_copies, self.tube_focus_copies) < 0:
+            raise UserError("need stride >= 1, batch_size >= 0, eval_every >= 1, tube_copies >= 0, tube_focus_copies >= 0")
         if self.dynamics_optimizer not in OPTIMIZERS:
             raise UserError(f"dynamics_optimizer must be one of {OPTIMIZERS}, got '{self.dynamics_optimizer}'")
         if self.dynamics_optimizer == "lbfgs" and self.batch_size:
