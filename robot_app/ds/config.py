@@ -121,7 +121,8 @@ def _paper_preset() -> Preset:
 
 PRESETS = {
     "tuned": lambda: Preset(description="default: invertible-by-construction g, AdamW with cosine decay, full batch, "
-                                         "sized for a certified fit in about 10 s"),
+                                         "a denser funnel where the demos disagree, sized for a fast certified fit (median 14 s per LASA "
+                                         "shape with process start and certificate on this 2-core machine)"),
     "accurate": lambda: Preset(
         ModelConfig(n_width=128),
         TrainConfig(warmup_iterations=1000, iterations=3000, min_iterations=1200, patience=400),
