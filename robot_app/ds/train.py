@@ -141,6 +141,8 @@ def energy_loss(net, data: Samples) -> torch.Tensor:
 def demo_disagreement(trajectories, norm: Normalisation, stride: int) -> np.ndarray:
     """For each training sample (the order of `split_samples`), the distance to the nearest sample
     of any other demo, normalised units (M,): large where the demos disagree, 0 with one demo."""
+    from scipy.spatial import cKDTree
+
     per_demo = [(tr.x - norm.goal) / norm.scale for tr in trajectories]
     out = []
     for i, x in enumerate(per_demo):
@@ -148,8 +150,7 @@ def demo_disagreement(trajectories, norm: Normalisation, stride: int) -> np.ndar
         if not others:
             out.append(np.zeros(len(x[::stride])))
             continue
-        other = np.concatenate(others)
-        out.append(np.sqrt(np.min(np.sum((x[::stride, None, :] - other[None]) ** 2, axis=2), axis=1)))
+        out.append(cKDTree(np.concatenate(others)).query(x[::stride])[0])
     return np.concatenate(out)
 
 
