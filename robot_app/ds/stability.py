@@ -30,7 +30,6 @@ HORIZON_FACTOR = 10.0     # horizon = this times the longest demo duration
 DT_S = 0.05               # nominal RK4 step for the random starts
 MAX_STEP_FRACTION = 0.02  # no RK4 step moves more than this fraction of the box size (0.01: 35 % more field evaluations, times to converge within 0.05 s)
 
-
 FD_STEP_FRACTION = 1e-6   # central-difference step of V along f, as a fraction of the box size
 
 METRES_PER_UNIT = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}

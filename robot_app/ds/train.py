@@ -188,11 +188,8 @@ class FrozenG:
             self.jac_inv = torch.linalg.inv(jac)
         self.v = data.v
 
-    def _at(self, idx):
-        return ((a if idx is None else a[idx]) for a in (self.y, self.jac_inv, self.v))
-
     def loss(self, net, idx=None) -> torch.Tensor:
-        y, jac_inv, v = self._at(idx)
+        y, jac_inv, v = ((a if idx is None else a[idx]) for a in (self.y, self.jac_inv, self.v))
         x_dot = (jac_inv @ net.y_dot(y)[:, :, None])[:, :, 0]
         return _mse(x_dot, v)
 
@@ -238,25 +235,11 @@ class YRollout:
         return torch.mean(err / self.targets.shape[1] / duration ** 2)
 
 
-def _with_autograd(loss_fn, params):
-    """``idx -> (loss, flat gradient over params)`` by autograd (gradient None for a non-finite loss)."""
-    def loss_and_gradient(idx):
-        for p in params:
-            p.grad = None
-        loss = loss_fn(idx)
-        if not torch.isfinite(loss):
-            return loss, None
-        loss.backward()
-        return loss.detach(), flat_gradient(params)
-    return loss_and_gradient
-
-
 def _optimise(net, params, batch_loss, val_loss, n_points: int, iterations: int, lr0: float,
               tc: cfgmod.TrainConfig, phase: str, log: list, bar, start: float, trains_g: bool) -> dict:
     """One AdamW phase with early stopping on `val_loss()`; leaves `net` at its best state.
 
-    `batch_loss(idx)` gives the loss on training samples idx (None: all of them) and its flat
-    gradient over `params` (None if the loss is not finite). When the
+    `batch_loss(idx)` gives the loss on training samples idx (None: all of them). When the
     phase `trains_g`, its bounded layers estimate their spectral norms by power iteration
     (one step per iteration) and return to exact norms at the end.
     """
@@ -274,7 +257,8 @@ def _optimise(net, params, batch_loss, val_loss, n_points: int, iterations: int,
         idx = torch.randint(0, n_points, (tc.batch_size,), generator=gen) if tc.batch_size else None
         if trains_g:
             power_iteration(net)
-        loss, grad = batch_loss(idx)
+        net.zero_grad(set_to_none=True)
+        loss = batch_loss(idx)
         if not torch.isfinite(loss):
             # Diverged: back to the best state with a fresh optimiser and half the step.
             recoveries += 1
@@ -284,7 +268,8 @@ def _optimise(net, params, batch_loss, val_loss, n_points: int, iterations: int,
             opt = _adamw(params, lr0, tc)
             lr_scale *= 0.5
             continue
-        if not opt.step(grad, tc.grad_clip):
+        loss.backward()
+        if not opt.step(flat_gradient(params), tc.grad_clip):
             skipped += 1  # a non-finite gradient from a finite loss: skip this step
             continue
         if it % tc.eval_every == 0 or it == iterations:
@@ -412,31 +397,26 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
                 continue
             fit_set = train_set
             if phase == "energy":
-                params = list(net.m1.parameters()) + list(net.m2.parameters())
-                args = (params, _with_autograd(lambda idx: energy_loss(net, _subset(train_set, idx)), params),
+                args = (list(net.m1.parameters()) + list(net.m2.parameters()),
+                        lambda idx: energy_loss(net, _subset(train_set, idx)),
                         lambda: energy_loss(net, val_set), tc.energy_lr)
             elif phase == "dynamics":
                 if tc.tube_width > 0:
                     spread = demo_disagreement(trajectories, norm, tc.stride) if tc.tube_focus_copies else None
                     fit_set = _concat(train_set, tube_samples(train_set, tc, spread))
                 fit, check, dynamics_set = FrozenG(net, fit_set), FrozenG(net, val_set), fit_set
-                params = list(net.n.parameters())
-                loss_fn = (lambda idx: fit.loss(net, idx))
-                args = (params, loss_fn if tc.dynamics_optimizer == "lbfgs" else _with_autograd(loss_fn, params),
-                        lambda: check.loss(net), tc.lr)
+                args = (net.n.parameters(), lambda idx: fit.loss(net, idx), lambda: check.loss(net), tc.lr)
             elif phase == "rollout":
                 shooting, fit_set = YRollout(net, trajectories, norm, tc, dtype), dynamics_set
                 if shooting.empty:
                     continue
                 # Validated on the held-out velocity loss plus the rollout loss of the training windows.
-                params = list(net.n.parameters())
-                args = (params,
-                        _with_autograd(lambda idx: fit.loss(net, idx) + tc.rollout_weight * shooting.loss(net), params),
+                args = (net.n.parameters(),
+                        lambda idx: fit.loss(net, idx) + tc.rollout_weight * shooting.loss(net),
                         lambda: check.loss(net) + tc.rollout_weight * shooting.loss(net), tc.finetune_lr)
             else:
                 lr0 = tc.finetune_lr if phase == "finetune" else tc.lr
-                params = list(net.parameters())
-                args = (params, _with_autograd(lambda idx: velocity_loss(net, _subset(train_set, idx)), params),
+                args = (net.parameters(), lambda idx: velocity_loss(net, _subset(train_set, idx)),
                         lambda: velocity_loss(net, val_set), lr0)
             params, batch_loss, val_loss, lr0 = args
             if phase == "dynamics" and tc.dynamics_optimizer == "lbfgs":
