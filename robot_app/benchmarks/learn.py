@@ -73,7 +73,7 @@ def time_learn(shape: str, preset: str, seed: int, folder: Path, overrides=()) -
             "iterations": {k: p["iterations"] for k, p in d["training"].get("phases", {}).items()}}
 
 
-def format_table(rows, preset: str) -> str:
+def format_table(rows, summary: dict, preset: str) -> str:
     names = [k for k in ("startup", "energy", "dynamics", "certificate", "files in place")
              if any(k in r["split_s"] for r in rows)]
     lines = [f"## `learn --lasa SHAPE --preset {preset}`, one process per shape "
@@ -84,7 +84,6 @@ def format_table(rows, preset: str) -> str:
         cells = " | ".join(f"{r['split_s'][k]:.1f}" if k in r["split_s"] else "-" for k in names)
         lines.append(f"| {r['shape']} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | {cells} | "
                      f"{'yes' if r.get('certified') else 'NO'} | {r['load_avg'][0]}-{r['load_avg'][1]} |")
-    summary = summarise(rows)
     lines += ["", f"median wall {summary['median_wall_s']:.1f} s (max {summary['max_wall_s']:.1f} s), "
                   f"median CPU {summary['median_cpu_s']:.1f} s over {summary['shapes']} shapes; "
                   f"{summary['certified']}/{summary['shapes']} certified; target "
@@ -125,11 +124,12 @@ def main(args):
             if r["returncode"] != 0:
                 raise UserError(f"learn --lasa {shape} failed (exit {r['returncode']}): "
                                 f"{r['stderr'].strip().splitlines()[-1:]}")
-    table = format_table(rows, " ".join([args.preset, *(f"--set {o}" for o in args.set)]))
+    summary = summarise(rows)
+    table = format_table(rows, summary, " ".join([args.preset, *(f"--set {o}" for o in args.set)]))
     print(table)
     write_json_atomic(out / "results.json", {"preset": args.preset, "seed": args.seed, "overrides": args.set,
                                              "rows": rows,
-                                             **summarise(rows), "machine": platform.platform(),
+                                             **summary, "machine": platform.platform(),
                                              "python": platform.python_version(), "cpus": os.cpu_count(),
                                              "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
     write_bytes_atomic(out / "table.md", (table + "\n").encode())
