@@ -12,4 +12,8 @@ from threadpoolctl import threadpool_limits  # noqa: E402
 
 threadpool_limits(1, user_api="blas")
 
+from robot_app.memory import keep_freed_memory  # noqa: E402
+
+keep_freed_memory()  # freed tensors stay in the heap for reuse (robot_app/memory.py)
+
 __version__ = "0.1.0"
