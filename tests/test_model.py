@@ -180,3 +180,17 @@ def test_bounded_weight_gradient_by_hand_matches_autograd(scale):
     (g_ref,) = torch.autograd.grad(torch.sum(torch.sin(reference) * probe), w)
     assert_allclose(g_ours.numpy(), g_ref.numpy(), rtol=1e-12, atol=1e-14)
     assert bool(0.9 / (u @ w.detach() @ v) < 1.0) == (scale > 1)
+
+
+@pytest.mark.parametrize("dtype, atol", [(torch.float64, 1e-15), (torch.float32, 3e-7)])
+def test_sigmoid_tanh_matches_torch_tanh_and_its_gradient(dtype, atol):
+    from robot_app.ds.nets import SigmoidTanh
+
+    x = torch.cat([torch.linspace(-30.0, 30.0, 2001, dtype=dtype), torch.tensor([0.0, 1e-8, -1e-8], dtype=dtype)])
+    x = x.requires_grad_()
+    probe = torch.randn(x.shape, generator=torch.Generator().manual_seed(3), dtype=dtype)
+    ours, reference = SigmoidTanh.apply(x), torch.tanh(x)
+    assert_allclose(ours.detach().numpy(), reference.detach().numpy(), rtol=0, atol=atol)
+    (g_ours,) = torch.autograd.grad(torch.sum(ours * probe), x)
+    (g_ref,) = torch.autograd.grad(torch.sum(reference * probe), x)
+    assert_allclose(g_ours.numpy(), g_ref.numpy(), rtol=0, atol=4 * atol)
