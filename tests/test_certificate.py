@@ -85,3 +85,29 @@ def test_failed_checks_names_each_condition():
     assert failed_checks(unproven, conv, {"demo_rms_velocity": 1.0}, 20.0) == []
     assert failed_checks({**grid, "vdot_nonnegative": 3}, {"not_converged": 2}, errors, 20.0) == [
         "V_dot < 0", "random starts converge"]
+
+
+class _LinearField:
+    """x_dot = -rate x towards the origin, in mm: |x(t)| = |x0| exp(-rate t)."""
+
+    goal = np.zeros(2)
+    units = "mm"
+
+    def __init__(self, rate):
+        self.rate = rate
+
+    def velocity(self, x):
+        return -self.rate * (np.asarray(x) - self.goal)
+
+
+@pytest.mark.parametrize("rate", [0.3, 2.0])
+def test_times_to_converge_match_the_exponential_decay(rate):
+    from robot_app.ds.stability import integrate_starts
+
+    starts = np.random.default_rng(4).uniform(-50.0, 50.0, size=(20, 2))
+    tol = 1.0
+    _, t_hit = integrate_starts(_LinearField(rate), starts, tol, horizon_s=60.0, box_size=100.0)
+    expected = np.maximum(0.0, np.log(np.linalg.norm(starts, axis=1) / tol) / rate)  # 0: started within tol
+    # RK4 at these steps is exact to ~1e-5 relative; the crossing is interpolated within a step
+    # (linear in the distance), so the error is a small fraction of the 0.1 s step.
+    np.testing.assert_allclose(t_hit, expected, atol=0.02)

@@ -41,8 +41,9 @@ positive definite, and ``max(0, s)^2`` is convex and non-decreasing), so ``V(t y
 Convexity also gives, for every explicit Euler step ``dt <= h``,
 ``V(x + dt f) <= V(x) - dt min(rho, beta V / h)`` and ``grad V . f <= -min(rho, beta V / h)``;
 ``f(x*) = 0``; and ``f -> f_c`` as ``h -> 0``. The default ``h = 0.05 s`` is the coarsest step the
-project's integrators take (the certificate's RK4 caps its step at 0.05 s; reproductions step at
-the demos' sample time, 1.3-8.7 ms on LASA); a caller stepping more coarsely must raise it. RK4
+project's integrators take with this model (the certificate's RK4 steps no coarser than
+`max_integration_step_s`; reproductions step at the demos' sample time, 1.3-8.7 ms on LASA); a
+caller stepping more coarsely must raise it. RK4
 combines four such velocities from different points and is not covered by the Euler argument;
 its behaviour is measured (the certificate). The authors' version instead removes the component
 along ``grad V(x)`` (the gradient before the crossing) and shrinks the speed by ``V / V_next`` up
@@ -242,6 +243,11 @@ class CLFDM:
         self.rho0 = self.config.rho0_mm_s / scale  # units/s
         self.kappa0 = self.config.kappa0_per_mm2 * scale ** 2  # 1/units^2
         self._inv_chol = inverse_cholesky(self.gmr["covariances"])
+
+    @property
+    def max_integration_step_s(self) -> float | None:
+        """The coarsest explicit step its safeguard covers (the certificate steps no coarser); None: off."""
+        return self.config.safeguard_step_s or None
 
     @property
     def dim(self) -> int:

@@ -5,8 +5,9 @@ On a dense grid over the demo box enlarged 1.5x (about its centre):
 - for the Lyapunov DS, det(dy/dx) of one sign, its extremes, and the provable singular-value
   bound of the invertible architecture.
 From `N_STARTS` seeded random starts in the same box: the fraction that reach `TOL_M` of the
-goal within `horizon_s`, integrated with RK4 (steps capped so no step moves more than
-`MAX_STEP_FRACTION` of the box).
+goal within `horizon_s`, integrated with RK4 (steps of `DT_S`, or of the model's own
+``max_integration_step_s`` if smaller, capped so no step moves more than `MAX_STEP_FRACTION` of
+the box), and the time each took (the crossing interpolated within its last step).
 
 Violations and margins are reported, not only pass/fail; ``passed`` is the conjunction, which
 also asks for finite velocity errors and positive time bounds (`failed_checks` names what failed).
@@ -27,7 +28,7 @@ GOAL_BALL_FRACTION = 0.01 # V_dot is not checked within this fraction of the box
 N_STARTS = 250            # random starts (1000 took 8-9 CPU-s on LASA, most of the certificate)
 TOL_M = 1e-3              # convergence tolerance: 1 mm in physical units
 HORIZON_FACTOR = 10.0     # horizon = this times the longest demo duration
-DT_S = 0.05               # nominal RK4 step for the random starts
+DT_S = 0.1                # nominal RK4 step for the random starts, or a model's `max_integration_step_s` if smaller (0.05: 30 LASA models' starts 47 s instead of 30 s)
 MAX_STEP_FRACTION = 0.02  # no RK4 step moves more than this fraction of the box size (0.01: 35 % more field evaluations, times to converge within 0.05 s)
 
 FD_STEP_FRACTION = 1e-6   # central-difference step of V along f, as a fraction of the box size
@@ -145,16 +146,21 @@ def integrate_starts(model, starts, tol: float, horizon_s: float, box_size: floa
     t_hit = np.full(len(x), np.nan)
     active = np.arange(len(x))
     max_step = MAX_STEP_FRACTION * box_size
+    dt_s = min(DT_S, getattr(model, "max_integration_step_s", None) or DT_S)
     while active.size:
         xa = x[active]
         k1 = velocity(xa)
-        dt = np.minimum(DT_S, max_step / np.maximum(np.linalg.norm(k1, axis=1), 1e-12))
+        dt = np.minimum(dt_s, max_step / np.maximum(np.linalg.norm(k1, axis=1), 1e-12))
+        dist_before = np.linalg.norm(xa - model.goal, axis=1)
         xa = rk4_step(velocity, xa, dt[:, None], k1)
         x[active] = xa
-        t_row[active] += dt
-        done = np.linalg.norm(xa - model.goal, axis=1) < tol
+        dist = np.linalg.norm(xa - model.goal, axis=1)
+        done = dist < tol
         bad = ~np.all(np.isfinite(xa), axis=1)
-        t_hit[active[done]] = t_row[active[done]]
+        # The moment the distance crossed tol, linear in the distance within the step.
+        fraction = np.clip((dist_before - tol) / np.maximum(dist_before - dist, 1e-300), 0.0, 1.0)
+        t_hit[active[done]] = t_row[active[done]] + (fraction * dt)[done]
+        t_row[active] += dt
         active = active[~done & ~bad & (t_row[active] < horizon_s)]
     return x, t_hit
 
