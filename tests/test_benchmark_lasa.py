@@ -94,3 +94,11 @@ def test_ray_tasks_give_the_process_pool_results_value_for_value(tmp_path):
     for a, b in zip(local, remote):
         assert _comparable(a) == _comparable(b)
         np.testing.assert_array_equal(_velocities(a, x, tmp_path / "local"), _velocities(b, x, tmp_path / "ray"))
+
+
+def test_update_keeps_the_latency_of_rows_whose_models_are_elsewhere(tmp_path):
+    from robot_app.benchmarks.lasa import _latencies
+
+    rows = [_row("seds", "Angle", 3.0), _row("clfdm", "Angle", 4.0)]
+    lat = _latencies(rows, ["seds", "clfdm"], tmp_path, {"seds": {"velocity_us": 25.0}})
+    assert lat["seds"] == 25.0 and np.isnan(lat["clfdm"])

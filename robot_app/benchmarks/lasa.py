@@ -135,9 +135,11 @@ def main(args):
     jobs = make_jobs(methods, shapes, seeds, args.set)
     results = run_jobs(jobs, args.jobs, args.executor, args.address,
                        on_result=lambda r: _save_model(out, r))
+    earlier_means = {}
     if args.update and (out / "results.json").exists():
+        earlier_means = _read_means(out)
         results, methods, shapes = _merge(_read_results(out), results)
-    _write_outputs(out, results, methods, shapes)
+    _write_outputs(out, results, methods, shapes, earlier_means)
     return 0
 
 
@@ -197,6 +199,14 @@ def _read_results(out: Path) -> list:
         return json.loads(path.read_text())["per_shape"]
     except (OSError, ValueError, KeyError) as e:
         raise file_error(path, f"no readable benchmark results ({e})")
+
+
+def _read_means(out: Path) -> dict:
+    """The per-method means of an earlier run in `out` (its latencies are kept by --update)."""
+    try:
+        return json.loads((out / "results.json").read_text()).get("means", {})
+    except (OSError, ValueError, AttributeError):
+        return {}
 
 
 def _select(per_shape, out: Path, methods, shapes, seeds) -> list:
@@ -319,25 +329,32 @@ def single_state_latency_us(model, state, calls: int = LATENCY_CALLS) -> float:
     return 1e6 * sorted(times)[len(times) // 2]
 
 
-def _latencies(results, methods, out: Path) -> dict:
-    """Single-state velocity latency of each method, on its first model, in this process."""
+def _latencies(results, methods, out: Path, earlier_means=None) -> dict:
+    """Single-state velocity latency of each method, on its first model, in this process.
+
+    A method whose model files are not in `out` (rows kept by --update from a run on another
+    machine) keeps its latency from `earlier_means`, or NaN.
+    """
     from robot_app.ds import load_model
     from robot_app.ds.lasa import load_shape
 
     lat = {}
     for m in methods:
         r = next(r for r in results if r["method"] == m)
+        if not model_file(out, r).exists():
+            lat[m] = (earlier_means or {}).get(m, {}).get("velocity_us", math.nan)
+            continue
         state = load_shape(r["shape"])[0].x[:1]
         lat[m] = single_state_latency_us(load_model(model_file(out, r)), state)
     return lat
 
 
-def _write_outputs(out: Path, results, methods, shapes):
+def _write_outputs(out: Path, results, methods, shapes, earlier_means=None):
     from robot_app.io.atomic import write_bytes_atomic, write_json_atomic
 
     results.sort(key=lambda r: (methods.index(r["method"]), shapes.index(r["shape"]), r.get("seed", 0)))
     means = {m: method_means(results, m) for m in methods}
-    for m, us in _latencies(results, methods, out).items():
+    for m, us in _latencies(results, methods, out, earlier_means).items():
         means[m]["velocity_us"] = us
     write_json_atomic(out / "results.json", {"means": means, "per_shape": results})
     table = markdown_report(results, means, methods)
@@ -347,7 +364,11 @@ def _write_outputs(out: Path, results, methods, shapes):
     for m in methods:
         path = out / f"grid_{m}.png"
         first_seed = means[m]["seeds"][0]
-        _grid_figure(path, [r for r in results if r["method"] == m and r.get("seed", 0) == first_seed], out)
+        rows = [r for r in results if r["method"] == m and r.get("seed", 0) == first_seed]
+        if not all(model_file(out, r).exists() for r in rows):
+            print(f"kept {path}: its model files are not in {out / 'models'} (rows kept by --update)")
+            continue
+        _grid_figure(path, rows, out)
         print(f"wrote {path}")
     print(f"wrote {out / 'README.md'} and {out / 'results.json'}")
 

@@ -121,7 +121,7 @@ def _paper_preset() -> Preset:
 
 PRESETS = {
     "tuned": lambda: Preset(description="default: invertible-by-construction g, AdamW with cosine decay, full batch, "
-                                         "a denser funnel where the demos disagree, sized for a fast certified fit (median 14 s per LASA "
+                                         "a denser funnel where the demos disagree, sized for a fast certified fit (median 9.6 s per LASA "
                                          "shape with process start and certificate on this 2-core machine)"),
     "accurate": lambda: Preset(
         ModelConfig(n_width=128),
