@@ -128,8 +128,9 @@ def main(args):
         check_method(m, () if m in BASELINES else args.set)
     out = Path(args.out)
     if args.report_only:
-        results = _select(_read_results(out), out, methods, shapes, seeds)
-        _write_outputs(out, results, methods, shapes)
+        earlier = _read_run(out)
+        results = _select(earlier["per_shape"], out, methods, shapes, seeds)
+        _write_outputs(out, results, methods, shapes, earlier.get("means", {}))
         return 0
     (out / "models").mkdir(parents=True, exist_ok=True)
     jobs = make_jobs(methods, shapes, seeds, args.set)
@@ -137,8 +138,9 @@ def main(args):
                        on_result=lambda r: _save_model(out, r))
     earlier_means = {}
     if args.update and (out / "results.json").exists():
-        earlier_means = _read_means(out)
-        results, methods, shapes = _merge(_read_results(out), results)
+        earlier = _read_run(out)
+        earlier_means = earlier.get("means", {})  # latencies of rows whose model files are elsewhere
+        results, methods, shapes = _merge(earlier["per_shape"], results)
     _write_outputs(out, results, methods, shapes, earlier_means)
     return 0
 
@@ -190,23 +192,17 @@ def _merge(earlier, new):
     return results, methods, shapes
 
 
-def _read_results(out: Path) -> list:
-    """The per-shape results of an earlier run in `out`."""
+def _read_run(out: Path) -> dict:
+    """An earlier run's ``results.json`` in `out`: its ``per_shape`` results and per-method ``means``."""
     from robot_app.errors import file_error
 
     path = out / "results.json"
     try:
-        return json.loads(path.read_text())["per_shape"]
-    except (OSError, ValueError, KeyError) as e:
+        run = json.loads(path.read_text())
+        run["per_shape"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
         raise file_error(path, f"no readable benchmark results ({e})")
-
-
-def _read_means(out: Path) -> dict:
-    """The per-method means of an earlier run in `out` (its latencies are kept by --update)."""
-    try:
-        return json.loads((out / "results.json").read_text()).get("means", {})
-    except (OSError, ValueError, AttributeError):
-        return {}
+    return run
 
 
 def _select(per_shape, out: Path, methods, shapes, seeds) -> list:
@@ -332,8 +328,8 @@ def single_state_latency_us(model, state, calls: int = LATENCY_CALLS) -> float:
 def _latencies(results, methods, out: Path, earlier_means=None) -> dict:
     """Single-state velocity latency of each method, on its first model, in this process.
 
-    A method whose model files are not in `out` (rows kept by --update from a run on another
-    machine) keeps its latency from `earlier_means`, or NaN.
+    A method whose model files are not in `out` (its rows come from a run on another machine,
+    kept by --update or reported by --report-only) keeps its latency from `earlier_means`, or NaN.
     """
     from robot_app.ds import load_model
     from robot_app.ds.lasa import load_shape
@@ -341,11 +337,11 @@ def _latencies(results, methods, out: Path, earlier_means=None) -> dict:
     lat = {}
     for m in methods:
         r = next(r for r in results if r["method"] == m)
-        if not model_file(out, r).exists():
+        path = model_file(out, r)
+        if not path.exists():
             lat[m] = (earlier_means or {}).get(m, {}).get("velocity_us", math.nan)
             continue
-        state = load_shape(r["shape"])[0].x[:1]
-        lat[m] = single_state_latency_us(load_model(model_file(out, r)), state)
+        lat[m] = single_state_latency_us(load_model(path), load_shape(r["shape"])[0].x[:1])
     return lat
 
 
@@ -366,7 +362,7 @@ def _write_outputs(out: Path, results, methods, shapes, earlier_means=None):
         first_seed = means[m]["seeds"][0]
         rows = [r for r in results if r["method"] == m and r.get("seed", 0) == first_seed]
         if not all(model_file(out, r).exists() for r in rows):
-            print(f"kept {path}: its model files are not in {out / 'models'} (rows kept by --update)")
+            print(f"kept {path}: its model files are not in {out / 'models'} (rows of an earlier run elsewhere)")
             continue
         _grid_figure(path, rows, out)
         print(f"wrote {path}")

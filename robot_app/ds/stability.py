@@ -147,18 +147,19 @@ def integrate_starts(model, starts, tol: float, horizon_s: float, box_size: floa
     active = np.arange(len(x))
     max_step = MAX_STEP_FRACTION * box_size
     dt_s = min(DT_S, getattr(model, "max_integration_step_s", None) or DT_S)
+    dist = np.linalg.norm(x - model.goal, axis=1)  # each start's distance to the goal, kept current
     while active.size:
         xa = x[active]
         k1 = velocity(xa)
         dt = np.minimum(dt_s, max_step / np.maximum(np.linalg.norm(k1, axis=1), 1e-12))
-        dist_before = np.linalg.norm(xa - model.goal, axis=1)
+        dist_before = dist[active]
         xa = rk4_step(velocity, xa, dt[:, None], k1)
         x[active] = xa
-        dist = np.linalg.norm(xa - model.goal, axis=1)
-        done = dist < tol
+        dist[active] = dist_after = np.linalg.norm(xa - model.goal, axis=1)
+        done = dist_after < tol
         bad = ~np.all(np.isfinite(xa), axis=1)
         # The moment the distance crossed tol, linear in the distance within the step.
-        fraction = np.clip((dist_before - tol) / np.maximum(dist_before - dist, 1e-300), 0.0, 1.0)
+        fraction = np.clip((dist_before - tol) / np.maximum(dist_before - dist_after, 1e-300), 0.0, 1.0)
         t_hit[active[done]] = t_row[active[done]] + (fraction * dt)[done]
         t_row[active] += dt
         active = active[~done & ~bad & (t_row[active] < horizon_s)]
