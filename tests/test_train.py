@@ -146,6 +146,45 @@ def test_rollout_loss_matches_an_independent_rk4():
 
 
 
+def test_reproduction_error_matches_the_x_space_reproduction_mapped_through_g():
+    """YReproduction (RK4 of y_dot in y) against the model's own x-space rollout (x_dot = J^-1 y_dot), then g."""
+    from robot_app.ds.model import LyapunovNet
+    from robot_app.ds.rollout import reproduce
+    from robot_app.ds.train import YReproduction, fit_normalisation
+
+    demos = synthetic_stroke(n_demos=3, k=200)
+    torch.manual_seed(0)
+    net = LyapunovNet(ModelConfig(width=8, n_width=16)).double()
+    norm = fit_normalisation(demos)
+    model = LyapunovDS(net, norm.goal, norm.scale, UNITS)
+    stride = 2
+    got = YReproduction(net, demos, norm, stride, torch.float64).error(net)
+    distances = []
+    for tr, xs in zip(demos, reproduce(model, demos)):
+        y_repro, y_demo = (model.transform(p[::stride]) for p in (xs, tr.x))
+        distances.append(np.linalg.norm(y_repro - y_demo, axis=1)[1:])
+    expected = np.mean(np.concatenate(distances))
+    assert expected > 0.05  # an untrained field: far from the demos, so the check is not trivially 0 = 0
+    assert got == pytest.approx(expected, rel=1e-3)
+
+
+def test_selection_by_reproduction_keeps_the_best_reproducing_state(tmp_path):
+    """With select_by=reproduction the dynamics phase's validation column is that error, and the model its minimum."""
+    import csv
+
+    from robot_app.ds.train import YReproduction, fit_normalisation
+
+    demos = synthetic_stroke()
+    preset = small_preset()
+    preset.train.select_by = "reproduction"
+    model = train(demos, preset, UNITS, log_path=tmp_path / "log.csv", progress=False)
+    with open(tmp_path / "log.csv") as f:
+        errors = [float(row["val_loss"]) for row in csv.DictReader(f) if row["phase"] == "dynamics"]
+    final = YReproduction(model.net, demos, fit_normalisation(demos), preset.train.stride, torch.float64).error(model.net)
+    assert final == pytest.approx(min(errors), rel=1e-4)
+    assert final < 0.5 * errors[0]
+
+
 def test_demo_disagreement_is_the_distance_to_the_nearest_other_demo():
     from robot_app.ds.train import Normalisation, demo_disagreement
 

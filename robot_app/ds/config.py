@@ -7,6 +7,7 @@ from robot_app.errors import UserError
 ARCHITECTURES = ("invertible", "faithful")
 DYNAMICS = ("learned", "linear")
 SCHEDULES = ("cosine", "exponential", "constant")
+SELECTIONS = ("velocity", "reproduction")
 OPTIMIZERS = ("lbfgs", "adamw")  # of the frozen-g dynamics phase (every other phase uses AdamW)
 
 
@@ -65,7 +66,8 @@ class TrainConfig:
     freeze_g: bool = True             # phase 2 trains n alone with g fixed (False: everything jointly)
     iterations: int = 1000            # phase 2: the velocity fit's maximum optimiser steps (AdamW) or loss evaluations (L-BFGS)
     rollout_iterations: int = 0       # phase 3 (AdamW, n alone, g frozen): velocity loss + y-space rollout loss (0: none)
-    rollout_steps: int = 4            # phase 3: RK4 steps per window, each `stride` demo samples long
+    rollout_steps: int = 4            # phase 3: RK4 steps per window
+    rollout_step_samples: int = 0     # phase 3: demo samples per RK4 step (0: `stride`); windows start every `stride` samples
     rollout_weight: float = 1.0       # phase 3: weight of the rollout loss (position error / window duration, squared)
     finetune_iterations: int = 0      # phase 4: everything jointly (after a frozen-g phase 2)
     finetune_lr: float = 5e-4         # phase 3's starting learning rate
@@ -74,6 +76,7 @@ class TrainConfig:
     tube_copies: int = 1              # phase 2: scattered copies of each training sample (2 measured no better, 14 % slower)
     tube_focus_copies: int = 1        # phase 2: this many times the samples again, scattered around samples drawn in proportion to how far the nearest other demo is
     time_scaling: bool = False        # fit every demo retimed to the mean duration (velocities scaled by duration / mean)
+    select_by: str = "velocity"       # phase 2's validation (best state, early stopping): "velocity" (held-out velocity loss) or "reproduction" (the demos reproduced from their starts, mean distance to the demo at the same time)
     batch_size: int = 0               # 0: full batch of the training points; else random mini-batches
     stride: int = 10                  # train on every stride-th demo sample; validate on those offset by stride // 2
     eval_every: int = 25              # iterations between validation checks (and log rows)
@@ -87,14 +90,16 @@ class TrainConfig:
             raise UserError(f"need lr > 0 and iterations >= 1, got {self.lr}, {self.iterations}")
         if self.schedule not in SCHEDULES:
             raise UserError(f"schedule must be one of {SCHEDULES}, got '{self.schedule}'")
-        if self.rollout_iterations < 0 or self.rollout_steps < 1 or self.rollout_weight < 0:
-            raise UserError("need rollout_iterations >= 0, rollout_steps >= 1 and rollout_weight >= 0")
+        if self.rollout_iterations < 0 or self.rollout_steps < 1 or self.rollout_weight < 0 or self.rollout_step_samples < 0:
+            raise UserError("need rollout_iterations >= 0, rollout_steps >= 1, rollout_step_samples >= 0 and rollout_weight >= 0")
         if self.stride < 1 or self.batch_size < 0 or self.eval_every < 1 or min(self.tube_copies, self.tube_focus_copies) < 0:
             raise UserError("need stride >= 1, batch_size >= 0, eval_every >= 1, tube_copies >= 0, tube_focus_copies >= 0")
         if self.dynamics_optimizer not in OPTIMIZERS:
             raise UserError(f"dynamics_optimizer must be one of {OPTIMIZERS}, got '{self.dynamics_optimizer}'")
         if self.dynamics_optimizer == "lbfgs" and self.batch_size:
             raise UserError("the lbfgs optimizer is full-batch: use dynamics_optimizer=adamw with batch_size > 0")
+        if self.select_by not in SELECTIONS:
+            raise UserError(f"select_by must be one of {SELECTIONS}, got '{self.select_by}'")
         if self.dtype not in ("float32", "float64"):
             raise UserError(f"dtype must be float32 or float64, got '{self.dtype}'")
 

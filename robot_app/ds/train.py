@@ -37,9 +37,11 @@ from tqdm import tqdm
 
 from robot_app.ds import config as cfgmod
 from robot_app.ds.data import Trajectory, check_same_dim, common_goal
+from robot_app.ds.fastpath import NumpyField
 from robot_app.ds.model import LyapunovDS, LyapunovNet
 from robot_app.ds.nets import exact_spectral_norms, power_iteration
 from robot_app.ds.optim import FlatAdamW, flat_gradient
+from robot_app.ds.rollout import rk4_step
 from robot_app.io.atomic import write_bytes_atomic
 
 MIN_IMPROVEMENT = 0.005    # early stopping: relative validation improvement that resets patience
@@ -198,14 +200,15 @@ class YRollout:
     """Multiple shooting in y-space: short RK4 windows of y_dot from demo points, against the demo.
 
     With g frozen, the demos map once to y_k = g(x_k). A window starts at every `stride`-th
-    sample of a demo and takes `rollout_steps` RK4 steps of `stride` samples (that demo's time
-    step); the loss is the mean squared distance between the window's states and the demo's
+    sample of a demo and takes `rollout_steps` RK4 steps of `rollout_step_samples` samples (that
+    demo's time step; 0: `stride`); the loss is the mean squared distance between the window's states and the demo's
     y at the same samples, divided by the squared window duration (so it reads as a squared
     velocity, like the velocity loss). Each step costs four passes of n and nothing of g.
     """
 
     def __init__(self, net, trajectories, norm: Normalisation, tc: cfgmod.TrainConfig, dtype):
-        span = tc.stride * tc.rollout_steps
+        step = tc.rollout_step_samples or tc.stride
+        span = step * tc.rollout_steps
         starts, targets, dts = [], [], []
         with torch.no_grad():
             for tr in trajectories:
@@ -215,8 +218,8 @@ class YRollout:
                 y = net.transform(x, jacobian=False)[0]
                 k0 = torch.arange(0, len(tr.x) - span, tc.stride)
                 starts.append(y[k0])
-                targets.append(torch.stack([y[k0 + h * tc.stride] for h in range(1, tc.rollout_steps + 1)], dim=1))
-                dts.append(torch.full((len(k0), 1), tc.stride * float(tr.dt_s), dtype=dtype))
+                targets.append(torch.stack([y[k0 + h * step] for h in range(1, tc.rollout_steps + 1)], dim=1))
+                dts.append(torch.full((len(k0), 1), step * float(tr.dt_s), dtype=dtype))
         self.empty = not starts
         if not self.empty:
             self.y0, self.targets, self.dt = torch.cat(starts), torch.cat(targets), torch.cat(dts)
@@ -233,6 +236,40 @@ class YRollout:
             err = err + torch.sum((y - self.targets[:, h]) ** 2, dim=1)
         duration = self.dt[:, 0] * self.targets.shape[1]
         return torch.mean(err / self.targets.shape[1] / duration ** 2)
+
+
+class YReproduction:
+    """The demos reproduced in y-space from their first samples, against the demos at the same times.
+
+    With g frozen, y(t) = g(x(t)) exactly when x follows the field, so a reproduction can be
+    integrated in y with passes of n alone (NumPy, float64: at 7 states torch's per-call cost
+    would dominate). Every demo's y = g(x) is computed once; the reproduction takes RK4 steps
+    of `stride` samples of that demo's time step, and `error` is the mean over demos and steps
+    of |y_reproduced - y_demo| (normalised units): the time-indexed error that SEA measures,
+    in y rather than x.
+    """
+
+    def __init__(self, net, trajectories, norm: Normalisation, stride: int, dtype):
+        steps = [(len(tr.x) - 1) // stride for tr in trajectories]
+        self.targets = np.zeros((len(trajectories), max(steps) + 1, norm.goal.shape[0]))
+        self.mask = np.zeros((len(trajectories), max(steps) + 1))
+        with torch.no_grad():
+            for i, tr in enumerate(trajectories):
+                x = torch.tensor((tr.x[::stride][: steps[i] + 1] - norm.goal) / norm.scale, dtype=dtype)
+                self.targets[i, : steps[i] + 1] = net.transform(x, jacobian=False)[0].double().numpy()
+                self.mask[i, : steps[i] + 1] = 1.0
+        self.dt = np.array([[stride * tr.dt_s] for tr in trajectories])
+
+    def error(self, net) -> float:
+        """Mean distance between the reproductions and the demos at the same samples."""
+        field = NumpyField.from_net(net)
+        y = self.targets[:, 0]
+        rows = [y]
+        for _ in range(1, self.targets.shape[1]):
+            y = rk4_step(field.y_dot, y, self.dt)
+            rows.append(y)
+        dist = np.linalg.norm(np.stack(rows, axis=1) - self.targets, axis=2)
+        return float(np.sum(self.mask[:, 1:] * dist[:, 1:]) / np.sum(self.mask[:, 1:]))
 
 
 def _optimise(net, params, batch_loss, val_loss, n_points: int, iterations: int, lr0: float,
@@ -405,7 +442,11 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
                     spread = demo_disagreement(trajectories, norm, tc.stride) if tc.tube_focus_copies else None
                     fit_set = _concat(train_set, tube_samples(train_set, tc, spread))
                 fit, check, dynamics_set = FrozenG(net, fit_set), FrozenG(net, val_set), fit_set
-                args = (net.n.parameters(), lambda idx: fit.loss(net, idx), lambda: check.loss(net), tc.lr)
+                if tc.select_by == "reproduction":
+                    select = YReproduction(net, trajectories, norm, tc.stride, dtype).error
+                else:
+                    select = check.loss
+                args = (net.n.parameters(), lambda idx: fit.loss(net, idx), lambda: select(net), tc.lr)
             elif phase == "rollout":
                 shooting, fit_set = YRollout(net, trajectories, norm, tc, dtype), dynamics_set
                 if shooting.empty:
