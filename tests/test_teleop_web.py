@@ -93,6 +93,14 @@ def _start_recorder(tmp_path):
 
 
 @pytest.mark.skipif(bool(missing_browser()), reason=missing_browser() or "")
+def _pen_readout_m(driver):
+    """The pen position the page shows ("u 12.3 mm, v -4.5 mm"), in metres, or None before the first state."""
+    from selenium.webdriver.common.by import By
+
+    m = re.match(r"u (-?[\d.]+) mm, v (-?[\d.]+) mm", driver.find_element(By.ID, "pen").text)
+    return None if m is None else np.array([float(m.group(1)), float(m.group(2))]) * 1e-3
+
+
 def test_a_pen_stroke_drawn_in_chromium_is_recorded_by_the_robot(tmp_path):
     from selenium.webdriver.common.actions import interaction
     from selenium.webdriver.common.actions.action_builder import ActionBuilder
@@ -122,7 +130,11 @@ def test_a_pen_stroke_drawn_in_chromium_is_recorded_by_the_robot(tmp_path):
             actions.pointer_action.move_to(board, int(dx), int(dy))
         actions.pointer_action.pointer_up()
         actions.perform()
-        time.sleep(1.0)  # the pen catches up with the last point
+        # the robot's pen catches up with the last point, as the page's readout shows (not a fixed sleep: under load it lags)
+        px_per_m = min(width / BOARD[0], height / BOARD[1])
+        drawn_board_m = np.column_stack([offsets[:, 0], -offsets[:, 1]]) / px_per_m
+        WebDriverWait(driver, 20).until(lambda d: _pen_readout_m(d) is not None
+                                        and np.linalg.norm(_pen_readout_m(d) - drawn_board_m[-1]) < 1e-3)
         driver.find_element(By.ID, "view")  # the camera view element is on the page
         shot = tmp_path / "pad.png"
         driver.save_screenshot(str(shot))
@@ -138,9 +150,7 @@ def test_a_pen_stroke_drawn_in_chromium_is_recorded_by_the_robot(tmp_path):
     assert code == 0, err
     assert console == []
     assert frame_w == 320  # a JPEG of the arm arrived from the simulation's camera
-    # the page maps its whole drawing area onto the board, aspect kept and centred
-    px_per_m = min(width / BOARD[0], height / BOARD[1])
-    drawn_board_m = np.column_stack([offsets[:, 0], -offsets[:, 1]]) / px_per_m
+    # the page maps its whole drawing area onto the board, aspect kept and centred (drawn_board_m above)
     demo = read_demo(tmp_path / "demos" / "pad" / "demo_000.npz", 100.0)
     p = demo["p_board_m"]
     moving = np.linalg.norm(p - p[0], axis=1) > 1e-3
