@@ -111,3 +111,23 @@ def test_times_to_converge_match_the_exponential_decay(rate):
     # RK4 at these steps is exact to ~1e-5 relative; the crossing is interpolated within a step
     # (linear in the distance), so the error is a small fraction of the 0.1 s step.
     np.testing.assert_allclose(t_hit, expected, atol=0.02)
+
+
+class _FastSpin:
+    """Circles the goal at 10^7 rad/s and never arrives: RK4 steps capped to 2 % of the box shrink to nanoseconds."""
+
+    goal = np.zeros(2)
+    units = "mm"
+
+    def velocity(self, x):
+        x = np.asarray(x) - self.goal
+        return 1e7 * np.stack([-x[:, 1], x[:, 0]], axis=1)
+
+
+def test_a_start_whose_steps_shrink_to_nothing_is_not_converged_instead_of_running_forever():
+    from robot_app.ds.stability import converge_from
+
+    starts = np.random.default_rng(5).uniform(-50.0, 50.0, size=(3, 2))
+    # 60 s at ~4e-9 s per step would be ~10^10 steps; the cap ends it after MAX_STEPS
+    conv = converge_from(_FastSpin(), starts, 1.0, horizon_s=60.0, box_size=100.0)
+    assert conv["converged_fraction"] == 0.0 and conv["not_converged"] == 3 and conv["nonfinite"] == 0

@@ -7,7 +7,8 @@ On a dense grid over the demo box enlarged 1.5x (about its centre):
 From `N_STARTS` seeded random starts in the same box: the fraction that reach `TOL_M` of the
 goal within `horizon_s`, integrated with RK4 (steps of `DT_S`, or of the model's own
 ``max_integration_step_s`` if smaller, capped so no step moves more than `MAX_STEP_FRACTION` of
-the box), and the time each took (the crossing interpolated within its last step).
+the box, and at most `MAX_STEPS` steps per start), and the time each took (the crossing
+interpolated within its last step).
 
 Violations and margins are reported, not only pass/fail; ``passed`` is the conjunction, which
 also asks for finite velocity errors and positive time bounds (`failed_checks` names what failed).
@@ -30,6 +31,7 @@ TOL_M = 1e-3              # convergence tolerance: 1 mm in physical units
 HORIZON_FACTOR = 10.0     # horizon = this times the longest demo duration
 DT_S = 0.1                # nominal RK4 step for the random starts, or a model's `max_integration_step_s` if smaller (0.05: 30 LASA models' starts 47 s instead of 30 s)
 MAX_STEP_FRACTION = 0.02  # no RK4 step moves more than this fraction of the box size (0.01: 35 % more field evaluations, times to converge within 0.05 s)
+MAX_STEPS = 20_000        # a start still out after this many RK4 steps counts as not converged (a field fast enough somewhere to shrink its steps to horizon / 20,000; one faithful Snake model's starts ran for over 17 min without it)
 
 FD_STEP_FRACTION = 1e-6   # central-difference step of V along f, as a fraction of the box size
 
@@ -136,7 +138,8 @@ def convergence_time_bound(model, y_box: float, singular_value_bound: float) -> 
 
 
 def integrate_starts(model, starts, tol: float, horizon_s: float, box_size: float):
-    """RK4 from each start until it is within `tol` of the goal, non-finite, or `horizon_s` passes.
+    """RK4 from each start until it is within `tol` of the goal, non-finite, `horizon_s` passes
+    or it has taken `MAX_STEPS` steps.
 
     Returns the final states (N, d) and each start's time to converge (N,), NaN where it did not.
     """
@@ -148,7 +151,9 @@ def integrate_starts(model, starts, tol: float, horizon_s: float, box_size: floa
     max_step = MAX_STEP_FRACTION * box_size
     dt_s = min(DT_S, getattr(model, "max_integration_step_s", None) or DT_S)
     dist = np.linalg.norm(x - model.goal, axis=1)  # each start's distance to the goal, kept current
-    while active.size:
+    for _ in range(MAX_STEPS):
+        if not active.size:
+            break
         xa = x[active]
         k1 = velocity(xa)
         dt = np.minimum(dt_s, max_step / np.maximum(np.linalg.norm(k1, axis=1), 1e-12))
