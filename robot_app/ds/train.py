@@ -16,7 +16,9 @@ early stopping on held-out demo samples, gradient clipping and recovery from div
    plus a multiple-shooting loss in y-space (`YRollout`), at ``finetune_lr``.
 4. ``finetune`` (``finetune_iterations``): everything jointly at ``finetune_lr``.
 
-With ``time_scaling`` every demo is first retimed to the demos' mean duration.
+With ``time_scaling`` every demo is first retimed to the demos' mean duration. With
+``select_by="reproduction"`` phase 2 validates on the demos reproduced in y-space from their
+first samples (`YReproduction`) instead of the held-out velocity loss.
 
 While a phase trains g, its Lipschitz layers use power-iteration estimates of their spectral
 norms (`robot_app.ds.nets.power_iteration`), exact again at the phase's end. The frozen-g
