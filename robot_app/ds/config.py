@@ -132,7 +132,7 @@ PRESETS = {
         ModelConfig(n_width=128),
         TrainConfig(warmup_iterations=1000, iterations=3000, min_iterations=1200, patience=400),
         "the default network with a 128-wide n, 1000 energy and up to 3000 velocity iterations (the default until "
-        "issue 12: about 5x slower, more accurate; see README)",
+        "issue 12: about 4x slower, more accurate; see README)",
     ),
     "faithful": lambda: Preset(
         ModelConfig(architecture="faithful", center_n=False, blocks=1, n_activation="softplus", smooth_projection=0.0),
