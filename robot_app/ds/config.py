@@ -115,9 +115,11 @@ class Preset:
 
 def _paper_preset() -> Preset:
     # Section IV: AdamW, lr 1e-5 decayed by 0.99, 2000 iterations, mini-batches of 64;
-    # the faithful g and n without the n(0) fix.
+    # the faithful g and n without the n(0) fix. The paper gives no widths: n keeps the 128 it
+    # had before the default's n became 64 wide (at lr 1e-5 the narrower n scored 569 mm² on LASA, not 438).
     return Preset(
-        ModelConfig(architecture="faithful", center_n=False, blocks=1, n_activation="softplus", smooth_projection=0.0),
+        ModelConfig(architecture="faithful", center_n=False, blocks=1, n_activation="softplus", smooth_projection=0.0,
+                    n_width=128),
         TrainConfig(dynamics_optimizer="adamw", warmup_iterations=0, freeze_g=False, lr=1e-5, schedule="exponential", lr_decay=0.99, decay_every=20, iterations=2000,
                     batch_size=64, stride=1, patience=10**9, min_iterations=0),
         "the paper's own setting: faithful network, AdamW lr 1e-5 x 0.99, 2000 iterations of batch 64",
