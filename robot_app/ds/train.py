@@ -43,7 +43,7 @@ from robot_app.ds.fastpath import NumpyField
 from robot_app.ds.model import LyapunovDS, LyapunovNet
 from robot_app.ds.nets import exact_spectral_norms, power_iteration
 from robot_app.ds.optim import FlatAdamW, flat_gradient
-from robot_app.ds.rollout import rk4_step
+from robot_app.ds.rollout import rk4_step, rollout
 from robot_app.io.atomic import write_bytes_atomic
 
 MIN_IMPROVEMENT = 0.005    # early stopping: relative validation improvement that resets patience
@@ -230,11 +230,7 @@ class YRollout:
         """Mean over windows and steps of |y_window - y_demo|^2 / window duration^2."""
         y, err = self.y0, 0.0
         for h in range(self.targets.shape[1]):
-            k1 = net.y_dot(y)
-            k2 = net.y_dot(y + 0.5 * self.dt * k1)
-            k3 = net.y_dot(y + 0.5 * self.dt * k2)
-            k4 = net.y_dot(y + self.dt * k3)
-            y = y + self.dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+            y = rk4_step(net.y_dot, y, self.dt)
             err = err + torch.sum((y - self.targets[:, h]) ** 2, dim=1)
         duration = self.dt[:, 0] * self.targets.shape[1]
         return torch.mean(err / self.targets.shape[1] / duration ** 2)
@@ -260,17 +256,12 @@ class YReproduction:
                 x = torch.tensor((tr.x[::stride][: steps[i] + 1] - norm.goal) / norm.scale, dtype=dtype)
                 self.targets[i, : steps[i] + 1] = net.transform(x, jacobian=False)[0].double().numpy()
                 self.mask[i, : steps[i] + 1] = 1.0
-        self.dt = np.array([[stride * tr.dt_s] for tr in trajectories])
+        self.dt = np.array([stride * tr.dt_s for tr in trajectories])
 
     def error(self, net) -> float:
         """Mean distance between the reproductions and the demos at the same samples."""
-        field = NumpyField.from_net(net)
-        y = self.targets[:, 0]
-        rows = [y]
-        for _ in range(1, self.targets.shape[1]):
-            y = rk4_step(field.y_dot, y, self.dt)
-            rows.append(y)
-        dist = np.linalg.norm(np.stack(rows, axis=1) - self.targets, axis=2)
+        paths = rollout(NumpyField.from_net(net).y_dot, self.targets[:, 0], self.dt, self.targets.shape[1])
+        dist = np.linalg.norm(paths - self.targets, axis=2)
         return float(np.sum(self.mask[:, 1:] * dist[:, 1:]) / np.sum(self.mask[:, 1:]))
 
 
