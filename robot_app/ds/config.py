@@ -23,7 +23,7 @@ class ModelConfig:
     n_width: int = 64                 # hidden width of n (the accurate preset: 128)
     n_depth: int = 3                  # layers of n
     n_activation: str = "tanh"        # activation of n: "tanh" (fits sharp turns far better) or "softplus" (the paper)
-    blocks: int = 2                   # invertible only: residual blocks x + m1_k(x) composed in stage 1 (the accurate preset: 3)
+    blocks: int = 2                   # invertible only: residual blocks x + m1_k(x) composed in stage 1
     m1_bias: bool = True              # invertible only: biases in m1's hidden layers, using m1_k(x) - m1_k(0)
     lipschitz: float = 0.9            # invertible only: bound on each residual branch (< 1), and on stage 2's perturbation
     beta: float = 0.1                 # minimum energy decay: y^T y_dot <= -beta y^T y (1/s)
@@ -131,10 +131,10 @@ PRESETS = {
                                          "a denser funnel where the demos disagree, sized for a fast certified fit (median 9.6 s per LASA "
                                          "shape with process start and certificate on this 2-core machine)"),
     "accurate": lambda: Preset(
-        ModelConfig(n_width=128, blocks=3),
+        ModelConfig(n_width=128),
         TrainConfig(warmup_iterations=1000, iterations=3000, min_iterations=1200, patience=400),
-        "the default network with a third residual block in g and a 128-wide n, 1000 energy and up to 3000 "
-        "velocity iterations (about 4x slower than the default, more accurate; see README)",
+        "the default network with a 128-wide n, 1000 energy and up to 3000 velocity iterations (the default until "
+        "issue 12: about 4x slower, more accurate; see README)",
     ),
     "faithful": lambda: Preset(
         ModelConfig(architecture="faithful", center_n=False, blocks=1, n_activation="softplus", smooth_projection=0.0),
