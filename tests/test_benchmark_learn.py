@@ -4,7 +4,7 @@ import json
 import subprocess
 import sys
 
-from robot_app.benchmarks.learn import parse_split
+from robot_app.benchmarks.learn import parse_split, summarise, target_median_wall_s
 
 PRINTED_ROUNDING_S = 0.05  # learn prints its split with one decimal
 SHORT = ["--set", "train.warmup_iterations=20", "--set", "train.iterations=30", "--set", "train.min_iterations=10"]
@@ -45,3 +45,14 @@ def test_benchmark_learn_refuses_an_unknown_shape(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip().startswith("error:") and "Nope" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_accurate_is_held_to_its_own_budget():
+    rows = [{"wall_s": w, "cpu_s": w, "returncode": 0, "certified": True} for w in (30.0, 40.0, 50.0)]
+    accurate = summarise(rows, target_median_wall_s("accurate"))
+    default = summarise(rows, target_median_wall_s("tuned"))
+    assert (accurate["target_median_wall_s"], accurate["target_met"]) == (60.0, True)
+    assert (default["target_median_wall_s"], default["target_met"]) == (10.0, False)
+    assert accurate["median_wall_s"] == 40.0
+    failed = summarise([*rows, {"wall_s": 1.0, "cpu_s": 1.0, "returncode": 1}], 60.0)
+    assert not failed["target_met"]  # a shape that failed never meets the target

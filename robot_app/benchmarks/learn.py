@@ -2,9 +2,9 @@
 
 ``python -m robot_app benchmark learn [--shapes A,B] [--preset tuned] [--seed 0] [--out results/learn]``
 
-Target (learning issue, part 2): ``python -m robot_app learn --lasa SHAPE -o m.pt`` (7 demos,
-default preset) completes in <= 10 s wall, process start to certified model file, as the
-median over the 30 shapes on this 2-core machine. The shapes run one after another (nothing
+Targets (learning issue, parts 2 and 3): ``python -m robot_app learn --lasa SHAPE -o m.pt`` (7
+demos, default preset) completes in <= 10 s wall, process start to certified model file, as the
+median over the 30 shapes on this 2-core machine; with ``--preset accurate``, in <= 60 s. The shapes run one after another (nothing
 else of this benchmark runs beside them); each row gives the process's wall and CPU time and
 the split `learn` prints (startup, energy, dynamics, certificate, files in place).
 """
@@ -23,8 +23,14 @@ from pathlib import Path
 from robot_app.benchmarks.execute import _load
 
 OUT_DIR = Path("results/learn")
-TARGET_MEDIAN_WALL_S = 10.0
+TARGET_MEDIAN_WALL_S = 10.0                    # the default preset
+PRESET_TARGET_MEDIAN_WALL_S = {"accurate": 60.0}  # presets the issue gives a budget of their own
 SPLIT_LINE = re.compile(r"^time \(wall s\): (.*?) \(startup")
+
+
+def target_median_wall_s(preset: str) -> float:
+    """The median wall time per shape that `preset` is held to, seconds."""
+    return PRESET_TARGET_MEDIAN_WALL_S.get(preset, TARGET_MEDIAN_WALL_S)
 
 
 def add_parser(suites):
@@ -74,10 +80,11 @@ def time_learn(shape: str, preset: str, seed: int, folder: Path, overrides=()) -
 
 
 def format_table(rows, summary: dict, preset: str) -> str:
+    """Markdown table of the rows; `preset` is the label (the preset name and its --set overrides)."""
     names = [k for k in ("startup", "energy", "dynamics", "certificate", "files in place")
              if any(k in r["split_s"] for r in rows)]
     lines = [f"## `learn --lasa SHAPE --preset {preset}`, one process per shape "
-             f"(target: median wall <= {TARGET_MEDIAN_WALL_S:.0f} s)", "",
+             f"(target: median wall <= {summary['target_median_wall_s']:.0f} s)", "",
              "| shape | wall s | CPU s | " + " | ".join(names) + " | certified | load avg |",
              "|---|---:|---:|" + "---:|" * len(names) + "---|---|"]
     for r in rows:
@@ -91,14 +98,14 @@ def format_table(rows, summary: dict, preset: str) -> str:
     return "\n".join(lines)
 
 
-def summarise(rows) -> dict:
+def summarise(rows, target_s: float = TARGET_MEDIAN_WALL_S) -> dict:
     walls = [r["wall_s"] for r in rows]
     median = statistics.median(walls)
     ok = all(r["returncode"] == 0 for r in rows)
     return {"shapes": len(rows), "median_wall_s": median, "max_wall_s": max(walls),
             "median_cpu_s": statistics.median(r["cpu_s"] for r in rows),
             "certified": sum(bool(r.get("certified")) for r in rows),
-            "target_met": ok and median <= TARGET_MEDIAN_WALL_S}
+            "target_median_wall_s": target_s, "target_met": ok and median <= target_s}
 
 
 def main(args):
@@ -124,7 +131,7 @@ def main(args):
             if r["returncode"] != 0:
                 raise UserError(f"learn --lasa {shape} failed (exit {r['returncode']}): "
                                 f"{r['stderr'].strip().splitlines()[-1:]}")
-    summary = summarise(rows)
+    summary = summarise(rows, target_median_wall_s(args.preset))
     table = format_table(rows, summary, " ".join([args.preset, *(f"--set {o}" for o in args.set)]))
     print(table)
     write_json_atomic(out / "results.json", {"preset": args.preset, "seed": args.seed, "overrides": args.set,
