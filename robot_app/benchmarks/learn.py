@@ -4,7 +4,8 @@
 
 Targets (learning issue, parts 2 and 3): ``python -m robot_app learn --lasa SHAPE -o m.pt`` (7
 demos, default preset) completes in <= 10 s wall, process start to certified model file, as the
-median over the 30 shapes on this 2-core machine; with ``--preset accurate``, in <= 60 s. The shapes run one after another (nothing
+median over the 30 shapes on this 2-core machine; ``--preset accurate`` in <= 60 s (each
+preset's ``learn_budget_s``). The shapes run one after another (nothing
 else of this benchmark runs beside them); each row gives the process's wall and CPU time and
 the split `learn` prints (startup, energy, dynamics, certificate, files in place).
 """
@@ -23,14 +24,15 @@ from pathlib import Path
 from robot_app.benchmarks.execute import _load
 
 OUT_DIR = Path("results/learn")
-TARGET_MEDIAN_WALL_S = 10.0                    # the default preset
-PRESET_TARGET_MEDIAN_WALL_S = {"accurate": 60.0}  # presets the issue gives a budget of their own
+TARGET_MEDIAN_WALL_S = 10.0  # methods that are not Lyapunov presets (the baselines) are held to the default's budget
 SPLIT_LINE = re.compile(r"^time \(wall s\): (.*?) \(startup")
 
 
 def target_median_wall_s(preset: str) -> float:
-    """The median wall time per shape that `preset` is held to, seconds."""
-    return PRESET_TARGET_MEDIAN_WALL_S.get(preset, TARGET_MEDIAN_WALL_S)
+    """The median wall time per shape that `preset` (or a baseline method) is held to, seconds."""
+    from robot_app.ds.config import PRESETS
+
+    return PRESETS[preset]().learn_budget_s if preset in PRESETS else TARGET_MEDIAN_WALL_S
 
 
 def add_parser(suites):
@@ -98,7 +100,7 @@ def format_table(rows, summary: dict, preset: str) -> str:
     return "\n".join(lines)
 
 
-def summarise(rows, target_s: float = TARGET_MEDIAN_WALL_S) -> dict:
+def summarise(rows, target_s: float) -> dict:
     walls = [r["wall_s"] for r in rows]
     median = statistics.median(walls)
     ok = all(r["returncode"] == 0 for r in rows)

@@ -111,6 +111,11 @@ class Preset:
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     description: str = ""
+    learn_budget_s: float = 10.0  # median wall time of `learn --lasa SHAPE` the preset is held to (`benchmark learn`), s
+
+    def __post_init__(self):
+        if self.learn_budget_s <= 0:
+            raise UserError(f"learn_budget_s must be > 0, got {self.learn_budget_s}")
 
 
 def _paper_preset() -> Preset:
@@ -135,6 +140,7 @@ PRESETS = {
         TrainConfig(warmup_iterations=1000, iterations=3000, min_iterations=1200, patience=400),
         "the default network with a 128-wide n, 1000 energy and up to 3000 velocity iterations (the default until "
         "issue 12: about 4x slower, more accurate; see README)",
+        learn_budget_s=60.0,
     ),
     "faithful": lambda: Preset(
         ModelConfig(architecture="faithful", center_n=False, blocks=1, n_activation="softplus", smooth_projection=0.0),
