@@ -5,6 +5,7 @@ instead of a fixed sleep, so it holds on a loaded machine as on an idle one.
 """
 
 import json
+import os
 import signal
 
 import numpy as np
@@ -39,10 +40,14 @@ def _old_skill(folder, n=5) -> dict:
     return _snapshot(folder)
 
 
-def _interrupt(watch, sig):
-    """Send `sig`, wait for the process; returns its stderr. Checks exit 130, no traceback, no process left."""
+def _interrupt(watch, sig, group=False):
+    """Send `sig` (to the process group with `group`, as a terminal's Ctrl-C does), wait for the process;
+    returns its stderr. Checks exit 130, no traceback, no process left."""
     pids = descendants(watch.proc.pid)
-    watch.proc.send_signal(sig)
+    if group:
+        os.killpg(watch.proc.pid, sig)  # the process leads its own session (start_new_session)
+    else:
+        watch.proc.send_signal(sig)
     err = watch.finish(timeout_s=120)
     assert watch.proc.returncode == 130, err[-2000:]
     assert "Traceback" not in err and "interrupted" in err
@@ -167,3 +172,29 @@ def test_interrupted_video_stops_the_workers(tmp_path, calibration, sig, force):
         assert not (runs / "r" / "video.mp4").exists()
         with np.load(runs / "r" / "log.npz", allow_pickle=False) as z:
             assert len(z["t_s"]) > 0
+
+
+# ----- Ctrl-C in a terminal: SIGINT reaches every process of the group ----------------------
+def test_terminal_ctrl_c_during_the_video_render(tmp_path, calibration):
+    from test_execute_errors import _model_file
+
+    runs = tmp_path / "runs"
+    watch = Watch(cli(tmp_path, "execute", _model_file(tmp_path / "m.pt"), "--allow-uncertified", "--start",
+                      "0.03,0.02", "--time-limit", "2", "--calibration", calibration, "--runs-dir", runs, "--name",
+                      "r", "--workers", "2", start_new_session=True))
+    watch.wait_for(lambda w: any(runs.rglob(".video.mp4.*.mp4")) and w.progress() >= 1, 300,
+                   "video frames being encoded")
+    _interrupt(watch, signal.SIGINT, group=True)
+    assert temp_files(runs) == [] and not (runs / "r" / "video.mp4").exists()
+
+
+def test_terminal_ctrl_c_during_a_grid_run(tmp_path, calibration):
+    from report_fixtures import tiny_model_file
+
+    runs = tmp_path / "runs"
+    watch = Watch(cli(tmp_path, "execute", tiny_model_file(tmp_path / "m.pt"), "--grid", "4", "--allow-uncertified",
+                      "--time-limit", "4", "--calibration", calibration, "--runs-dir", runs, "--name", "g",
+                      "--workers", "2", start_new_session=True))
+    watch.wait_for(lambda w: w.progress() >= 2, 300, "grid starts finishing")
+    _interrupt(watch, signal.SIGINT, group=True)
+    assert temp_files(runs) == [] and not (runs / "g").exists()

@@ -33,6 +33,7 @@ INSET_ORIGIN_PX = (10, 10)  # top-left corner of the field inset (x, y)
 INSET_WIDTH_PX = 200
 CAPTION_HEIGHT_PX = 44
 CHUNK_FRAMES = 6  # frames per worker task
+STOP_GRACE_S = 30.0  # an abandoned render lets its workers finish their chunks this long before killing them
 SUBPIXEL_SHIFT = 4  # cv2 fixed-point bits for anti-aliased polylines
 CAMERA_OFFSET_M = (-0.9, -0.5, 0.85)  # review camera: from the board centre, world frame (above the robot's right)
 CAMERA_FOV_DEG = 50.0
@@ -294,11 +295,22 @@ def _init_pool_worker(job):
 
 
 def _stop_pool(pool, abandon: bool) -> None:
-    """Shut the pool down; when abandoning (interrupt, error) terminate its processes first."""
+    """Shut the pool down; when abandoning (interrupt, error) cancel the queued chunks and let the running ones end.
+
+    A worker killed while it sends its frames leaves half a message in the result pipe, and the
+    executor's reader thread waits for the rest forever (a hung Ctrl-C). So workers are only
+    killed if they are still running `STOP_GRACE_S` after the shutdown.
+    """
+    workers = list((pool._processes or {}).values())  # no public handle on the processes
+    pool.shutdown(wait=not abandon, cancel_futures=True)
     if abandon:
-        for proc in list(getattr(pool, "_processes", {}).values()):  # no public terminate before Python 3.14
-            proc.terminate()
-    pool.shutdown(wait=True, cancel_futures=True)
+        deadline = time.monotonic() + STOP_GRACE_S
+        for proc in workers:
+            proc.join(max(0.0, deadline - time.monotonic()))
+        for proc in workers:
+            if proc.is_alive():
+                proc.kill()
+                proc.join()
 
 
 def _render_range(bounds):
