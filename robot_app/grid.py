@@ -15,6 +15,7 @@ never fatal: a grid over the whole board always has some.
 import atexit
 import multiprocessing as mp
 import os
+import signal
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -199,6 +200,13 @@ EXECUTORS = ("process", "ray")
 
 
 def _init_worker() -> None:
+    """A grid process ignores Ctrl-C (a terminal sends it to the whole group): the parent stops the pool.
+
+    Interrupted while it sends a result, a worker would leave half a message that the pool's
+    reader thread waits on forever.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     atexit.register(close_contexts)  # close the scene before the interpreter tears PyBullet down
 
 
