@@ -136,10 +136,10 @@ PRESETS = {
                                          "a denser funnel where the demos disagree, sized for a fast certified fit (median 9.6 s per LASA "
                                          "shape with process start and certificate on this 2-core machine)"),
     "accurate": lambda: Preset(
-        ModelConfig(n_width=128),
-        TrainConfig(warmup_iterations=1000, iterations=3000, min_iterations=1200, patience=400),
-        "the default network with a 128-wide n, 1000 energy and up to 3000 velocity iterations (the default until "
-        "issue 12: about 4x slower, more accurate; see README)",
+        ModelConfig(n_width=128, blocks=3),
+        TrainConfig(warmup_iterations=1000, iterations=6000, min_iterations=4000, patience=400),
+        "the default network with three blocks in g, a 128-wide n, 1000 energy and 4000-6000 velocity iterations "
+        "(about 5x slower than the default, more accurate; see README)",
         learn_budget_s=60.0,
     ),
     "faithful": lambda: Preset(
