@@ -139,7 +139,7 @@ PRESETS = {
         ModelConfig(n_width=128, blocks=3),
         TrainConfig(warmup_iterations=1000, iterations=6000, min_iterations=4000, patience=400),
         "the default network with three blocks in g, a 128-wide n, 1000 energy and 4000-6000 velocity iterations "
-        "(about 5x slower than the default, more accurate; see README)",
+        "(a median 49.9 s per `learn --lasa SHAPE` against the default's 9.6 s, more accurate; see README)",
         learn_budget_s=60.0,
     ),
     "faithful": lambda: Preset(
