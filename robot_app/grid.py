@@ -15,7 +15,6 @@ never fatal: a grid over the whole board always has some.
 import atexit
 import multiprocessing as mp
 import os
-import signal
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -25,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from robot_app.errors import UserError
+from robot_app.signals import leave_interrupts_to_parent
 
 GRID_MAX = 40  # --grid N: at most N x N = 1600 starts
 LOG_STRIDE = 10  # a grid run logs every 10th control tick (100 Hz); metrics use every tick
@@ -200,13 +200,7 @@ EXECUTORS = ("process", "ray")
 
 
 def _init_worker() -> None:
-    """A grid process ignores Ctrl-C (a terminal sends it to the whole group): the parent stops the pool.
-
-    Interrupted while it sends a result, a worker would leave half a message that the pool's
-    reader thread waits on forever.
-    """
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    leave_interrupts_to_parent()
     atexit.register(close_contexts)  # close the scene before the interpreter tears PyBullet down
 
 

@@ -22,6 +22,16 @@ def install_sigterm_as_interrupt() -> None:
         signal.signal(signal.SIGTERM, _raise_interrupt)
 
 
+def leave_interrupts_to_parent() -> None:
+    """In a pool's worker process: ignore Ctrl-C (a terminal sends it to the whole group); the parent stops the pool.
+
+    Interrupted while it sends a result, a worker would leave half a message in the pool's
+    result pipe, which the pool's reader thread then waits on forever.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 @contextlib.contextmanager
 def sigterm_as_interrupt():
     """Within the block, SIGTERM raises KeyboardInterrupt; the old handler is restored after."""

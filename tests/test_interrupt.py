@@ -145,8 +145,10 @@ def test_interrupted_learn_force_keeps_the_old_model(tmp_path, sig, when):
 
 
 # ----- video rendering ------------------------------------------------------------------------
-@pytest.mark.parametrize("sig, force", [(signal.SIGINT, False), (signal.SIGTERM, True)])
-def test_interrupted_video_stops_the_workers(tmp_path, calibration, sig, force):
+# group: Ctrl-C as a terminal delivers it, SIGINT to every process of the group
+@pytest.mark.parametrize("sig, force, group", [(signal.SIGINT, False, False), (signal.SIGTERM, True, False),
+                                               (signal.SIGINT, False, True)])
+def test_interrupted_video_stops_the_workers(tmp_path, calibration, sig, force, group):
     from test_execute_errors import _model_file
 
     model = _model_file(tmp_path / "m.pt")  # untrained, but Lyapunov-stable by construction
@@ -158,12 +160,12 @@ def test_interrupted_video_stops_the_workers(tmp_path, calibration, sig, force):
         old = _snapshot(runs / "r")
     watch = Watch(cli(tmp_path, "execute", model, "--allow-uncertified", "--start", "0.03,0.02", "--time-limit", "2",
                       "--calibration", calibration, "--runs-dir", runs, "--name", "r", "--workers", "2",
-                      *(["--force"] if force else [])))
+                      *(["--force"] if force else []), start_new_session=group))
     watch.wait_for(lambda w: any(runs.rglob(".video.mp4.*.mp4")) and w.progress() >= 1, 300,
                    "video frames being encoded")
     workers = descendants(watch.proc.pid)
     assert len(workers) >= 2  # the render processes (and multiprocessing's resource tracker)
-    _interrupt(watch, sig)
+    _interrupt(watch, sig, group)
     assert temp_files(runs) == []
     if force:
         assert _snapshot(runs / "r") == old  # the old run is intact, the new one discarded
@@ -174,20 +176,7 @@ def test_interrupted_video_stops_the_workers(tmp_path, calibration, sig, force):
             assert len(z["t_s"]) > 0
 
 
-# ----- Ctrl-C in a terminal: SIGINT reaches every process of the group ----------------------
-def test_terminal_ctrl_c_during_the_video_render(tmp_path, calibration):
-    from test_execute_errors import _model_file
-
-    runs = tmp_path / "runs"
-    watch = Watch(cli(tmp_path, "execute", _model_file(tmp_path / "m.pt"), "--allow-uncertified", "--start",
-                      "0.03,0.02", "--time-limit", "2", "--calibration", calibration, "--runs-dir", runs, "--name",
-                      "r", "--workers", "2", start_new_session=True))
-    watch.wait_for(lambda w: any(runs.rglob(".video.mp4.*.mp4")) and w.progress() >= 1, 300,
-                   "video frames being encoded")
-    _interrupt(watch, signal.SIGINT, group=True)
-    assert temp_files(runs) == [] and not (runs / "r" / "video.mp4").exists()
-
-
+# ----- grid runs ------------------------------------------------------------------------------
 def test_terminal_ctrl_c_during_a_grid_run(tmp_path, calibration):
     from report_fixtures import tiny_model_file
 

@@ -24,15 +24,14 @@ from pathlib import Path
 from robot_app.benchmarks.execute import _load
 
 OUT_DIR = Path("results/learn")
-TARGET_MEDIAN_WALL_S = 10.0  # methods that are not Lyapunov presets (the baselines) are held to the default's budget
 SPLIT_LINE = re.compile(r"^time \(wall s\): (.*?) \(startup")
 
 
 def target_median_wall_s(preset: str) -> float:
-    """The median wall time per shape that `preset` (or a baseline method) is held to, seconds."""
-    from robot_app.ds.config import PRESETS
+    """The median wall time per shape that `preset` is held to, seconds; a baseline method gets the default's."""
+    from robot_app.ds.config import PRESETS, Preset
 
-    return PRESETS[preset]().learn_budget_s if preset in PRESETS else TARGET_MEDIAN_WALL_S
+    return PRESETS.get(preset, Preset)().learn_budget_s
 
 
 def add_parser(suites):

@@ -10,7 +10,6 @@ its own PyBullet client) and encoded in order by the parent (H.264, `robot_app.i
 
 import multiprocessing as mp
 import os
-import signal
 import sys
 import time
 from collections import deque
@@ -20,6 +19,8 @@ from dataclasses import dataclass
 from itertools import islice
 
 import numpy as np
+
+from robot_app.signals import leave_interrupts_to_parent
 
 INK_RGB = (170, 20, 30)  # ink on the board (dark red)
 DEMO_RGB = (30, 110, 220)  # the demonstrations, drawn faintly
@@ -288,9 +289,7 @@ def _init_worker(job):
 
 
 def _init_pool_worker(job):
-    """A render process ignores Ctrl-C (the terminal sends it to the whole group): the parent stops it."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    leave_interrupts_to_parent()
     _init_worker(job)
 
 
