@@ -70,8 +70,7 @@ class TrainConfig:
     rollout_step_samples: int = 0     # phase 3: demo samples per RK4 step (0: `stride`); windows start every `stride` samples
     rollout_weight: float = 1.0       # phase 3: weight of the rollout loss (position error / window duration, squared)
     finetune_iterations: int = 0      # phase 4: everything jointly (after a frozen-g phase 2)
-    finetune_lr: float = 5e-4         # phases 3 and 4's starting learning rate
-    finetune_funnel: bool = False     # phase 4 fits the dynamics phase's samples (the demos and the funnel) instead of the demos alone
+    finetune_lr: float = 5e-4         # phase 3's starting learning rate
     tube_width: float = 0.03          # phase 2: scatter of extra samples around the demos (normalised units; 0: none)
     tube_gain: float = 3.0            # phase 2: their velocity pulls back onto the demo at this rate, 1/s
     tube_copies: int = 1              # phase 2: scattered copies of each training sample (2 measured no better, 14 % slower)

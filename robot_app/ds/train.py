@@ -472,9 +472,7 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
                         lambda: check.loss(net) + tc.rollout_weight * shooting.loss(net), tc.finetune_lr)
             else:
                 lr0 = tc.finetune_lr if phase == "finetune" else tc.lr
-                if phase == "finetune" and tc.finetune_funnel:
-                    fit_set = dynamics_set
-                args = (net.parameters(), lambda idx, fit_set=fit_set: velocity_loss(net, _subset(fit_set, idx)),
+                args = (net.parameters(), lambda idx: velocity_loss(net, _subset(train_set, idx)),
                         lambda: velocity_loss(net, val_set), lr0)
             params, batch_loss, val_loss, lr0 = args
             if phase == "dynamics" and tc.dynamics_optimizer == "lbfgs":
