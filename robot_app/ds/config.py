@@ -26,8 +26,8 @@ class ModelConfig:
     blocks: int = 2                   # invertible only: residual blocks x + m1_k(x) composed in stage 1
     m1_bias: bool = True              # invertible only: biases in m1's hidden layers, using m1_k(x) - m1_k(0)
     lipschitz: float = 0.9            # invertible only: bound on each residual branch (< 1), and on stage 2's perturbation
-    beta: float = 0.1                 # minimum energy decay: y^T y_dot <= -beta y^T y (1/s)
-    smooth_projection: float = 0.1    # 0: eq. (13)'s ReLU; tau > 0: tau * softplus(./tau) >= ReLU (smooth, never dead), 1/s
+    beta: float = 0.03                # minimum energy decay: y^T y_dot <= -beta y^T y (1/s); 0.1 bent the field where a demo decays slower (its slow start)
+    smooth_projection: float = 0.01   # 0: eq. (13)'s ReLU; tau > 0: tau * softplus(./tau) >= ReLU (smooth, never dead), 1/s
     center_n: bool = True             # use n(y) - n(0) so y_dot(0) = 0 (removes the limit cycle at the goal)
 
     def __post_init__(self):
@@ -125,10 +125,11 @@ class Preset:
 def _paper_preset() -> Preset:
     # Section IV: AdamW, lr 1e-5 decayed by 0.99, 2000 iterations, mini-batches of 64;
     # the faithful g and n without the n(0) fix. The paper gives no widths: n keeps the 128 it
-    # had before the default's n became 64 wide (at lr 1e-5 the narrower n scored 569 mm² on LASA, not 438).
+    # had before the default's n became 64 wide (at lr 1e-5 the narrower n scored 569 mm² on LASA, not 438),
+    # and beta ("a manually designed small positive constant") keeps the 0.1 it had before the default's 0.03.
     return Preset(
         ModelConfig(architecture="faithful", center_n=False, blocks=1, n_activation="softplus", smooth_projection=0.0,
-                    n_width=128),
+                    n_width=128, beta=0.1),
         TrainConfig(dynamics_optimizer="adamw", warmup_iterations=0, freeze_g=False, lr=1e-5, schedule="exponential", lr_decay=0.99, decay_every=20, iterations=2000,
                     batch_size=64, stride=1, patience=10**9, min_iterations=0),
         "the paper's own setting: faithful network, AdamW lr 1e-5 x 0.99, 2000 iterations of batch 64",
@@ -147,7 +148,8 @@ PRESETS = {
         learn_budget_s=60.0,
     ),
     "faithful": lambda: Preset(
-        ModelConfig(architecture="faithful", center_n=False, blocks=1, n_activation="softplus", smooth_projection=0.0),
+        ModelConfig(architecture="faithful", center_n=False, blocks=1, n_activation="softplus", smooth_projection=0.0,
+                    beta=0.1),
         TrainConfig(),
         "the paper's network exactly (no Lipschitz bounds, n(0) != 0) with the tuned optimiser",
     ),
