@@ -241,20 +241,3 @@ def test_funnel_across_the_demo_scatters_perpendicular_to_its_velocity():
     assert_array_almost_equal(delta_cut, expected, decimal=12)
     assert_array_almost_equal(np.sum(delta_cut[10:] * v[10:].numpy(), axis=1), np.zeros(n - 10), decimal=12)
     assert torch.allclose(cut.v, v - tc.tube_gain * (cut.x - x))
-
-
-def test_across_weighted_velocity_error_against_the_normal_component():
-    from robot_app.ds.train import across_weighted_mse
-
-    rng = np.random.default_rng(4)
-    e = rng.normal(size=(50, 2))
-    v = rng.normal(size=(50, 2))
-    heading = v / np.linalg.norm(v, axis=1, keepdims=True)
-    normal = np.stack([-heading[:, 1], heading[:, 0]], axis=1)
-    e_along, e_normal = np.sum(e * heading, axis=1), np.sum(e * normal, axis=1)
-    for weight in (1.0, 4.0, 0.5):
-        got = float(across_weighted_mse(torch.tensor(e), torch.tensor(heading), weight))
-        assert got == pytest.approx(np.mean(e_along ** 2 + weight * e_normal ** 2), rel=1e-12)
-    # at rest (heading 0) the whole error counts as across
-    got = float(across_weighted_mse(torch.tensor(e), torch.zeros((50, 2), dtype=torch.float64), 4.0))
-    assert got == pytest.approx(4.0 * np.mean(np.sum(e ** 2, axis=1)), rel=1e-12)

@@ -76,7 +76,6 @@ class TrainConfig:
     tube_copies: int = 1              # phase 2: scattered copies of each training sample (2 measured no better, 14 % slower)
     tube_focus_copies: int = 1        # phase 2: this many times the samples again, scattered around samples drawn in proportion to how far the nearest other demo is
     tube_across: bool = False         # phase 2: scatter (and pull back) only across each demo sample's velocity, not along it
-    across_weight: float = 1.0        # phase 2: weight of the velocity error across each sample's velocity (the part that moves a path off the demo) against 1 along it
     time_scaling: bool = False        # fit every demo retimed to the mean duration (velocities scaled by duration / mean)
     select_by: str = "velocity"       # phase 2's validation (best state, early stopping): "velocity" (held-out velocity loss) or "reproduction" (the demos reproduced from their starts, mean distance to the demo at the same time)
     batch_size: int = 0               # 0: full batch of the training points; else random mini-batches
@@ -100,8 +99,6 @@ class TrainConfig:
             raise UserError(f"dynamics_optimizer must be one of {OPTIMIZERS}, got '{self.dynamics_optimizer}'")
         if self.dynamics_optimizer == "lbfgs" and self.batch_size:
             raise UserError("the lbfgs optimizer is full-batch: use dynamics_optimizer=adamw with batch_size > 0")
-        if self.across_weight <= 0:
-            raise UserError(f"across_weight must be > 0, got {self.across_weight}")
         if self.select_by not in SELECTIONS:
             raise UserError(f"select_by must be one of {SELECTIONS}, got '{self.select_by}'")
         if self.dtype not in ("float32", "float64"):

@@ -195,28 +195,16 @@ def across(delta: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
 class FrozenG:
     """y and (dy/dx)^-1 at fixed samples, so that x_dot = J^-1 y_dot(y) costs one pass of n."""
 
-    def __init__(self, net, data: Samples, across_weight: float = 1.0):
+    def __init__(self, net, data: Samples):
         with torch.no_grad():
             self.y, jac = net.transform(data.x)
             self.jac_inv = torch.linalg.inv(jac)
         self.v = data.v
-        self.across_weight = across_weight
-        speed = torch.linalg.norm(data.v, dim=1, keepdim=True)
-        self.heading = torch.where(speed > 0, data.v / torch.clamp(speed, min=1e-300), 0.0)  # unit v, 0 at rest
 
     def loss(self, net, idx=None) -> torch.Tensor:
-        y, jac_inv, v, heading = ((a if idx is None else a[idx]) for a in (self.y, self.jac_inv, self.v, self.heading))
+        y, jac_inv, v = ((a if idx is None else a[idx]) for a in (self.y, self.jac_inv, self.v))
         x_dot = (jac_inv @ net.y_dot(y)[:, :, None])[:, :, 0]
-        if self.across_weight == 1.0:
-            return _mse(x_dot, v)
-        return across_weighted_mse(x_dot - v, heading, self.across_weight)
-
-
-def across_weighted_mse(error: torch.Tensor, heading: torch.Tensor, weight: float) -> torch.Tensor:
-    """Mean of |e|^2 + (weight - 1) |e_across|^2 over the rows of error (M, d), where e_across is the
-    part of e perpendicular to the unit heading (M, d) (all of e where the heading is 0)."""
-    along = torch.sum(error * heading, dim=1, keepdim=True) * heading
-    return torch.mean(torch.sum(error ** 2, dim=1) + (weight - 1.0) * torch.sum((error - along) ** 2, dim=1))
+        return _mse(x_dot, v)
 
 
 class YRollout:
@@ -455,8 +443,7 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
                 if tc.tube_width > 0:
                     spread = demo_disagreement(trajectories, norm, tc.stride) if tc.tube_focus_copies else None
                     fit_set = _concat(train_set, tube_samples(train_set, tc, spread))
-                fit, check = FrozenG(net, fit_set, tc.across_weight), FrozenG(net, val_set, tc.across_weight)
-                dynamics_set = fit_set
+                fit, check, dynamics_set = FrozenG(net, fit_set), FrozenG(net, val_set), fit_set
                 if tc.select_by == "reproduction":
                     select = YReproduction(net, trajectories, norm, tc.stride, dtype).error
                 else:
