@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 import torch
-from numpy.testing import assert_array_almost_equal
 
 from robot_app.ds import load_model
 from robot_app.ds.config import ModelConfig, Preset, TrainConfig
@@ -218,26 +217,3 @@ def test_focus_copies_go_where_the_demos_disagree():
     assert torch.all(focused.s[n:] >= 150)
     # the pull back onto the demo holds for every scattered sample
     assert torch.allclose(focused.v, -TrainConfig().tube_gain * focused.x)
-
-
-def test_funnel_across_the_demo_scatters_perpendicular_to_its_velocity():
-    from robot_app.ds.train import Samples, tube_samples
-
-    rng = np.random.default_rng(3)
-    n = 300
-    x = torch.tensor(rng.normal(size=(n, 2)))
-    v = torch.tensor(rng.normal(size=(n, 2)))
-    v[:10] = 0.0  # at rest: the offset is kept whole
-    data = Samples(x, v, torch.zeros(n, dtype=torch.float64))
-    tc = TrainConfig(tube_across=True, tube_copies=1, tube_focus_copies=0)
-    full = tube_samples(data, TrainConfig(tube_copies=1, tube_focus_copies=0))
-    cut = tube_samples(data, tc)
-    delta_full, delta_cut = (full.x - x).numpy(), (cut.x - x).numpy()
-    normal = np.stack([-v[:, 1].numpy(), v[:, 0].numpy()], axis=1)
-    unit = normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
-    # the same draws, projected onto the normal of each velocity (in 2-D: onto (-v_y, v_x) / |v|)
-    expected = np.where(np.linalg.norm(v.numpy(), axis=1, keepdims=True) > 0,
-                        np.sum(delta_full * unit, axis=1, keepdims=True) * unit, delta_full)
-    assert_array_almost_equal(delta_cut, expected, decimal=12)
-    assert_array_almost_equal(np.sum(delta_cut[10:] * v[10:].numpy(), axis=1), np.zeros(n - 10), decimal=12)
-    assert torch.allclose(cut.v, v - tc.tube_gain * (cut.x - x))

@@ -75,7 +75,6 @@ class TrainConfig:
     tube_gain: float = 3.0            # phase 2: their velocity pulls back onto the demo at this rate, 1/s
     tube_copies: int = 1              # phase 2: scattered copies of each training sample (2 measured no better, 14 % slower)
     tube_focus_copies: int = 1        # phase 2: this many times the samples again, scattered around samples drawn in proportion to how far the nearest other demo is
-    tube_across: bool = False         # phase 2: scatter (and pull back) only across each demo sample's velocity, not along it
     time_scaling: bool = False        # fit every demo retimed to the mean duration (velocities scaled by duration / mean)
     select_by: str = "velocity"       # phase 2's validation (best state, early stopping): "velocity" (held-out velocity loss) or "reproduction" (the demos reproduced from their starts, mean distance to the demo at the same time)
     batch_size: int = 0               # 0: full batch of the training points; else random mini-batches

@@ -180,16 +180,7 @@ def tube_samples(data: Samples, tc: cfgmod.TrainConfig, disagreement=None) -> Sa
 def _scatter(data: Samples, idx, tc: cfgmod.TrainConfig, gen) -> Samples:
     """Samples idx of data moved by N(0, tube_width^2), their velocity pulled back at tube_gain."""
     delta = tc.tube_width * torch.randn((len(idx), data.x.shape[1]), generator=gen, dtype=data.x.dtype)
-    if tc.tube_across:
-        delta = across(delta, data.v[idx])
     return Samples(data.x[idx] + delta, data.v[idx] - tc.tube_gain * delta, data.s[idx])
-
-
-def across(delta: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """The part of each offset delta (M, d) perpendicular to the velocity v (M, d) (all of it where v = 0)."""
-    speed2 = torch.sum(v * v, dim=1, keepdim=True)
-    along = torch.where(speed2 > 0, torch.sum(delta * v, dim=1, keepdim=True) / torch.clamp(speed2, min=1e-300), 0.0)
-    return delta - along * v
 
 
 class FrozenG:
