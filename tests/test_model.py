@@ -15,9 +15,8 @@ CONFIGS = [
     ModelConfig(architecture="faithful", center_n=False, blocks=1, smooth_projection=0.0),
     ModelConfig(dynamics="linear"),
     ModelConfig(dim=3, width=16, m1_bias=False, smooth_projection=0.0),
-    ModelConfig(beta_goal=0.5, beta_goal_radius=0.3),
 ]
-IDS = ["invertible", "faithful", "linear", "invertible-3d", "goal-floor"]
+IDS = ["invertible", "faithful", "linear", "invertible-3d"]
 
 
 def make_net(cfg, seed=0):
@@ -63,18 +62,15 @@ def test_analytic_jacobian_matches_autograd_and_finite_differences(cfg):
 
 @pytest.mark.parametrize("cfg", CONFIGS[:2] + CONFIGS[3:], ids=IDS[:2] + IDS[3:])
 def test_energy_decays_at_least_at_rate_beta(cfg):
-    """V_dot = grad V . x_dot <= -beta(y) y^T y, with grad V from autograd (independent of eq. 13)."""
+    """V_dot = grad V . x_dot <= -beta y^T y, with grad V from autograd (independent of eq. 13)."""
     net = make_net(cfg)
-    x = random_states(cfg.dim)
-    x = torch.cat([x, 0.05 * x]).requires_grad_(True)  # and near the goal, where beta_goal acts
+    x = random_states(cfg.dim).requires_grad_(True)
     v = net.energy(x)
     grad = torch.autograd.grad(v.sum(), x)[0]
     x_dot = net(x)
     y, _ = net.transform(x)
     v_dot = torch.sum(grad * x_dot, dim=1).detach().numpy()
-    yy = torch.sum(y * y, dim=1).detach().numpy()
-    r2 = cfg.beta_goal_radius ** 2
-    bound = -(cfg.beta + cfg.beta_goal * r2 / (r2 + yy)) * yy  # written out here, not robot_app's decay_floor
+    bound = -cfg.beta * torch.sum(y * y, dim=1).detach().numpy()
     assert np.all(v_dot <= bound + 1e-9 * np.abs(bound))
 
 

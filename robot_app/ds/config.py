@@ -27,8 +27,6 @@ class ModelConfig:
     m1_bias: bool = True              # invertible only: biases in m1's hidden layers, using m1_k(x) - m1_k(0)
     lipschitz: float = 0.9            # invertible only: bound on each residual branch (< 1), and on stage 2's perturbation
     beta: float = 0.03                # minimum energy decay: y^T y_dot <= -beta y^T y (1/s); 0.1 bent the field where a demo decays slower (its slow start)
-    beta_goal: float = 0.0            # extra minimum decay at the goal, beta(y) = beta + beta_goal r^2 / (r^2 + y^T y), 1/s (the demos decay fast there, slowly at their starts)
-    beta_goal_radius: float = 0.2     # r of beta_goal: |y| (normalised units) where the extra decay has halved
     smooth_projection: float = 0.01   # 0: eq. (13)'s ReLU; tau > 0: tau * softplus(./tau) >= ReLU (smooth, never dead), 1/s
     center_n: bool = True             # use n(y) - n(0) so y_dot(0) = 0 (removes the limit cycle at the goal)
 
@@ -50,8 +48,6 @@ class ModelConfig:
             raise UserError(f"smooth_projection must be >= 0, got {self.smooth_projection}")
         if self.beta <= 0.0:
             raise UserError(f"beta must be > 0, got {self.beta}")
-        if self.beta_goal < 0.0 or self.beta_goal_radius <= 0.0:
-            raise UserError(f"need beta_goal >= 0 and beta_goal_radius > 0, got {self.beta_goal}, {self.beta_goal_radius}")
 
 
 @dataclass

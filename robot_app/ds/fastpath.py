@@ -11,7 +11,7 @@ overhead is the whole cost. `tests/test_model.py` checks both against torch auto
 import numpy as np
 from scipy.special import expit
 
-from robot_app.ds.model import LAMBDA_MAX, SIGMA_DAMP, YY_TINY, decay_floor
+from robot_app.ds.model import LAMBDA_MAX, SIGMA_DAMP, YY_TINY
 from robot_app.ds.nets import Dense, PReLU, Softplus, Tanh
 
 KERNEL_ROWS_MAX = 12  # velocity() of at most this many states runs the compiled kernel (measured crossover)
@@ -133,14 +133,15 @@ def _solve_damped_general(jac, rhs):
 class NumpyField:
     """Frozen weights of a `LyapunovNet`; every method takes normalised states (N, d)."""
 
-    def __init__(self, m1, m2, n, invertible: bool, cfg):
+    def __init__(self, m1, m2, n, invertible: bool, center_n: bool, beta: float, smooth_projection: float):
         self.m1, self.m2, self.n = m1, m2, n
         # m1_k(0) (zero for bias-free blocks), subtracted so that y1(0) = 0
         self.m1_offsets = [run_value(block, np.zeros((1, m1[0][0][1].shape[0])))[0] for block in m1]
         self.invertible = invertible
-        self.cfg = cfg  # the net's ModelConfig: centring of n, decay floor, smoothing of the projection
+        self.beta = beta
+        self.smooth_projection = smooth_projection
         self.n0 = None
-        if n is not None and cfg.center_n:
+        if n is not None and center_n:
             dim = m1[0][0][1].shape[0]
             self.n0 = run_value(n, np.zeros((1, dim)))
         self._kernel_args = None  # built on the first single-state call
@@ -151,7 +152,7 @@ class NumpyField:
         return cls(
             [_freeze(b) for b in net.m1], _freeze(net.m2),
             None if net.n is None else _freeze(net.n),
-            net.invertible, cfg,
+            net.invertible, cfg.center_n, cfg.beta, cfg.smooth_projection,
         )
 
     def transform(self, x):
@@ -180,13 +181,8 @@ class NumpyField:
             offsets = np.array(self.m1_offsets, dtype=float).reshape(-1, dim)
             n0 = np.zeros(dim) if self.n0 is None else self.n0[0].copy()
             self._kernel_args = ((params, table, ranges, offsets, self.invertible),
-                                 (n0, self.n0 is not None, self._floor_terms(), float(self.cfg.smooth_projection), YY_TINY))
+                                 (n0, self.n0 is not None, float(self.beta), float(self.smooth_projection), YY_TINY))
         return self._kernel_args
-
-    def _floor_terms(self) -> np.ndarray:
-        """(beta, beta_goal, beta_goal_radius^2) for the compiled `decay_floor`."""
-        c = self.cfg
-        return np.array([c.beta, c.beta_goal, c.beta_goal_radius ** 2])
 
     def transform_one(self, x):
         """`transform` for one state x (d,): y (d,) and dy/dx (d, d), compiled (`robot_app.ds.kernel`)."""
@@ -209,8 +205,8 @@ class NumpyField:
             nv = nv - self.n0
         yy = np.sum(y * y, axis=1)
         ok = yy > YY_TINY
-        excess = np.where(ok, np.sum(y * nv, axis=1) / np.where(ok, yy, 1.0), 0.0) + decay_floor(yy, self.cfg)
-        tau = self.cfg.smooth_projection
+        excess = np.where(ok, np.sum(y * nv, axis=1) / np.where(ok, yy, 1.0), 0.0) + self.beta
+        tau = self.smooth_projection
         cut = np.maximum(excess, 0.0) if tau == 0 else tau * _softplus(excess / tau)
         return nv - y * cut[:, None]
 

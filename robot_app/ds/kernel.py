@@ -128,7 +128,7 @@ def transform_one(x, params, table, ranges, m1_offsets, invertible):
 
 
 @njit(cache=True)
-def y_dot_one(y, params, table, ranges, n0, has_n0, floor_terms, tau, yy_tiny):
+def y_dot_one(y, params, table, ranges, n0, has_n0, beta, tau, yy_tiny):
     """The latent dynamics at one y (d,): ``n(y) - y * cut``; mirrors `NumpyField.y_dot`."""
     first, last = ranges[ranges.shape[0] - 1]
     if first == last:
@@ -139,9 +139,7 @@ def y_dot_one(y, params, table, ranges, n0, has_n0, floor_terms, tau, yy_tiny):
     if has_n0:
         nv -= n0
     yy = np.sum(y * y)
-    # robot_app.ds.model.decay_floor, floor_terms = (beta, beta_goal, beta_goal_radius^2)
-    floor = floor_terms[0] + floor_terms[1] * floor_terms[2] / (floor_terms[2] + yy)
-    excess = (np.sum(y * nv) / yy if yy > yy_tiny else 0.0) + floor
+    excess = (np.sum(y * nv) / yy if yy > yy_tiny else 0.0) + beta
     cut = max(excess, 0.0) if tau == 0 else tau * _softplus(excess / tau)
     return nv - cut * y
 
@@ -158,20 +156,20 @@ def solve_damped_one(jac, rhs, sigma_damp, lambda_max):
 
 
 @njit(cache=True)
-def velocity_one(x, params, table, ranges, m1_offsets, invertible, n0, has_n0, floor_terms, tau, yy_tiny, sigma_damp,
+def velocity_one(x, params, table, ranges, m1_offsets, invertible, n0, has_n0, beta, tau, yy_tiny, sigma_damp,
                  lambda_max):
     """x_dot (d,) at one normalised state x (d,): ``(dy/dx)^-1 y_dot(g(x))``."""
     y, jac = transform_one(x, params, table, ranges, m1_offsets, invertible)
-    return solve_damped_one(jac, y_dot_one(y, params, table, ranges, n0, has_n0, floor_terms, tau, yy_tiny), sigma_damp,
+    return solve_damped_one(jac, y_dot_one(y, params, table, ranges, n0, has_n0, beta, tau, yy_tiny), sigma_damp,
                             lambda_max)
 
 
 @njit(cache=True)
-def velocity_rows(x, params, table, ranges, m1_offsets, invertible, n0, has_n0, floor_terms, tau, yy_tiny, sigma_damp,
+def velocity_rows(x, params, table, ranges, m1_offsets, invertible, n0, has_n0, beta, tau, yy_tiny, sigma_damp,
                   lambda_max):
     """`velocity_one` for each row of x (N, d) -> (N, d)."""
     out = np.empty_like(x)
     for k in range(x.shape[0]):
-        out[k] = velocity_one(x[k], params, table, ranges, m1_offsets, invertible, n0, has_n0, floor_terms, tau, yy_tiny,
+        out[k] = velocity_one(x[k], params, table, ranges, m1_offsets, invertible, n0, has_n0, beta, tau, yy_tiny,
                               sigma_damp, lambda_max)
     return out

@@ -84,15 +84,6 @@ def safe_ratio(num: torch.Tensor, den: torch.Tensor) -> torch.Tensor:
     return torch.where(ok, num / torch.where(ok, den, 1.0), 0.0)
 
 
-def decay_floor(yy, cfg):
-    """The guaranteed decay rate beta(y) = beta + beta_goal r^2 / (r^2 + y^T y) at y^T y = yy (array or
-    tensor), 1/s: V_dot <= -beta(y) y^T y, and beta(y) >= beta everywhere."""
-    if cfg.beta_goal == 0.0:
-        return cfg.beta
-    r2 = cfg.beta_goal_radius ** 2
-    return cfg.beta + cfg.beta_goal * r2 / (r2 + yy)
-
-
 class LyapunovNet(nn.Module):
     """The DS in normalised coordinates. All tensors are (N, d)."""
 
@@ -154,7 +145,7 @@ class LyapunovNet(nn.Module):
         else:
             n = self.n((y, None))[0]
         yy = torch.sum(y * y, dim=1)
-        excess = safe_ratio(torch.sum(y * n, dim=1), yy) + decay_floor(yy, self.cfg)  # 1/s
+        excess = safe_ratio(torch.sum(y * n, dim=1), yy) + self.cfg.beta  # 1/s
         tau = self.cfg.smooth_projection
         cut = torch.relu(excess) if tau == 0 else tau * nn.functional.softplus(excess / tau)
         return n - y * cut[:, None]
