@@ -27,7 +27,7 @@ class ModelConfig:
     m1_bias: bool = True              # invertible only: biases in m1's hidden layers, using m1_k(x) - m1_k(0)
     lipschitz: float = 0.9            # invertible only: bound on each residual branch (< 1), and on stage 2's perturbation
     beta: float = 0.03                # minimum energy decay: y^T y_dot <= -beta y^T y (1/s); 0.1 bent the field where a demo decays slower (its slow start)
-    smooth_projection: float = 0.01   # 0: eq. (13)'s ReLU; tau > 0: tau * softplus(./tau) >= ReLU (smooth, never dead), 1/s
+    smooth_projection: float = 0.03   # 0: eq. (13)'s ReLU; tau > 0: tau * softplus(./tau) >= ReLU (smooth, never dead), 1/s
     center_n: bool = True             # use n(y) - n(0) so y_dot(0) = 0 (removes the limit cycle at the goal)
 
     def __post_init__(self):
