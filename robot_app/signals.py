@@ -53,3 +53,13 @@ def interrupts_deferred():
         yield
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def complete_rows(rows: dict) -> dict:
+    """The per-sample lists of `rows` cut to the samples every list has.
+
+    Records appended one list at a time (a sample's joints, then its tip, ...) can be
+    interrupted between two appends; the sample cut short is dropped, not saved misaligned.
+    """
+    n = min((len(v) for v in rows.values()), default=0)
+    return {k: v[:n] for k, v in rows.items()}

@@ -1,6 +1,8 @@
 """The LASA benchmark's bookkeeping: seeds, merging a partial rerun, and Ray against the process pool."""
 
 
+import math
+
 import numpy as np
 import pytest
 
@@ -60,11 +62,21 @@ def test_seed_lists_are_checked():
 
 
 def _comparable(r):
-    """Everything a job returns except wall-clock timings (which differ run to run)."""
+    """Everything a job returns except wall-clock timings (which differ run to run), with NaN
+    (e.g. the median time to converge of a model none of whose starts arrive) as a string, so
+    that it compares equal to itself."""
     skip = {"train_s", "train_cpu_s", "times", "training", "model_bytes"}
     out = {k: v for k, v in r.items() if k not in skip}
     out["certificate"] = {k: v for k, v in r["certificate"].items() if k != "seconds"}
-    return out
+    return _nan_as_text(out)
+
+
+def _nan_as_text(obj):
+    if isinstance(obj, dict):
+        return {k: _nan_as_text(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_nan_as_text(v) for v in obj]
+    return "nan" if isinstance(obj, float) and math.isnan(obj) else obj
 
 
 def _velocities(r, x, tmp_path):

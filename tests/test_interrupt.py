@@ -187,3 +187,30 @@ def test_terminal_ctrl_c_during_a_grid_run(tmp_path, calibration):
     watch.wait_for(lambda w: w.progress() >= 2, 300, "grid starts finishing")
     _interrupt(watch, signal.SIGINT, group=True)
     assert temp_files(runs) == [] and not (runs / "g").exists()
+
+
+def test_a_sample_cut_short_by_an_interrupt_is_dropped_not_misaligned():
+    """An interrupt between the per-array appends of one sample (the CI failure of
+    `test_interrupted_force_record_keeps_the_old_demos`: q_rad one row behind t_s) leaves
+    every array at the samples they all have."""
+    from robot_app.sim.execute import RunLog
+    from robot_app.sim.recorder import EpisodeBuffer
+
+    buffer = EpisodeBuffer()
+    full = {"t_s": 0.0, "q_rad": np.zeros(7), "dq_rad_s": np.zeros(7), "tip_world_m": np.zeros(3),
+            "p_board_m": np.zeros(2), "v_board_m_s": np.zeros(2), "w_board_m": 0.0, "guide_board_m": np.zeros(2)}
+    for k in range(3):
+        buffer.append(**{**full, "t_s": 0.01 * k})
+    buffer.append(t_s=0.03, q_rad=np.ones(7))  # interrupted after two of the eight appends
+    arrays = buffer.arrays()
+    assert len(buffer) == 3
+    assert {len(a) for a in arrays.values()} == {3}
+    np.testing.assert_array_equal(arrays["t_s"], [0.0, 0.01, 0.02])
+
+    log = RunLog()
+    for k in range(2):
+        log.add(0.1 * k, 0, 1, np.zeros(7), np.zeros(7), tip_world=np.zeros(3), uvw=np.zeros(3))
+    log.rows["t_s"].append(0.2)  # the next tick, interrupted after its first append
+    log.rows["start"].append(0)
+    assert len(log) == 2
+    assert {len(a) for a in log.arrays().values()} == {2}

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from robot_app.errors import UserError
+from robot_app.signals import complete_rows
 from robot_app.robot.ik import solve_tip_ik
 
 HAND_MAX_FORCE_N = 200.0  # the virtual hand's strength (constraint force cap), N
@@ -50,7 +51,7 @@ class EpisodeBuffer:
                                       "v_board_m_s", "w_board_m", "guide_board_m")}
 
     def __len__(self) -> int:
-        return len(self.rows["t_s"])
+        return min(len(v) for v in self.rows.values())  # complete samples
 
     def append(self, **sample) -> None:
         for k, v in sample.items():
@@ -68,7 +69,8 @@ class EpisodeBuffer:
         """The samples as arrays (see `robot_app.io.demos` for names and shapes)."""
         shapes = {"q_rad": (7,), "dq_rad_s": (7,), "tip_world_m": (3,), "p_board_m": (2,),
                   "v_board_m_s": (2,), "guide_board_m": (2,)}
-        return {k: np.array(v, dtype=float).reshape((len(v),) + shapes.get(k, ())) for k, v in self.rows.items()}
+        rows = complete_rows(self.rows)
+        return {k: np.array(v, dtype=float).reshape((len(v),) + shapes.get(k, ())) for k, v in rows.items()}
 
 
 def check_guide(kin, board, guide) -> np.ndarray:
