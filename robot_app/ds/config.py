@@ -137,7 +137,7 @@ PRESETS = {
                                          "a denser funnel where the demos disagree, sized for a fast certified fit (median 9.6 s per LASA "
                                          "shape with process start and certificate on this 2-core machine)"),
     "accurate": lambda: Preset(
-        ModelConfig(n_width=128, blocks=3),
+        ModelConfig(n_width=128, blocks=3, beta=0.1, smooth_projection=0.1),  # the default's 0.03 certified 75/90
         TrainConfig(warmup_iterations=1000, iterations=6000, min_iterations=4000, patience=400),
         "the default network with three blocks in g, a 128-wide n, 1000 energy and 4000-6000 velocity iterations "
         "(a median 49.9 s per `learn --lasa SHAPE` against the default's 9.6 s, more accurate; see README)",
