@@ -55,11 +55,16 @@ def interrupts_deferred():
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
-def complete_rows(rows: dict) -> dict:
-    """The per-sample lists of `rows` cut to the samples every list has.
+def complete_length(rows: dict) -> int:
+    """How many samples every per-sample list of `rows` has.
 
     Records appended one list at a time (a sample's joints, then its tip, ...) can be
-    interrupted between two appends; the sample cut short is dropped, not saved misaligned.
+    interrupted between two appends; the sample cut short is not counted.
     """
-    n = min((len(v) for v in rows.values()), default=0)
+    return min((len(v) for v in rows.values()), default=0)
+
+
+def complete_rows(rows: dict) -> dict:
+    """The per-sample lists of `rows` cut to their `complete_length` (dropped, not saved misaligned)."""
+    n = complete_length(rows)
     return {k: v[:n] for k, v in rows.items()}

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from robot_app.errors import UserError
-from robot_app.signals import complete_rows
+from robot_app.signals import complete_length, complete_rows
 from robot_app.robot.control import ControlConfig, PlaneController
 from robot_app.robot.ik import solve_tip_ik
 from robot_app.robot.paths import min_jerk, min_jerk_duration, rollout_to_goal
@@ -228,7 +228,7 @@ class RunLog:
         self.rows = {k: [] for k in self.FIELDS}
 
     def __len__(self) -> int:
-        return min(len(v) for v in self.rows.values())  # complete ticks
+        return complete_length(self.rows)
 
     def add(self, t_s, start, phase, q, dq, step=None, dq_cmd=None, tip_world=None, uvw=None, p_cmd=None,
             v_cmd=None, v_field=None) -> None:

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from robot_app.errors import UserError
-from robot_app.signals import complete_rows
+from robot_app.signals import complete_length, complete_rows
 from robot_app.robot.ik import solve_tip_ik
 
 HAND_MAX_FORCE_N = 200.0  # the virtual hand's strength (constraint force cap), N
@@ -51,7 +51,7 @@ class EpisodeBuffer:
                                       "v_board_m_s", "w_board_m", "guide_board_m")}
 
     def __len__(self) -> int:
-        return min(len(v) for v in self.rows.values())  # complete samples
+        return complete_length(self.rows)
 
     def append(self, **sample) -> None:
         for k, v in sample.items():
