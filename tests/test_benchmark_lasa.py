@@ -114,3 +114,29 @@ def test_update_keeps_the_latency_of_rows_whose_models_are_elsewhere(tmp_path):
     rows = [_row("seds", "Angle", 3.0), _row("clfdm", "Angle", 4.0)]
     lat = _latencies(rows, ["seds", "clfdm"], tmp_path, {"seds": {"velocity_us": 25.0}})
     assert lat["seds"] == 25.0 and np.isnan(lat["clfdm"])
+
+
+def _run_report_only(out, *flags):
+    from robot_app.cli import main
+
+    return main(["benchmark", "lasa", "--report-only", "--out", str(out), *flags])
+
+
+def test_report_only_keeps_every_method_of_the_file(tmp_path, capsys):
+    import json
+
+    rows = [{**_full_row(shape, seed, sea), "method": method}
+            for method, sea in (("tuned", 10.0), ("accurate", 5.0), ("seds", 30.0))
+            for shape in ("Angle", "GShape") for seed in (0, 1)]
+    for r in rows:
+        r["certificate"]["vdot_over_v_max"] = -0.1
+    (tmp_path / "results.json").write_text(json.dumps({"means": {}, "per_shape": rows}))
+    assert _run_report_only(tmp_path) == 0
+    run = json.loads((tmp_path / "results.json").read_text())
+    assert len(run["per_shape"]) == len(rows)
+    assert {m: run["means"][m]["sea"] for m in run["means"]} == {"tuned": 10.0, "accurate": 5.0, "seds": 30.0}
+    assert "| accurate |" in (tmp_path / "README.md").read_text()
+    # A selection that would drop rows from the file is refused, and the file is left as it was.
+    assert _run_report_only(tmp_path, "--preset", "tuned") == 2
+    assert "would drop 8 of its rows (['accurate', 'seds'])" in capsys.readouterr().err
+    assert len(json.loads((tmp_path / "results.json").read_text())["per_shape"]) == len(rows)

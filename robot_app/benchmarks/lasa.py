@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 DEFAULT_METHODS = ("tuned", "faithful", "paper", "linear", "seds", "clfdm")
+REPORT_ORDER = ("tuned", "accurate", "faithful", "paper", "linear", "seds", "clfdm")  # of merged tables' rows
 OUT_DIR = Path("results/lasa")
 
 # The paper's Table I (mean SEA in mm^2, mean Vrmse in mm/s), quoted for comparison.
@@ -40,11 +41,13 @@ def add_parser(suites):
 
     p = suites.add_parser("lasa", help="all 30 LASA shapes, several methods (see --preset)")
     p.add_argument("--shapes", help="comma-separated shape names (default: all 30)")
-    p.add_argument("--preset", "--methods", dest="methods", default=",".join(DEFAULT_METHODS),
-                   help=f"comma-separated methods/presets (default: {','.join(DEFAULT_METHODS)})")
+    p.add_argument("--preset", "--methods", dest="methods",
+                   help=f"comma-separated methods/presets (default: {','.join(DEFAULT_METHODS)}; "
+                        "with --report-only: every method in --out's results.json)")
     p.add_argument("--jobs", type=int_at_least(1), default=2, help="parallel worker processes (one torch thread each)")
-    p.add_argument("--seeds", default=",".join(map(str, DEFAULT_SEEDS)),
-                   help="comma-separated training seeds; tables give mean and spread over them (default: 0,1,2)")
+    p.add_argument("--seeds",
+                   help="comma-separated training seeds; tables give mean and spread over them (default: 0,1,2; "
+                        "with --report-only: the seeds in --out's results.json)")
     p.add_argument("--executor", choices=EXECUTORS, default="process",
                    help="process: a local pool of --jobs processes; ray: one Ray task per job (pip install -r "
                         "requirements-cluster.txt)")
@@ -56,7 +59,8 @@ def add_parser(suites):
     p.add_argument("--update", action="store_true",
                    help="keep --out's earlier results of other methods and shapes, replacing only the rows run now")
     p.add_argument("--report-only", action="store_true",
-                   help="no training: rebuild the table, latencies and figures from --out's results.json and models")
+                   help="no training: rebuild the table, latencies and figures from --out's results.json and models "
+                        "(every row it holds; a selection that would drop some is refused)")
     p.set_defaults(run=main)
 
 
@@ -114,24 +118,21 @@ def main(args):
     from robot_app.io.paths import check_output_dir
 
     check_output_dir(args.out, "--out")
+    out = Path(args.out)
+    if args.report_only:
+        return _report_only(out, args)
     shapes = args.shapes.split(",") if args.shapes else shape_names()
     unknown = sorted(set(shapes) - set(shape_names()))
     if unknown:
         raise UserError(f"unknown LASA shapes {unknown}")
-    seeds = parse_seeds(args.seeds)
+    seeds = parse_seeds(args.seeds or ",".join(map(str, DEFAULT_SEEDS)))
     from robot_app.ds.methods import BASELINES, check_method
     from robot_app.learn import check_overrides_finite
 
     check_overrides_finite(args.set)
-    methods = args.methods.split(",")
+    methods = args.methods.split(",") if args.methods else list(DEFAULT_METHODS)
     for m in methods:  # validate names and overrides before starting any work
         check_method(m, () if m in BASELINES else args.set)
-    out = Path(args.out)
-    if args.report_only:
-        earlier = _read_run(out)
-        results = _select(earlier["per_shape"], out, methods, shapes, seeds)
-        _write_outputs(out, results, methods, shapes, earlier.get("means", {}))
-        return 0
     (out / "models").mkdir(parents=True, exist_ok=True)
     jobs = make_jobs(methods, shapes, seeds, args.set)
     results = run_jobs(jobs, args.jobs, args.executor, args.address,
@@ -142,6 +143,28 @@ def main(args):
         earlier_means = earlier.get("means", {})  # latencies of rows whose model files are elsewhere
         results, methods, shapes = _merge(earlier["per_shape"], results)
     _write_outputs(out, results, methods, shapes, earlier_means)
+    return 0
+
+
+def _report_only(out: Path, args) -> int:
+    """Rebuild --out's tables, latencies and figures from its results.json, keeping every row it holds.
+
+    --preset, --shapes and --seeds default to what the file has; a selection that leaves out
+    some of its rows is refused (the rewritten results.json would lose them).
+    """
+    from robot_app.errors import file_error
+
+    earlier = _read_run(out)
+    _, methods, shapes = _merge(earlier["per_shape"], [])
+    seeds = sorted({r.get("seed", 0) for r in earlier["per_shape"]})
+    chosen = (args.methods.split(",") if args.methods else methods, args.shapes.split(",") if args.shapes else shapes,
+              parse_seeds(args.seeds) if args.seeds else seeds)
+    results = _select(earlier["per_shape"], out, *chosen)
+    if len(results) < len(earlier["per_shape"]):
+        left_out = sorted({r["method"] for r in earlier["per_shape"]} - set(chosen[0])) or "some shapes or seeds"
+        raise file_error(out / "results.json", f"--report-only would drop {len(earlier['per_shape']) - len(results)} "
+                                               f"of its rows ({left_out}); leave out --preset/--shapes/--seeds to report them all")
+    _write_outputs(out, results, chosen[0], chosen[1], earlier.get("means", {}))
     return 0
 
 
@@ -187,7 +210,7 @@ def _merge(earlier, new):
     rerun = {_key(r) for r in new}
     results = [r for r in earlier if _key(r) not in rerun] + new
     methods = list(dict.fromkeys(r["method"] for r in results))
-    methods.sort(key=lambda m: DEFAULT_METHODS.index(m) if m in DEFAULT_METHODS else len(DEFAULT_METHODS))
+    methods.sort(key=lambda m: REPORT_ORDER.index(m) if m in REPORT_ORDER else len(REPORT_ORDER))
     shapes = list(dict.fromkeys(r["shape"] for r in results))
     return results, methods, shapes
 
