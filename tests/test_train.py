@@ -217,3 +217,21 @@ def test_focus_copies_go_where_the_demos_disagree():
     assert torch.all(focused.s[n:] >= 150)
     # the pull back onto the demo holds for every scattered sample
     assert torch.allclose(focused.v, -TrainConfig().tube_gain * focused.x)
+
+
+def test_open_space_samples_keep_clear_of_the_demos_and_head_for_the_goal():
+    from robot_app.ds.train import Samples, open_space_samples
+
+    t = torch.linspace(-1, 1, 201, dtype=torch.float64)
+    demo = Samples(torch.stack([t, torch.zeros_like(t)], dim=1), torch.zeros((201, 2), dtype=torch.float64), t)
+    tc = TrainConfig(open_samples=500, open_clearance=0.3, open_rate=0.7, seed=4)
+    open_set = open_space_samples(tc, demo, torch.float64)
+    assert len(open_set.x) == 500
+    # brute-force distance to the demo samples: none closer than the clearance, all in the box
+    gap = torch.cdist(open_set.x, demo.x).min(dim=1).values
+    assert float(gap.min()) >= 0.3 and float(open_set.x.abs().max()) <= tc.open_extent
+    assert torch.allclose(open_set.v, -0.7 * open_set.x)
+    # spread over the open box: both sides of the demo, every quadrant
+    quadrants = {(bool(a > 0), bool(b > 0)) for a, b in open_set.x}
+    assert len(quadrants) == 4
+    assert torch.equal(open_space_samples(tc, demo, torch.float64).x, open_set.x)  # seeded

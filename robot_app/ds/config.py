@@ -75,6 +75,10 @@ class TrainConfig:
     tube_gain: float = 3.0            # phase 2: their velocity pulls back onto the demo at this rate, 1/s
     tube_copies: int = 1              # phase 2: scattered copies of each training sample (2 measured no better, 14 % slower)
     tube_focus_copies: int = 1        # phase 2: this many times the samples again, scattered around samples drawn in proportion to how far the nearest other demo is
+    open_samples: int = 300           # phase 2: samples uniform over [-open_extent, open_extent]^d, at least open_clearance from every demo sample, velocity -open_rate x
+    open_extent: float = 1.5          # phase 2: half-width of that box, normalised units (the demos span [-1, 1])
+    open_clearance: float = 0.2       # phase 2: their least distance to a demo sample, normalised units
+    open_rate: float = 0.5            # phase 2: their pull towards the goal, 1/s
     time_scaling: bool = False        # fit every demo retimed to the mean duration (velocities scaled by duration / mean)
     select_by: str = "velocity"       # phase 2's validation (best state, early stopping): "velocity" (held-out velocity loss) or "reproduction" (the demos reproduced from their starts, mean distance to the demo at the same time)
     batch_size: int = 0               # 0: full batch of the training points; else random mini-batches
@@ -98,6 +102,8 @@ class TrainConfig:
             raise UserError(f"dynamics_optimizer must be one of {OPTIMIZERS}, got '{self.dynamics_optimizer}'")
         if self.dynamics_optimizer == "lbfgs" and self.batch_size:
             raise UserError("the lbfgs optimizer is full-batch: use dynamics_optimizer=adamw with batch_size > 0")
+        if self.open_samples < 0 or min(self.open_extent, self.open_clearance, self.open_rate) <= 0:
+            raise UserError("need open_samples >= 0 and open_extent, open_clearance, open_rate > 0")
         if self.select_by not in SELECTIONS:
             raise UserError(f"select_by must be one of {SELECTIONS}, got '{self.select_by}'")
         if self.dtype not in ("float32", "float64"):
@@ -138,7 +144,7 @@ PRESETS = {
                                          "(a median 9.6-12.1 s per LASA shape with process start and certificate on this 2-core machine)"),
     "accurate": lambda: Preset(
         ModelConfig(n_width=128, blocks=3, beta=0.1, smooth_projection=0.1),  # the default's 0.03 certified 75/90
-        TrainConfig(warmup_iterations=1000, iterations=6000, min_iterations=4000, patience=400),
+        TrainConfig(warmup_iterations=1000, iterations=6000, min_iterations=4000, patience=400, open_samples=0),
         "the default network with three blocks in g, a 128-wide n, 1000 energy and 4000-6000 velocity iterations "
         "(a median 49.9 s per `learn --lasa SHAPE` against the default's 9.6-12.1 s, more accurate; see README)",
         learn_budget_s=60.0,

@@ -10,7 +10,8 @@ early stopping on held-out demo samples, gradient clipping and recovery from div
    with y and (dy/dx)^-1 computed once at the training samples. For an invertible g this loses
    no expressiveness (any field x_dot = f(x) is y_dot = (dy/dx) f in y) and makes each step
    a small MLP pass. The fit also sees samples scattered around the demos whose velocities pull
-   back onto them (``tube_width``, ``tube_gain``). Without ``freeze_g`` (the paper's setting,
+   back onto them (``tube_width``, ``tube_gain``), and samples of the open space away from the
+   demos whose velocities head for the goal (``open_samples``). Without ``freeze_g`` (the paper's setting,
    or the y_dot = -y ablation that has no n) all parameters train jointly on the velocity loss.
 3. ``rollout`` (``rollout_iterations``, after a frozen-g phase 2): n alone on the velocity loss
    plus a multiple-shooting loss in y-space (`YRollout`), at ``finetune_lr``.
@@ -175,6 +176,24 @@ def tube_samples(data: Samples, tc: cfgmod.TrainConfig, disagreement=None) -> Sa
         idx = torch.multinomial(weights, tc.tube_focus_copies * len(data.x), replacement=True, generator=gen)
         scattered = _concat(scattered, _scatter(data, idx, tc, gen))
     return scattered
+
+
+def open_space_samples(tc: cfgmod.TrainConfig, demos: Samples, dtype) -> Samples:
+    """Up to `open_samples` points uniform over the box away from the demos, velocity -open_rate x.
+
+    Points are drawn uniformly in ``[-open_extent, open_extent]^d`` (normalised units, the goal
+    at the origin) and kept, in draw order, if no demo sample lies within `open_clearance`.
+    Without them n is unconstrained off the demos, and a reproduction that leaves the funnel
+    meets whatever the network extrapolates there (often a branch of the field that returns by
+    a detour, or the slowest decay eq. (13) allows).
+    """
+    from scipy.spatial import cKDTree
+
+    gen = torch.Generator().manual_seed(tc.seed + 3)
+    x = tc.open_extent * (2 * torch.rand((4 * tc.open_samples, demos.x.shape[1]), generator=gen, dtype=dtype) - 1)
+    dist = cKDTree(demos.x.double().numpy()).query(x.double().numpy())[0]
+    x = x[torch.from_numpy(np.flatnonzero(dist >= tc.open_clearance)[: tc.open_samples])]
+    return Samples(x, -tc.open_rate * x, torch.linalg.norm(x, dim=1))
 
 
 def _scatter(data: Samples, idx, tc: cfgmod.TrainConfig, gen) -> Samples:
@@ -434,6 +453,8 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
                 if tc.tube_width > 0:
                     spread = demo_disagreement(trajectories, norm, tc.stride) if tc.tube_focus_copies else None
                     fit_set = _concat(train_set, tube_samples(train_set, tc, spread))
+                if tc.open_samples:
+                    fit_set = _concat(fit_set, open_space_samples(tc, train_set, dtype))
                 fit, check, dynamics_set = FrozenG(net, fit_set), FrozenG(net, val_set), fit_set
                 if tc.select_by == "reproduction":
                     select = YReproduction(net, trajectories, norm, tc.stride, dtype).error
