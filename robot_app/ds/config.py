@@ -152,7 +152,7 @@ PRESETS = {
     "faithful": lambda: Preset(
         ModelConfig(architecture="faithful", center_n=False, blocks=1, n_activation="softplus", smooth_projection=0.0,
                     beta=0.1),
-        TrainConfig(),
+        TrainConfig(open_samples=0),  # its rows predate the default's open-space samples
         "the paper's network exactly (no Lipschitz bounds, n(0) != 0) with the tuned optimiser",
     ),
     "paper": _paper_preset,
