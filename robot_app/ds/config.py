@@ -23,7 +23,7 @@ class ModelConfig:
     n_width: int = 64                 # hidden width of n (the accurate preset: 128)
     n_depth: int = 3                  # layers of n
     n_activation: str = "tanh"        # activation of n: "tanh" (fits sharp turns far better) or "softplus" (the paper)
-    blocks: int = 2                   # invertible only: residual blocks x + m1_k(x) composed in stage 1
+    blocks: int = 3                   # invertible only: residual blocks x + m1_k(x) composed in stage 1 (2 until issue 12's eighth pass)
     m1_bias: bool = True              # invertible only: biases in m1's hidden layers, using m1_k(x) - m1_k(0)
     lipschitz: float = 0.9            # invertible only: bound on each residual branch (< 1), and on stage 2's perturbation
     beta: float = 0.03                # minimum energy decay: y^T y_dot <= -beta y^T y (1/s); 0.1 bent the field where a demo decays slower (its slow start)
@@ -140,7 +140,8 @@ def _paper_preset() -> Preset:
 
 PRESETS = {
     "tuned": lambda: Preset(description="default: invertible-by-construction g, AdamW with cosine decay, full batch, "
-                                         "a denser funnel where the demos disagree, a decay floor of 0.03/s, sized for a fast certified fit "
+                                         "a denser funnel where the demos disagree, open-space samples heading for the goal, a decay floor of 0.03/s, "
+                                         "three residual blocks in g, sized for a fast certified fit "
                                          "(a median 9.6-12.1 s per LASA shape with process start and certificate on this 2-core machine)"),
     "accurate": lambda: Preset(
         ModelConfig(n_width=128, blocks=3, beta=0.1, smooth_projection=0.1),  # the default's 0.03 certified 75/90
@@ -157,9 +158,9 @@ PRESETS = {
     ),
     "paper": _paper_preset,
     "linear": lambda: Preset(
-        ModelConfig(dynamics="linear"),
+        ModelConfig(dynamics="linear", blocks=2),  # the default's g when its rows were measured
         TrainConfig(),
-        "ablation y_dot = -y with the default g and optimiser",
+        "ablation y_dot = -y with the default g (two blocks) and optimiser",
     ),
 }
 
