@@ -172,17 +172,21 @@ def test_selection_by_reproduction_keeps_the_best_reproducing_state(tmp_path):
     """With select_by=reproduction the dynamics phase's validation column is that error, and the model its minimum."""
     import csv
 
-    from robot_app.ds.train import YReproduction, fit_normalisation
+    from robot_app.ds.train import MIN_IMPROVEMENT, YReproduction, fit_normalisation
 
     demos = synthetic_stroke()
     preset = small_preset()
     preset.train.select_by = "reproduction"
     model = train(demos, preset, UNITS, log_path=tmp_path / "log.csv", progress=False)
     with open(tmp_path / "log.csv") as f:
-        errors = [float(row["val_loss"]) for row in csv.DictReader(f) if row["phase"] == "dynamics"]
+        logged = {int(row["iteration"]): float(row["val_loss"]) for row in csv.DictReader(f) if row["phase"] == "dynamics"}
     final = YReproduction(model.net, demos, fit_normalisation(demos), preset.train.stride, torch.float64).error(model.net)
-    assert final == pytest.approx(min(errors), rel=1e-4)
-    assert final < 0.5 * errors[0]
+    # The kept state is the one logged at best_iteration: the last that improved on the best by
+    # MIN_IMPROVEMENT, so within that fraction of the smallest error logged.
+    best_iteration = model.training["phases"]["dynamics"]["best_iteration"]
+    assert final == pytest.approx(logged[best_iteration], rel=1e-4)
+    assert min(logged.values()) >= (1 - MIN_IMPROVEMENT) * final
+    assert final < 0.5 * logged[min(logged)]
 
 
 def test_demo_disagreement_is_the_distance_to_the_nearest_other_demo():

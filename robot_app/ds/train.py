@@ -47,7 +47,7 @@ from robot_app.ds.optim import FlatAdamW, flat_gradient
 from robot_app.ds.rollout import rk4_step, rollout
 from robot_app.io.atomic import write_bytes_atomic
 
-MIN_IMPROVEMENT = 0.005    # early stopping: relative validation improvement that resets patience
+MIN_IMPROVEMENT = 0.005    # early stopping: a state becomes the best (kept, patience reset) only by improving on it by this fraction
 VALIDATION_POINTS = 1000   # with stride 1, validate on this many of the training points
 MAX_RECOVERIES = 5         # non-finite losses survived (each halves the learning rate) before stopping
 LBFGS_HISTORY = 20         # L-BFGS: curvature pairs kept
