@@ -239,3 +239,24 @@ def test_open_space_samples_keep_clear_of_the_demos_and_head_for_the_goal():
     quadrants = {(bool(a > 0), bool(b > 0)) for a, b in open_set.x}
     assert len(quadrants) == 4
     assert torch.equal(open_space_samples(tc, demo, torch.float64).x, open_set.x)  # seeded
+
+
+def test_open_space_samples_turn_the_field_off_the_demos_towards_the_goal():
+    """Held-out points of the open space: the field heads for the goal there only with the samples."""
+    from robot_app.ds.train import fit_normalisation, open_space_samples, split_samples
+
+    demos = synthetic_stroke()
+    norm = fit_normalisation(demos)
+    demo_samples, _ = split_samples(demos, norm, stride=5)
+    probe_n = open_space_samples(TrainConfig(open_samples=200, seed=9), demo_samples, torch.float64).x.numpy()
+    x = probe_n * norm.scale + norm.goal  # mm
+    mean_cosine = {}
+    for n in (0, 300):
+        preset = small_preset()
+        preset.train.open_samples = n
+        v = train(demos, preset, UNITS, progress=False).velocity(x)
+        to_goal = norm.goal - x
+        cosine = np.sum(v * to_goal, axis=1) / (np.linalg.norm(v, axis=1) * np.linalg.norm(to_goal, axis=1))
+        mean_cosine[n] = float(np.mean(cosine))
+    assert mean_cosine[300] > 0.9
+    assert mean_cosine[300] - mean_cosine[0] > 0.15
