@@ -51,6 +51,7 @@ MIN_IMPROVEMENT = 0.005    # early stopping: a state becomes the best (kept, pat
 VALIDATION_POINTS = 1000   # with stride 1, validate on this many of the training points
 MAX_RECOVERIES = 5         # non-finite losses survived (each halves the learning rate) before stopping
 LBFGS_HISTORY = 20         # L-BFGS: curvature pairs kept
+OPEN_DRAWS = 4             # open-space samples: candidate points drawn per sample wanted (most fall clear of the demos)
 LOG_HEADER = ["phase", "iteration", "train_loss", "val_loss", "lr", "seconds"]
 
 
@@ -190,7 +191,7 @@ def open_space_samples(tc: cfgmod.TrainConfig, demos: Samples, dtype) -> Samples
     from scipy.spatial import cKDTree
 
     gen = torch.Generator().manual_seed(tc.seed + 3)
-    x = tc.open_extent * (2 * torch.rand((4 * tc.open_samples, demos.x.shape[1]), generator=gen, dtype=dtype) - 1)
+    x = tc.open_extent * (2 * torch.rand((OPEN_DRAWS * tc.open_samples, demos.x.shape[1]), generator=gen, dtype=dtype) - 1)
     dist = cKDTree(demos.x.double().numpy()).query(x.double().numpy())[0]
     x = x[torch.from_numpy(np.flatnonzero(dist >= tc.open_clearance)[: tc.open_samples])]
     return Samples(x, -tc.open_rate * x, torch.linalg.norm(x, dim=1))
