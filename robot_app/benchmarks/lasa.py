@@ -19,7 +19,6 @@ from pathlib import Path
 import numpy as np
 
 DEFAULT_METHODS = ("tuned", "faithful", "paper", "linear", "seds", "clfdm")
-REPORT_ORDER = ("tuned", "accurate", "faithful", "paper", "linear", "seds", "clfdm")  # of merged tables' rows
 OUT_DIR = Path("results/lasa")
 
 # The paper's Table I (mean SEA in mm^2, mean Vrmse in mm/s), quoted for comparison.
@@ -209,8 +208,11 @@ def _merge(earlier, new):
     """Rows of `earlier` not rerun in `new`, plus `new`; with the methods and shapes they cover."""
     rerun = {_key(r) for r in new}
     results = [r for r in earlier if _key(r) not in rerun] + new
+    from robot_app.ds.methods import method_names
+
+    order = method_names()  # presets, then baselines
     methods = list(dict.fromkeys(r["method"] for r in results))
-    methods.sort(key=lambda m: REPORT_ORDER.index(m) if m in REPORT_ORDER else len(REPORT_ORDER))
+    methods.sort(key=lambda m: order.index(m) if m in order else len(order))
     shapes = list(dict.fromkeys(r["shape"] for r in results))
     return results, methods, shapes
 
