@@ -15,8 +15,9 @@ CONFIGS = [
     ModelConfig(architecture="faithful", center_n=False, blocks=1, smooth_projection=0.0),
     ModelConfig(dynamics="linear"),
     ModelConfig(dim=3, width=16, m1_bias=False, smooth_projection=0.0),
+    ModelConfig(n_sine_scale=0.0),
 ]
-IDS = ["invertible", "faithful", "linear", "invertible-3d"]
+IDS = ["invertible", "faithful", "linear", "invertible-3d", "tanh-n"]
 
 
 def make_net(cfg, seed=0):
@@ -161,6 +162,31 @@ def test_physical_units_wrapper_scales_and_shifts():
     assert_array_almost_equal(model.velocity(x[1:]), [[0.0, 0.0]], decimal=12)
     moved = model.with_goal([0.0, 0.0])
     assert_array_almost_equal(moved.velocity(x - goal), model.velocity(x), decimal=12)
+
+
+def test_model_file_from_before_the_sine_layer_loads_as_the_tanh_network_it_was(tmp_path):
+    from robot_app.ds.model import LATER_FIELDS
+
+    net = make_net(ModelConfig(n_sine_scale=0.0))
+    d = LyapunovDS(net, np.zeros(2), np.ones(2), "mm").to_dict()
+    for name in LATER_FIELDS:  # as written before these fields existed
+        del d["config"][name]
+    old = LyapunovDS.from_dict(d)
+    assert old.net.cfg.n_sine_scale == 0.0
+    x = random_states(2, n=16).numpy()
+    assert_array_almost_equal(old.velocity(x), NumpyField.from_net(net).velocity(x), decimal=12)
+    d["config"]["no_such_setting"] = 1  # a file from a newer version still says so
+    with pytest.raises(Exception, match="another robot_app version"):
+        LyapunovDS.from_dict(d)
+
+
+def test_sine_layer_is_the_default_first_activation_of_n():
+    from robot_app.ds.nets import Sine
+
+    torch.manual_seed(0)
+    first = LyapunovNet(ModelConfig()).n.layers
+    assert isinstance(first[1], Sine) and not isinstance(first[3], Sine)
+    assert 1.0 < float(first[0].weight.detach().std()) < 2.0  # drawn N(0, 1.5^2), not torch's default init
 
 
 @pytest.mark.parametrize("scale", [0.2, 5.0])  # below the bound (identity) and above it (scaled)

@@ -1,5 +1,6 @@
 """Configuration of the Lyapunov DS and of its training, and the named presets."""
 
+import math
 from dataclasses import asdict, dataclass, field, fields
 
 from robot_app.errors import UserError
@@ -22,6 +23,7 @@ class ModelConfig:
     depth: int = 3                    # layers (linear maps) of m1 and m2; the paper uses 3
     n_width: int = 64                 # hidden width of n (the accurate preset: 128)
     n_depth: int = 3                  # layers of n
+    n_sine_scale: float = 1.5         # > 0: n's first activation is sin, its weights drawn N(0, scale^2) (rad per normalised unit), biases U(-pi, pi); 0: n_activation throughout (the default until issue 12's ninth pass)
     n_activation: str = "tanh"        # activation of n: "tanh" (fits sharp turns far better) or "softplus" (the paper)
     blocks: int = 3                   # invertible only: residual blocks x + m1_k(x) composed in stage 1 (2 until issue 12's eighth pass)
     m1_bias: bool = True              # invertible only: biases in m1's hidden layers, using m1_k(x) - m1_k(0)
@@ -46,6 +48,8 @@ class ModelConfig:
             raise UserError(f"lipschitz must be in (0, 1), got {self.lipschitz}")
         if self.smooth_projection < 0.0:
             raise UserError(f"smooth_projection must be >= 0, got {self.smooth_projection}")
+        if not math.isfinite(self.n_sine_scale) or self.n_sine_scale < 0.0:
+            raise UserError(f"n_sine_scale must be >= 0, got {self.n_sine_scale}")
         if self.beta <= 0.0:
             raise UserError(f"beta must be > 0, got {self.beta}")
 
@@ -131,7 +135,7 @@ def _paper_preset() -> Preset:
     # and beta ("a manually designed small positive constant") keeps the 0.1 it had before the default's 0.03.
     return Preset(
         ModelConfig(architecture="faithful", center_n=False, blocks=1, n_activation="softplus", smooth_projection=0.0,
-                    n_width=128, beta=0.1),
+                    n_width=128, beta=0.1, n_sine_scale=0.0),
         TrainConfig(dynamics_optimizer="adamw", warmup_iterations=0, freeze_g=False, lr=1e-5, schedule="exponential", lr_decay=0.99, decay_every=20, iterations=2000,
                     batch_size=64, stride=1, patience=10**9, min_iterations=0),
         "the paper's own setting: faithful network, AdamW lr 1e-5 x 0.99, 2000 iterations of batch 64",
@@ -144,7 +148,8 @@ PRESETS = {
                                          "three residual blocks in g, sized for a fast certified fit "
                                          "(a median 7.7 s per LASA shape with process start and certificate on this 2-core machine, results/learn/)"),
     "accurate": lambda: Preset(
-        ModelConfig(n_width=128, blocks=3, beta=0.1, smooth_projection=0.1),  # the default's 0.03 certified 75/90
+        ModelConfig(n_width=128, blocks=3, beta=0.1, smooth_projection=0.1,  # the default's 0.03 certified 75/90
+                    n_sine_scale=0.0),  # the default's sine layer: 128.3 against 119.0 mm² on the 8 shapes
         TrainConfig(warmup_iterations=1000, iterations=6000, min_iterations=4000, patience=400, open_samples=0),
         "the default network with three blocks in g, a 128-wide n, 1000 energy and 4000-6000 velocity iterations "
         "(a median 49.9 s per `learn --lasa SHAPE` against the default's 7.7 s, more accurate; see README)",
@@ -152,13 +157,13 @@ PRESETS = {
     ),
     "faithful": lambda: Preset(
         ModelConfig(architecture="faithful", center_n=False, blocks=1, n_activation="softplus", smooth_projection=0.0,
-                    beta=0.1),
-        TrainConfig(open_samples=0),  # its rows predate the default's open-space samples
+                    beta=0.1, n_sine_scale=0.0),
+        TrainConfig(open_samples=0),  # its rows predate the default's open-space samples and sine layer
         "the paper's network exactly (no Lipschitz bounds, n(0) != 0) with the tuned optimiser",
     ),
     "paper": _paper_preset,
     "linear": lambda: Preset(
-        ModelConfig(dynamics="linear", blocks=2),  # the default's g when its rows were measured
+        ModelConfig(dynamics="linear", blocks=2, n_sine_scale=0.0),  # the default's g when its rows were measured (no n)
         TrainConfig(),
         "ablation y_dot = -y with the default g (two blocks) and optimiser",
     ),

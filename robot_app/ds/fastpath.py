@@ -12,7 +12,7 @@ import numpy as np
 from scipy.special import expit
 
 from robot_app.ds.model import LAMBDA_MAX, SIGMA_DAMP, YY_TINY
-from robot_app.ds.nets import Dense, PReLU, Softplus, Tanh
+from robot_app.ds.nets import Dense, PReLU, Sine, Softplus, Tanh
 
 KERNEL_ROWS_MAX = 12  # velocity() of at most this many states runs the compiled kernel (measured crossover)
 
@@ -35,6 +35,8 @@ def _freeze(mlp) -> list:
             frozen.append(("softplus",))
         elif isinstance(layer, Tanh):
             frozen.append(("tanh",))
+        elif isinstance(layer, Sine):
+            frozen.append(("sin",))
         else:
             raise TypeError(f"unsupported layer {type(layer).__name__}")
     return frozen
@@ -66,6 +68,9 @@ def run_stack(layers, h):
         elif kind == "softplus":
             h[..., 1:, :] *= expit(h[..., :1, :])
             h[..., 0, :] = np.logaddexp(0.0, h[..., 0, :])
+        elif kind == "sin":
+            h[..., 1:, :] *= np.cos(h[..., :1, :])
+            h[..., :1, :] = np.sin(h[..., :1, :])
         else:
             t = np.tanh(h[..., :1, :])
             h[..., 1:, :] *= 1.0 - t * t
@@ -85,6 +90,8 @@ def run_value(layers, h):
             h = h * np.where(h > 0, 1.0, layer[1])
         elif kind == "softplus":
             h = _softplus(h)
+        elif kind == "sin":
+            h = np.sin(h)
         else:
             h = np.tanh(h)
     return h

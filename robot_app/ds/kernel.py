@@ -14,8 +14,8 @@ slope offset or -1). The field's networks are row ranges of the table: the m1 bl
 import numpy as np
 from numba import njit
 
-NONE, PRELU, SOFTPLUS, TANH = 0, 1, 2, 3  # activation codes of the table
-ACTIVATIONS = {"prelu": PRELU, "softplus": SOFTPLUS, "tanh": TANH}
+NONE, PRELU, SOFTPLUS, TANH, SIN = 0, 1, 2, 3, 4  # activation codes of the table
+ACTIVATIONS = {"prelu": PRELU, "softplus": SOFTPLUS, "tanh": TANH, "sin": SIN}
 
 
 def _pack_mlp(frozen, params, table) -> tuple:
@@ -89,6 +89,11 @@ def run_rows(h, params, table, first, last, tangents):
                 for r in range(1, rows):
                     out[r, j] *= 1.0 - t * t
                 out[0, j] = t
+            elif act == SIN:
+                c = np.cos(z)
+                for r in range(1, rows):
+                    out[r, j] *= c
+                out[0, j] = np.sin(z)
         h = out
     return h
 

@@ -29,6 +29,7 @@ The ablation ``dynamics="linear"`` uses ``y_dot = -y``.
 """
 
 import dataclasses
+import math
 
 import numpy as np
 import torch
@@ -84,6 +85,10 @@ def safe_ratio(num: torch.Tensor, den: torch.Tensor) -> torch.Tensor:
     return torch.where(ok, num / torch.where(ok, den, 1.0), 0.0)
 
 
+# ModelConfig fields added after model files were written, with the value that reproduces those files
+LATER_FIELDS = {"n_sine_scale": 0.0}
+
+
 class LyapunovNet(nn.Module):
     """The DS in normalised coordinates. All tensors are (N, d)."""
 
@@ -104,7 +109,14 @@ class LyapunovNet(nn.Module):
         n_sizes = [d] + [cfg.n_width] * (cfg.n_depth - 1) + [d]
         self.n = None
         if cfg.dynamics == "learned":
-            self.n = MLP(n_sizes, cfg.n_activation, hidden_bias=True, last_bias=True)
+            sine = cfg.n_sine_scale > 0
+            self.n = MLP(n_sizes, cfg.n_activation, hidden_bias=True, last_bias=True,
+                         first_activation="sin" if sine else None)
+            if sine:  # Fourier-feature first layer: frequencies N(0, scale^2), phases U(-pi, pi)
+                first = self.n.layers[0]
+                with torch.no_grad():
+                    first.weight.normal_(0.0, cfg.n_sine_scale)
+                    first.bias.uniform_(-math.pi, math.pi)
 
     @property
     def invertible(self) -> bool:
@@ -294,6 +306,8 @@ class LyapunovDS:
         if d.get("method") != METHOD:
             raise file_error(path, f"is a '{d.get('method')}' model, not '{METHOD}'")
         known = {f.name for f in dataclasses.fields(cfgmod.ModelConfig)}
+        if isinstance(d.get("config"), dict):
+            d = {**d, "config": {**LATER_FIELDS, **d["config"]}}
         if not isinstance(d.get("config"), dict) or set(d["config"]) != known:
             raise file_error(path, "written by another robot_app version (its model settings differ from this "
                                    "version's); retrain it with `python -m robot_app learn`")

@@ -176,7 +176,15 @@ class Tanh(nn.Module):
         return v, None if t is None else (1 - v * v)[:, None, :] * t
 
 
-ACTIVATIONS = {"softplus": Softplus, "tanh": Tanh}
+class Sine(nn.Module):
+    """sin on a value/tangent pair (n's first activation with ``model.n_sine_scale > 0``)."""
+
+    def forward(self, pair):
+        h, t = pair
+        return torch.sin(h), None if t is None else torch.cos(h)[:, None, :] * t
+
+
+ACTIVATIONS = {"softplus": Softplus, "tanh": Tanh, "sin": Sine}
 
 
 class MLP(nn.Module):
@@ -197,7 +205,7 @@ class MLP(nn.Module):
     """
 
     def __init__(self, sizes, activation: str, hidden_bias: bool, last_bias: bool,
-                 lipschitz: float | None = None):
+                 lipschitz: float | None = None, first_activation: str | None = None):
         super().__init__()
         n_layers = len(sizes) - 1
         per_layer = None if lipschitz is None else lipschitz ** (1.0 / n_layers)
@@ -206,8 +214,9 @@ class MLP(nn.Module):
             last = i == n_layers - 1
             layers.append(Dense(sizes[i], sizes[i + 1], last_bias if last else hidden_bias, per_layer))
             if not last:
+                act = first_activation if i == 0 and first_activation else activation
                 layers.append(PReLU(sizes[i + 1], bounded=lipschitz is not None)
-                              if activation == "prelu" else ACTIVATIONS[activation]())
+                              if act == "prelu" else ACTIVATIONS[act]())
         self.layers = nn.Sequential(*layers)
 
     def forward(self, pair):
