@@ -145,14 +145,14 @@ def _paper_preset() -> Preset:
 PRESETS = {
     "tuned": lambda: Preset(description="default: invertible-by-construction g, AdamW with cosine decay, full batch, "
                                          "a denser funnel where the demos disagree, open-space samples heading for the goal, a decay floor of 0.03/s, "
-                                         "three residual blocks in g, sized for a fast certified fit "
-                                         "(a median 7.7 s per LASA shape with process start and certificate on this 2-core machine, results/learn/)"),
+                                         "three residual blocks in g, a sine first layer in n, sized for a fast certified fit "
+                                         "(a median 8.5 s per LASA shape with process start and certificate on this 2-core machine, results/learn/)"),
     "accurate": lambda: Preset(
         ModelConfig(n_width=128, blocks=3, beta=0.1, smooth_projection=0.1,  # the default's 0.03 certified 75/90
                     n_sine_scale=0.0),  # the default's sine layer: 128.3 against 119.0 mm² on the 8 shapes
         TrainConfig(warmup_iterations=1000, iterations=6000, min_iterations=4000, patience=400, open_samples=0),
-        "the default network with three blocks in g, a 128-wide n, 1000 energy and 4000-6000 velocity iterations "
-        "(a median 49.9 s per `learn --lasa SHAPE` against the default's 7.7 s, more accurate; see README)",
+        "the default g (three blocks), a 128-wide tanh n (no sine layer), 1000 energy and 4000-6000 velocity iterations "
+        "(a median 49.9 s per `learn --lasa SHAPE` against the default's 8.5 s, more accurate; see README)",
         learn_budget_s=60.0,
     ),
     "faithful": lambda: Preset(
