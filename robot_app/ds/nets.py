@@ -194,7 +194,7 @@ class MLP(nn.Module):
     ----------
     sizes : list of int
         Layer sizes from input to output, length depth + 1.
-    activation : {"prelu", "softplus", "tanh"}
+    activation : {"prelu", "softplus", "tanh", "sin"}
     hidden_bias : bool
         Bias in every layer but the last.
     last_bias : bool
@@ -202,6 +202,8 @@ class MLP(nn.Module):
     lipschitz : float, optional
         Bound on the whole network's Lipschitz constant, split evenly over its layers
         (activations are 1-Lipschitz: softplus and tanh always, PReLU with clamped slopes).
+    first_activation : str, optional
+        The activation after the first layer instead of `activation` (n's sine layer).
     """
 
     def __init__(self, sizes, activation: str, hidden_bias: bool, last_bias: bool,
