@@ -112,17 +112,13 @@ def summarise(rows, target_s: float) -> dict:
 def main(args):
     import platform
 
-    from robot_app.ds.lasa import shape_names
+    from robot_app.ds.lasa import chosen_shapes
     from robot_app.errors import UserError
     from robot_app.io.atomic import write_bytes_atomic, write_json_atomic
     from robot_app.io.paths import check_output_dir
 
     out = check_output_dir(args.out, "--out")
-    known = shape_names()
-    shapes = known if not args.shapes else [s.strip() for s in args.shapes.split(",") if s.strip()]
-    unknown = [s for s in shapes if s not in known]
-    if unknown:
-        raise UserError(f"--shapes: unknown LASA shape(s) {unknown}; known: {', '.join(known)}")
+    shapes = chosen_shapes(args.shapes)
     rows = []
     with tempfile.TemporaryDirectory(prefix="robot_app_learn_bench_") as tmp:
         for i, shape in enumerate(shapes, 1):

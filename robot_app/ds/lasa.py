@@ -30,6 +30,16 @@ def shape_names() -> list:
     return sorted(p.stem for p in _dataset_dir().glob("*.mat"))
 
 
+def chosen_shapes(text, option: str = "--shapes") -> list:
+    """Shape names from a comma-separated option value (None or empty: all 30), each checked."""
+    known = shape_names()
+    shapes = [s.strip() for s in (text or "").split(",") if s.strip()] or known
+    unknown = [s for s in shapes if s not in known]
+    if unknown:
+        raise UserError(f"{option}: unknown LASA shape(s) {unknown}; known: {', '.join(known)}")
+    return shapes
+
+
 @lru_cache(maxsize=None)
 def _load_mat(name: str):
     path = _dataset_dir() / f"{name}.mat"
