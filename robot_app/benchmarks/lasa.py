@@ -112,18 +112,14 @@ def job_times(training: dict, cert_s: float, cert_cpu_s: float, train_s: float, 
 
 
 def main(args):
-    from robot_app.ds.lasa import shape_names
-    from robot_app.errors import UserError
+    from robot_app.ds.lasa import chosen_shapes
     from robot_app.io.paths import check_output_dir
 
     check_output_dir(args.out, "--out")
     out = Path(args.out)
     if args.report_only:
         return _report_only(out, args)
-    shapes = args.shapes.split(",") if args.shapes else shape_names()
-    unknown = sorted(set(shapes) - set(shape_names()))
-    if unknown:
-        raise UserError(f"unknown LASA shapes {unknown}")
+    shapes = chosen_shapes(args.shapes)
     seeds = parse_seeds(args.seeds or ",".join(map(str, DEFAULT_SEEDS)))
     from robot_app.ds.methods import BASELINES, check_method
     from robot_app.learn import check_overrides_finite

@@ -14,8 +14,9 @@ on the demo it started on, as the learned fields' funnel does. It is a first-ord
 field like the learned ones, so it shares their one limit: one velocity per place, whichever
 demo passes there. It has no stability guarantee (no Lyapunov function, no certificate) and is
 not offered to `execute`; the benchmark reproduces each demo from its first sample with its own
-time step (`robot_app.ds.rollout.reproduce`'s convention) and scores it with the metrics of
-`benchmark lasa`, for a few bandwidths and gains (`SETTINGS`).
+time step (`robot_app.ds.rollout.reproduce`) and scores it with the metric code of `benchmark
+lasa` (`robot_app.ds.metrics.evaluate`; the final distance to the demos' common goal), for a few
+bandwidths and gains (`SETTINGS`).
 """
 
 import os
@@ -23,11 +24,14 @@ import sys
 import time
 from pathlib import Path
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy.spatial import cKDTree
 
-from robot_app.ds.metrics import dtw_distance, rms_norm, swept_error_area
-from robot_app.ds.rollout import rollout
+from robot_app.ds.data import common_goal
+from robot_app.ds.metrics import evaluate, summarise
+from robot_app.ds.rollout import reproduce
 
 OUT_DIR = Path("results/reference")
 NEIGHBOURS = 32                      # demo samples each evaluation weighs
@@ -66,17 +70,19 @@ def kernel_field(x_demo, v_demo, bandwidth: float, gain: float):
     return field
 
 
+@dataclass
+class ReferenceField:
+    """A field as `reproduce` and `evaluate` take a model: ``velocity`` (N, d) -> (N, d) and ``goal`` (d,)."""
+
+    velocity: object
+    goal: np.ndarray
+
+
 def score(trajectories, field) -> dict:
-    """Means over the demos of SEA, Vrmse at the demo points, DTW and the distance to the demo's end."""
-    n_max = max(len(tr.t_s) for tr in trajectories)
-    paths = rollout(field, np.stack([tr.x[0] for tr in trajectories]),
-                    np.array([tr.dt_s for tr in trajectories]), n_max)
-    per_demo = []
-    for tr, path in zip(trajectories, paths):
-        repro = path[: len(tr.t_s)]
-        per_demo.append({"sea": swept_error_area(tr.x, repro), "vrmse_demo": rms_norm(field(tr.x) - tr.x_dot),
-                         "dtw": dtw_distance(repro, tr.x), "final_dist": float(np.linalg.norm(repro[-1] - tr.x[-1]))})
-    return {k: float(np.mean([m[k] for m in per_demo])) for k in METRICS}
+    """Means over the demos of `benchmark lasa`'s SEA, Vrmse at the demo points, DTW and final distance."""
+    model = ReferenceField(field, common_goal(trajectories))
+    means = summarise(evaluate(model, trajectories, reproduce(model, trajectories)))
+    return {k: means[k] for k in METRICS}
 
 
 def run(shapes, settings=SETTINGS, progress=True) -> list:
@@ -110,20 +116,20 @@ def means_by_setting(rows) -> list:
 def format_table(means, rows) -> str:
     best = means[0]
     lines = ["## Reference: kernel regression of the demos with a pull onto them (no stability constraint)", "",
-             "| bandwidth mm | gain 1/s | SEA mm² | Vrmse mm/s | DTW | final mm (to the demo's end) |",
+             "| bandwidth mm | gain 1/s | SEA mm² | Vrmse mm/s | DTW | final mm |",
              "|---:|---:|---:|---:|---:|---:|"]
     lines += [f"| {m['bandwidth_mm']:g} | {m['gain_per_s']:g} | {m['sea']:.1f} | {m['vrmse_demo']:.2f} | "
               f"{m['dtw']:.0f} | {m['final_dist']:.2f} |" for m in means]
     lines += ["", f"### Per shape, the best setting (h {best['bandwidth_mm']:g} mm, gain {best['gain_per_s']:g}/s)", "",
               "| shape | SEA mm² | Vrmse mm/s | DTW | best SEA of any setting |", "|---|---:|---:|---:|---:|"]
+    best_sea = []
     for shape in dict.fromkeys(r["shape"] for r in rows):
         mine = [r for r in rows if r["shape"] == shape]
         r = next(r for r in mine if (r["bandwidth_mm"], r["gain_per_s"]) == (best["bandwidth_mm"], best["gain_per_s"]))
-        lines.append(f"| {shape} | {r['sea']:.1f} | {r['vrmse_demo']:.2f} | {r['dtw']:.0f} | "
-                     f"{min(m['sea'] for m in mine):.1f} |")
-    oracle = np.mean([min(r["sea"] for r in rows if r["shape"] == s) for s in dict.fromkeys(r["shape"] for r in rows)])
+        best_sea.append(min(m["sea"] for m in mine))
+        lines.append(f"| {shape} | {r['sea']:.1f} | {r['vrmse_demo']:.2f} | {r['dtw']:.0f} | {best_sea[-1]:.1f} |")
     lines += ["", f"mean over shapes of each shape's best SEA of any setting (chosen with the answer known): "
-                  f"{oracle:.1f} mm²"]
+                  f"{np.mean(best_sea):.1f} mm²"]
     return "\n".join(lines)
 
 
