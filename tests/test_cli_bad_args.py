@@ -72,6 +72,7 @@ CASES = [
     (None, ["record", "--source", "lasa:GShape", "--noise", "-1"], "--noise -1: must be between 0 and 3"),
     (None, ["record", "--source", "lasa:GShape", "--seed", "-1"], "--seed: must be >= 0"),
     (None, ["record", "--source", "lasa:GShape", "--rate-hz", "0"], "--rate-hz: must be > 0"),
+    (None, ["record", "--source", "lasa:GShape:0", "--rate-hz", "0.01"], "--rate-hz 0.01: guide lasa:GShape:0"),
     (None, ["record", "--source", "lasa:GShape", "--center", "nan,0"], "expected finite numbers"),
     (None, ["record", "--source", "keyboard"], "--source keyboard is interactive: add --gui"),
     (None, ["record", "--source", "browser", "--teleop-speed", "0"], "--teleop-speed: must be between"),

@@ -42,6 +42,10 @@ class RecordConfig:
     def steps_per_sample(self) -> int:
         return int(round(self.sim_hz / self.rate_hz))
 
+    def samples_of(self, duration_s: float) -> int:
+        """Samples of an episode whose guide lasts `duration_s` (the settling time included)."""
+        return int(np.floor((duration_s + self.settle_s) * self.rate_hz + 1e-9)) + 1
+
 
 class EpisodeBuffer:
     """Samples of one episode, appended as they are measured (survives an interrupt)."""
@@ -123,7 +127,7 @@ def record_episode(scene, kin, board, guide, config: RecordConfig, q_start, buff
     if abs(scene.config.sim_hz - config.sim_hz) > 1e-9:
         raise ValueError(f"scene runs at {scene.config.sim_hz} Hz, config wants {config.sim_hz} Hz")
     n_sub = config.steps_per_sample
-    n_samples = int(np.floor((guide.duration_s + config.settle_s) * config.rate_hz + 1e-9)) + 1
+    n_samples = config.samples_of(guide.duration_s)
     t_step = np.arange(1, (n_samples - 1) * n_sub + 1) / config.sim_hz
     hand_world = board.board_to_world(guide.position(t_step))  # the hand's target at each step end
     scene.reset(q_start)

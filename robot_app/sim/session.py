@@ -29,6 +29,7 @@ from robot_app.sim.scene import ARM_FRICTION_NM_S, Scene, SceneConfig, default_b
 from robot_app.sim_defaults import LASA_SCALE_M_PER_MM
 
 MAX_NOISE = 3.0  # --noise above this (0.9 mm tremor, +-45 % speed) shakes the pen off the board
+MIN_EPISODE_SAMPLES = 2  # an episode with fewer samples is not saved
 
 VELOCITY_SOURCE = ("J(q) @ dq: Pinocchio LOCAL_WORLD_ALIGNED pen_tip Jacobian times the measured joint "
                    "velocities, rotated into the calibrated board frame")
@@ -163,10 +164,23 @@ def episode_info(source: str, req: RecordRequest, cal_sha: str) -> dict:
 
 
 def save_buffer(writer, buffer: EpisodeBuffer, info: dict, partial: bool):
-    """Write an episode if it has at least two samples; returns the path or None."""
-    if len(buffer) < 2:
+    """Write an episode if it has at least `MIN_EPISODE_SAMPLES` samples; returns the path or None."""
+    if len(buffer) < MIN_EPISODE_SAMPLES:
         return None
     return writer.write_episode(buffer.arrays(), info, partial=partial)
+
+
+def check_sample_counts(all_guides, config: RecordConfig) -> None:
+    """Refuse a sample rate that leaves a guide with fewer than `MIN_EPISODE_SAMPLES` samples.
+
+    Such an episode would not be saved (`save_buffer`), so the session would end having
+    recorded nothing while it reported the guides as recorded.
+    """
+    for g in all_guides:
+        n = config.samples_of(g.duration_s)
+        if n < MIN_EPISODE_SAMPLES:
+            raise UserError(f"--rate-hz {config.rate_hz:g}: guide {g.source} ({g.duration_s:.2f} s) would give "
+                            f"{n} sample(s), need at least {MIN_EPISODE_SAMPLES}; raise --rate-hz (default 100)")
 
 
 def skill_folder(req: RecordRequest) -> Path:
@@ -201,10 +215,11 @@ def run_record(req: RecordRequest, views=None) -> dict:
                                   session_meta(req, skill, cal, config, kin), lambda: episode_info(kind, req, cal_sha),
                                   views=views)
     all_guides = build_guides(req)
+    check_sample_counts(all_guides, config)
     q_starts = [check_guide(kin, cal.board, g) for g in all_guides]
     scene_config = replace(scene_config, gui=req.gui)
     cal_sha = calio.file_sha256(req.calibration_path)
-    total = sum(int(np.floor((g.duration_s + config.settle_s) * config.rate_hz + 1e-9)) + 1 for g in all_guides)
+    total = sum(config.samples_of(g.duration_s) for g in all_guides)
     written, wall0 = [], time.perf_counter()
     writer = demoio.DemoWriter(folder, session_meta(req, skill, cal, config, kin), force=req.force)
     try:
