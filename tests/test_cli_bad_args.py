@@ -103,6 +103,7 @@ CASES = [
     (PATH, ["show", "demos/s", "-o", "/proc/s.png"], "cannot create files in /proc"),
     (PATH, ["show", "demos/s", "-o", "s.jpg"], "-o s.jpg: expected a .png file name"),
     (None, ["show", "demos/bad", "-o", "bad.png"], "demos/bad/demo_000.npz: not a readable .npz file"),
+    (None, ["show", "demos/s/demo_000.npz"], "demos/s/demo_000.npz: demo folder not found"),
     # benchmark
     (PATH, ["benchmark", "lasa", "--out", "/proc/lasa"], "cannot create files in /proc"),
     (PATH, ["benchmark", "record", "--out", "README.md/rec"], "goes through README.md"),
