@@ -205,6 +205,15 @@ def test_report_of_a_folder_that_is_not_a_run(tmp_path, capsys):
     assert err.startswith("error: ") and "summary.json" in err and "\n" not in err
 
 
+@pytest.mark.parametrize("log_bytes", [b"", b"PK\x03\x04 truncated", b"not a zip at all"])
+def test_report_of_a_run_with_a_damaged_log_is_one_line(tmp_path, capsys, log_bytes):
+    (tmp_path / "summary.json").write_text('{"schema": "robot_app.run", "starts": []}')
+    (tmp_path / "log.npz").write_bytes(log_bytes)
+    assert main(["report", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"error: {tmp_path / 'log.npz'}: not a readable") and "\n" not in err, err
+
+
 # ----- in a real browser ----------------------------------------------------------------------
 MISSING = missing_browser()
 if MISSING:

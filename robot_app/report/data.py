@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robot_app.errors import file_error
+from robot_app.errors import file_error, reading
 
 # phases of the log (robot_app.sim.execute; repeated here so the report never imports the simulator)
 APPROACH, FIELD, PUSH, REST = 0, 1, 2, 3
@@ -61,11 +61,9 @@ def load_run(folder) -> Run:
         raise file_error(spath, f"not readable JSON ({e})")
     if not isinstance(summary, dict) or summary.get("schema") != "robot_app.run" or "starts" not in summary:
         raise file_error(spath, "not a robot_app run summary")
-    try:
+    with reading(lpath, "run log (.npz)"):  # a truncated file raises BadZipFile, EOFError, ...
         with np.load(lpath, allow_pickle=False) as z:
             log = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as e:
-        raise file_error(lpath, f"not a readable .npz ({e})")
     for k in ("t_s", "start", "phase", "p_board_m", "w_board_m", "dq_rad_s"):
         if k not in log:
             raise file_error(lpath, f"has no array {k!r}")
