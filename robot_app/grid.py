@@ -152,13 +152,10 @@ def grid_rollouts(inputs: GridInputs, starts_board_m, settings: GridSettings) ->
     One batched integration per job instead of one per start: a single-state field call costs
     about as much as a 100-state one.
     """
-    from robot_app.robot.paths import rollout_to_goal
-    from robot_app.sim.execute import ROLLOUT_DT_S
+    from robot_app.sim.execute import field_rollouts
 
     ctx = _context(inputs, settings)
-    field, config = ctx["field"], ctx["config"]
-    return rollout_to_goal(field.velocity, np.asarray(starts_board_m, dtype=float).reshape(-1, 2),
-                           field.goal_board_m, ROLLOUT_DT_S, config.time_limit_s, config.goal_tol_m)
+    return field_rollouts(ctx["field"], np.asarray(starts_board_m, dtype=float).reshape(-1, 2), ctx["config"])
 
 
 def run_grid_start(inputs: GridInputs, start_board_m, settings: GridSettings, rollout=None) -> dict:

@@ -89,6 +89,7 @@ CASES = [
     (None, ["execute", "m.pt", E, "--start", "0,0", "--control-hz", "300"], "--control-hz: invalid choice: 300"),
     (None, ["execute", "m.pt", E, "--start", "0,0", "--executor", "ray"], "--executor and --address apply to --grid runs only"),
     (None, ["execute", "m.pt", E, "--start", "0,0", "--push", "1,nan,0"], "expected T_S,DU_M,DV_M"),
+    (None, ["execute", "m.pt", E, "--start", "0,0", "--speed-scale", "1e9"], "the field's own path diverges"),
     (None, ["execute", "m.pt", E, "--start", "0,0", "--name", "../x"], "--name '../x': expected a plain folder"),
     (None, ["execute", "m.pt", E, "--start", "0.03,0.02", "--push", "1,10,10"], "is outside the 0.50 x 0.40 m board"),
     (None, ["execute", "m.pt", E, "--start", "0.03,0.02", "--push", "0.2,0,0.17"], "its speed limit; push at most"),

@@ -171,8 +171,7 @@ def plan(kin, board, field, starts, config: ExecuteConfig, skip_infeasible: bool
     if rollouts is not None:
         rollouts = [rollouts[i] for i in idx]
     elif idx:
-        rollouts = rollout_to_goal(field.velocity, starts[idx], goal, ROLLOUT_DT_S, config.time_limit_s,
-                                   config.goal_tol_m)
+        rollouts = field_rollouts(field, starts[idx], config)
     else:
         rollouts = []
     kept, q_hover, paths = [], [], []
@@ -186,6 +185,26 @@ def plan(kin, board, field, starts, config: ExecuteConfig, skip_infeasible: bool
         q_hover.append(reachable[i][1])
         paths.append(path)
     return kept, q_hover, paths, sorted(skipped)
+
+
+def field_rollouts(field, starts, config) -> list:
+    """The field's own RK4 paths from `starts` (S, 2) to the goal (`rollout_to_goal`), checked finite.
+
+    A field too fast for the `ROLLOUT_DT_S` step (e.g. a huge ``--speed-scale`` without
+    ``--max-speed``) makes RK4 overflow; that is refused as a `UserError` instead of the
+    ``LinAlgError`` the model's solve raises on the non-finite states.
+    """
+    try:
+        with np.errstate(over="ignore", invalid="ignore"):
+            paths = rollout_to_goal(field.velocity, starts, field.goal_board_m, ROLLOUT_DT_S, config.time_limit_s,
+                                    config.goal_tol_m)
+    except np.linalg.LinAlgError:
+        paths = None
+    if paths is None or not all(np.isfinite(p).all() for p in paths):
+        raise UserError(f"the field's own path diverges (non-finite) in RK4 steps of {ROLLOUT_DT_S * 1e3:g} ms: "
+                        f"the commanded speed is too high (--speed-scale {field.speed_scale:g}); lower "
+                        f"--speed-scale or cap the speed with --max-speed")
+    return paths
 
 
 def check_pushes(kin, board, pushes, rollouts, config: ExecuteConfig) -> None:
