@@ -143,12 +143,16 @@ def test_a_pen_stroke_drawn_in_chromium_is_recorded_by_the_robot(tmp_path):
         frame_w = driver.execute_script("return document.getElementById('view').naturalWidth")
         driver.find_element(By.ID, "quit").click()
         code, err = rec.finish()
+        time.sleep(0.5)  # the session's last state messages have arrived: they must not undo "session ended"
+        ended_status = status.text
+        start_disabled = driver.find_element(By.ID, "start").get_attribute("disabled")
         console = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
     finally:
         driver.quit()
         rec.kill()
     assert code == 0, err
     assert console == []
+    assert ended_status == "session ended" and start_disabled, ended_status
     assert frame_w == 320  # a JPEG of the arm arrived from the simulation's camera
     # the page maps its whole drawing area onto the board, aspect kept and centred (drawn_board_m above)
     demo = read_demo(tmp_path / "demos" / "pad" / "demo_000.npz", 100.0)

@@ -74,7 +74,7 @@ ws.onmessage = ev => {
   }
   const msg = JSON.parse(ev.data);
   if (msg.type === "hello") { board = msg.board_size_m; setStatus("ready"); draw(); return; }
-  if (msg.type !== "state") return;
+  if (msg.type !== "state" || ended) return;                    // after Quit the session's last states change nothing
   window.padStats.states++;
   if (msg.episode_id !== episode) { episode = msg.episode_id; ink = []; }
   if (msg.recording) { ink.length = msg.ink_from; ink.push(...msg.ink); }
@@ -113,5 +113,10 @@ for (const type of ["pointerup", "pointercancel"]) {
   canvas.addEventListener(type, ev => { if (dragging) { dragging = false; pointer("up", ev); } });
 }
 for (const name of ["start", "stop", "discard"]) buttons[name].addEventListener("click", () => send({ type: "command", name }));
-buttons.quit.addEventListener("click", () => { ended = true; send({ type: "command", name: "quit" }); setStatus("session ended"); });
+buttons.quit.addEventListener("click", () => {
+  ended = true;
+  send({ type: "command", name: "quit" });
+  Object.values(buttons).forEach(b => { b.disabled = true; });
+  setStatus("session ended");
+});
 window.addEventListener("resize", draw);
