@@ -123,3 +123,18 @@ def test_closing_the_window_keeps_the_episode_in_progress(tmp_path, display):
     assert "Traceback" not in err
     d, _ = _displacement(win.folder / "demo_000_partial.npz")
     assert d[0] < -0.03
+
+
+def test_backspace_in_the_real_window_discards_the_episode(tmp_path, display):
+    win = Window(tmp_path, display)
+    try:
+        win.key("space")
+        win.key("Right", hold_s=0.5)
+        win.key("BackSpace")
+        win.key("q")
+        code, err = win.rec.finish()
+    finally:
+        win.rec.kill()
+    assert code == 0, err
+    assert "discarded the episode" in err, err
+    assert list(win.folder.glob("demo_*.npz")) == [], err  # nor kept as a partial at Quit
