@@ -205,6 +205,22 @@ def test_report_of_a_folder_that_is_not_a_run(tmp_path, capsys):
     assert err.startswith("error: ") and "summary.json" in err and "\n" not in err
 
 
+def _summary_folders(root, summaries) -> None:
+    import json
+
+    for name, summary in summaries.items():
+        (root / name).mkdir()
+        (root / name / "summary.json").write_text(json.dumps(summary))
+
+
+def test_index_skips_summaries_of_another_shape(tmp_path, capsys):
+    _summary_folders(tmp_path, {"list": {"starts": [1]}, "grid": {"starts": [], "grid": {}}, "none": {"starts": None},
+                                "ok": {"starts": [{"converged": True}], "run": {"date_utc": 20260101}}})
+    assert main(["report", "--index", str(tmp_path)]) == 0, capsys.readouterr().err
+    page = _parse(tmp_path / "index.html")
+    assert [c for c in page.cells if c[1].endswith(" / 1")] == [("", "1 / 1")]  # the one readable run only
+
+
 @pytest.mark.parametrize("log_bytes", [b"", b"PK\x03\x04 truncated", b"not a zip at all"])
 def test_report_of_a_run_with_a_damaged_log_is_one_line(tmp_path, capsys, log_bytes):
     (tmp_path / "summary.json").write_text('{"schema": "robot_app.run", "starts": []}')

@@ -271,14 +271,22 @@ def _grid(s, model, placement, board_size, goal, starts, demos_board, figdir) ->
 
 # ----- the index -------------------------------------------------------------------------------
 def _run_row(folder: Path):
-    """(sort key, row html) of one run folder, or None if it has no readable summary."""
+    """(sort key, row html) of one run folder, or None if it has no readable summary.
+
+    A summary of another shape (hand-edited, another version) is skipped like an unreadable
+    one: the index is refreshed by every `execute`, which must not fail on another folder.
+    """
     try:
         s = json.loads((folder / "summary.json").read_text())
-        starts = s["starts"]
-    except (OSError, ValueError, KeyError, TypeError):
+        return _summary_row(folder, s, s["starts"])
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, IndexError):
         return None
+
+
+def _summary_row(folder: Path, s: dict, starts: list):
+    """(sort key, row html) of a run folder from its summary `s`."""
     mtime = (folder / "summary.json").stat().st_mtime
-    date = s.get("run", {}).get("date_utc") or time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(mtime))
+    date = str(s.get("run", {}).get("date_utc") or time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(mtime)))
     conv = sum(bool(st.get("converged")) for st in starts)
     ok = conv == len(starts)
     name = page.esc(folder.name)
