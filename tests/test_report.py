@@ -221,6 +221,16 @@ def test_index_skips_summaries_of_another_shape(tmp_path, capsys):
     assert [c for c in page.cells if c[1].endswith(" / 1")] == [("", "1 / 1")]  # the one readable run only
 
 
+def test_index_links_a_thumbnail_only_to_an_existing_report(tmp_path):
+    _summary_folders(tmp_path, {"ok": {"starts": [{"converged": True}]}})
+    (tmp_path / "ok" / "report").mkdir()
+    (tmp_path / "ok" / "report" / "thumb.png").write_bytes(b"\x89PNG")  # figures written, report.html not
+    assert main(["report", "--index", str(tmp_path)]) == 0
+    page = _parse(tmp_path / "index.html")
+    assert page.imgs == ["ok/report/thumb.png"]
+    assert [x for x in page.links if x.endswith("report.html")] == []
+
+
 @pytest.mark.parametrize("log_bytes", [b"", b"PK\x03\x04 truncated", b"not a zip at all"])
 def test_report_of_a_run_with_a_damaged_log_is_one_line(tmp_path, capsys, log_bytes):
     (tmp_path / "summary.json").write_text('{"schema": "robot_app.run", "starts": []}')

@@ -292,8 +292,10 @@ def _summary_row(folder: Path, s: dict, starts: list):
     name = page.esc(folder.name)
     report = (folder / "report.html").is_file()
     link = f'<a href="{name}/report.html">{name}</a>' if report else name
-    thumb = (f'<a href="{name}/report.html"><img class="thumb" src="{name}/{FIG_DIR}/thumb.png" '
-             f'alt="board overview of {name}"></a>' if (folder / FIG_DIR / "thumb.png").is_file() else "–")
+    thumb = "–"
+    if (folder / FIG_DIR / "thumb.png").is_file():  # without report.html (interrupted, deleted): no dead link
+        thumb = f'<img class="thumb" src="{name}/{FIG_DIR}/thumb.png" alt="board overview of {name}">'
+        thumb = f'<a href="{name}/report.html">{thumb}</a>' if report else thumb
     worst = s.get("max_final_error_mm")
     kind = f'{s["grid"]["n"]} x {s["grid"]["n"]} grid' if "grid" in s else f'{len(starts)} start{"s" * (len(starts) != 1)}'
     skipped = len(s.get("skipped_starts", []))
