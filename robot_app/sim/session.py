@@ -30,6 +30,7 @@ from robot_app.sim_defaults import LASA_SCALE_M_PER_MM
 
 MAX_NOISE = 3.0  # --noise above this (0.9 mm tremor, +-45 % speed) shakes the pen off the board
 MIN_EPISODE_SAMPLES = 2  # an episode with fewer samples is not saved
+MIN_BOARD_SIDE_M = 0.02  # calibrate: touches on a smaller board are too close together to measure its tilt, m
 
 VELOCITY_SOURCE = ("J(q) @ dq: Pinocchio LOCAL_WORLD_ALIGNED pen_tip Jacobian times the measured joint "
                    "velocities, rotated into the calibrated board frame")
@@ -54,12 +55,27 @@ def run_calibrate(out_path, sim_board: BoardFrame, guess_board: BoardFrame, n_po
         raise UserError(f"--points {n_points}: need at least 3 touches to fit a plane")
     if out_path.exists() and not force:
         raise UserError(f"{out_path}: exists; pass --force to measure and replace it")
+    check_board_size(sim_board.size_m)
+    check_board_size(guess_board.size_m)
     kin = PandaKinematics()
     with Scene(SceneConfig(board=sim_board, gui=gui)) as scene, \
             tqdm(total=n_points, desc="calibrate", unit="touch", disable=not progress, file=sys.stderr) as bar:
         cal = calibrate_board(scene, kin, guess_board, n_points, on_point=bar.update)
     calio.save_calibration(out_path, cal)
     return cal
+
+
+def check_board_size(size_m) -> None:
+    """Refuse a board whose touches could not measure its tilt, or that the calibration reader refuses.
+
+    The touches are `robot_app.sim.calibrate.TOUCH_SPREAD` of the board size apart: on a 0.1 mm board the fit
+    was dominated by the contact detection's 0.02 mm steps and wrote a normal 27 degrees off,
+    with a fit rms of 0.0002 mm.
+    """
+    size = np.asarray(size_m, dtype=float)
+    if size.min() < MIN_BOARD_SIDE_M or size.max() > calio.MAX_BOARD_SIDE_M:
+        raise UserError(f"--board-size {','.join(f'{x:g}' for x in size)} m: each side must be between "
+                        f"{MIN_BOARD_SIDE_M:g} and {calio.MAX_BOARD_SIDE_M:g} m")
 
 
 def load_calibration_for_sim(path):
