@@ -109,6 +109,8 @@ def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tun
     out = Path(out)
     paths = check_request(out, force, seed, iterations, overrides)
     methods.check_method(preset_name, overrides)
+    if iterations is not None and methods.canonical(preset_name) in methods.BASELINES:
+        raise UserError(f"--iterations applies to the Lyapunov presets, not to '{methods.canonical(preset_name)}'")
     trajectories, units, provenance, names = load_demonstrations(source_folder, lasa_shape, demos)
     stride = 1
     if methods.canonical(preset_name) not in methods.BASELINES:

@@ -60,6 +60,7 @@ CASES = [
     (None, ["learn", "--lasa", "GShape", "-o", "n.pt", "--iterations", "0"], "--iterations: must be >= 1"),
     (None, ["learn", "--lasa", "GShape", "-o", "n.pt", "--set", "model.beta=nan"], "must be a finite number"),
     (None, ["learn", "--lasa", "GShape", "-o", "n.pt", "--set", "train.open_rate=0"], "open_rate > 0"),
+    (None, ["learn", "--lasa", "GShape", "-o", "n.pt", "--method", "seds"], "--iterations applies to the Lyapunov"),
     (None, ["learn", "demos/still", "-o", "n.pt"], "demo_000.npz: the pen moves only 0.55 mm"),
     (None, ["learn", "demos/bad", "-o", "n.pt"], "demos/bad/demo_000.npz: not a readable .npz file"),
     (None, ["learn", "demos/none", "-o", "n.pt"], "demos/none: demo folder not found"),
