@@ -67,7 +67,9 @@ def _learn(sub):
                    help="lyapunov = tuned (default), accurate, faithful, paper or linear (presets of the Lyapunov DS), "
                         "or the baselines seds and clfdm")
     p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of initialisation and sampling")
-    p.add_argument("--iterations", type=int_at_least(1), help="override the preset's maximum iterations")
+    p.add_argument("--iterations", type=int_at_least(1),
+                   help="override the preset's maximum velocity-fit iterations (train.iterations; the energy "
+                        "warm-up keeps train.warmup_iterations; Lyapunov presets only)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override a preset setting, e.g. --set model.beta=0.2 --set train.lr=1e-3 (repeatable)")
     p.add_argument("--force", action="store_true", help="overwrite an existing model file")

@@ -82,3 +82,16 @@ def test_demo_file_with_nan_is_reported_with_its_name(tmp_path, capsys):
     np.savez(bad, **arrays)
     err = run_error(capsys, ["learn", str(skill), "-o", str(tmp_path / "m.pt")])
     assert "demo_000.npz" in err and "NaN" in err
+
+
+def test_iterations_help_says_what_it_changes_and_a_run_does_that(tmp_path, capsys):
+    import pytest
+
+    with pytest.raises(SystemExit):
+        main(["learn", "--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    assert "velocity-fit iterations" in help_text and "warm-up keeps train.warmup_iterations" in help_text
+    skill = write_skill(tmp_path / "demos" / "stroke")
+    argv = [a for a in TINY if a not in ("--iterations", "300")]
+    assert main(["learn", str(skill), "-o", str(tmp_path / "m.pt"), *argv, "--iterations", "25"]) == 0
+    assert "energy 200 it, dynamics 25 it" in capsys.readouterr().out
