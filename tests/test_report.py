@@ -8,6 +8,7 @@ close to the goal (converges) and one far with a push (stopped by the time limit
 the page must flag), with its review video.
 """
 
+import json
 import re
 from html.parser import HTMLParser
 from pathlib import Path
@@ -20,6 +21,7 @@ from sim_fixtures import write_default_calibration
 
 from robot_app.benchmarks.harness import chromium, missing_browser
 from robot_app.cli import main
+from robot_app.errors import UserError
 from robot_app.ds import load_model
 from robot_app.execute import ExecuteRequest, run_execute
 from robot_app.report import data
@@ -231,9 +233,47 @@ def test_index_links_a_thumbnail_only_to_an_existing_report(tmp_path):
     assert [x for x in page.links if x.endswith("report.html")] == []
 
 
+def _complete_summary() -> dict:
+    """A summary holding every field the report reads, one start."""
+    start = {"index": 0, "label": "demo 1", "start_board_m": [0.1, 0.2], "converged": True, "time_to_converge_s": 1.5,
+             "final_error_mm": 0.4, "max_deviation_from_rollout_mm": 0.2, "max_off_plane_mm": 0.01,
+             "peak_joint_speed_ratio": None, "min_joint_margin_rad": 0.3}
+    return {"schema": "robot_app.run", "model": {"path": "m.pt"}, "calibration": {"path": "board.json"},
+            "placement": {"scale_m_per_unit": 0.001, "goal_board_m": [0.3, 0.2]}, "config": {"goal_tol_mm": 1.0},
+            "all_converged": True, "max_final_error_mm": 0.4, "max_deviation_from_rollout_mm": 0.2,
+            "max_off_plane_mm": 0.01, "simulated_s": 3.0, "control_loop_wall_s": 1.0, "starts": [start]}
+
+
+def test_summary_check_accepts_a_complete_summary_and_names_what_is_missing():
+    assert data.summary_problem(_complete_summary()) is None
+    s = _complete_summary()
+    del s["calibration"]["path"]
+    assert data.summary_problem(s) == "has no field 'calibration.path'"
+    s = _complete_summary()
+    s["placement"]["goal_board_m"] = [0.3]
+    assert data.summary_problem(s) == "field 'placement.goal_board_m' is not a [u, v]"
+    s = _complete_summary()
+    s["starts"][0]["converged"] = "yes"
+    with pytest.raises(UserError, match=r"s\.json: field 'starts\[0\]\.converged' is not a bool"):
+        data.check_summary("s.json", s)
+
+
+@pytest.mark.parametrize("edit", [lambda s: s.pop("model"), lambda s: s["starts"][0].pop("label"),
+                                  lambda s: s.update(starts=[7]), lambda s: s.update(config=None)])
+def test_report_of_a_summary_missing_fields_is_one_line(tmp_path, capsys, edit):
+    s = _complete_summary()
+    edit(s)
+    (tmp_path / "summary.json").write_text(json.dumps(s))
+    np.savez(tmp_path / "log.npz", t_s=np.zeros(1))
+    assert main(["report", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"error: {tmp_path / 'summary.json'}: ") and "\n" not in err, err
+    assert "can read" in err, err
+
+
 @pytest.mark.parametrize("log_bytes", [b"", b"PK\x03\x04 truncated", b"not a zip at all"])
 def test_report_of_a_run_with_a_damaged_log_is_one_line(tmp_path, capsys, log_bytes):
-    (tmp_path / "summary.json").write_text('{"schema": "robot_app.run", "starts": []}')
+    (tmp_path / "summary.json").write_text(json.dumps(_complete_summary()))
     (tmp_path / "log.npz").write_bytes(log_bytes)
     assert main(["report", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()

@@ -19,6 +19,65 @@ V_MIN_DIST_M = 1e-3  # inside this distance of the goal (the convergence toleran
 SPEED_WINDOW_S = 0.01  # pen speed: central difference over this time (per-tick positions are noisy), s
 
 
+# What the report reads from summary.json: field -> kind (a dict: its own fields)
+NUM, NUM_OR_NONE, VEC2 = "number", "number or null", "[u, v]"
+SUMMARY_FIELDS = {
+    "model": {"path": str}, "calibration": {"path": str},
+    "placement": {"scale_m_per_unit": NUM, "goal_board_m": VEC2}, "config": {"goal_tol_mm": NUM},
+    "all_converged": bool, "max_final_error_mm": NUM, "max_deviation_from_rollout_mm": NUM_OR_NONE,
+    "max_off_plane_mm": NUM_OR_NONE, "simulated_s": NUM, "control_loop_wall_s": NUM,
+}
+START_FIELDS = {
+    "index": int, "label": str, "start_board_m": VEC2, "converged": bool, "time_to_converge_s": NUM_OR_NONE,
+    "final_error_mm": NUM, "max_deviation_from_rollout_mm": NUM_OR_NONE, "max_off_plane_mm": NUM_OR_NONE,
+    "peak_joint_speed_ratio": NUM_OR_NONE, "min_joint_margin_rad": NUM,
+}
+
+
+def _is_kind(value, kind) -> bool:
+    """Whether a JSON value is of `kind` (a type, NUM, NUM_OR_NONE or VEC2); bools are not numbers."""
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if kind == NUM:
+        return number
+    if kind == NUM_OR_NONE:
+        return number or value is None
+    if kind == VEC2:
+        return isinstance(value, list) and len(value) == 2 and all(_is_kind(v, NUM) for v in value)
+    return isinstance(value, kind) and not (kind is int and isinstance(value, bool))
+
+
+def summary_problem(summary: dict, fields=SUMMARY_FIELDS, where: str = "") -> str | None:
+    """The first field of `fields` that `summary` lacks or holds in another kind, as text; None if all fit."""
+    for name, kind in fields.items():
+        if name not in summary:
+            return f"has no field '{where}{name}'"
+        value = summary[name]
+        if isinstance(kind, dict):
+            problem = summary_problem(value, kind, f"{where}{name}.") if isinstance(value, dict) else \
+                f"field '{where}{name}' is not an object"
+        else:
+            problem = None if _is_kind(value, kind) else \
+                f"field '{where}{name}' is not a {getattr(kind, '__name__', kind)}"
+        if problem:
+            return problem
+    return None
+
+
+def check_summary(path, summary: dict) -> None:
+    """Refuse a run summary that lacks a field the report reads (hand-edited, another version)."""
+    problem = summary_problem(summary)
+    starts = summary.get("starts")
+    if problem is None and not isinstance(starts, list):
+        problem = "field 'starts' is not a list"
+    for i, st in enumerate(starts if problem is None else []):
+        problem = summary_problem(st, START_FIELDS, f"starts[{i}].") if isinstance(st, dict) else \
+            f"starts[{i}] is not an object"
+        if problem:
+            break
+    if problem:
+        raise file_error(path, f"{problem}; not a run summary this version of `report` can read")
+
+
 @dataclass
 class Run:
     """One run folder, read.
@@ -61,6 +120,7 @@ def load_run(folder) -> Run:
         raise file_error(spath, f"not readable JSON ({e})")
     if not isinstance(summary, dict) or summary.get("schema") != "robot_app.run" or "starts" not in summary:
         raise file_error(spath, "not a robot_app run summary")
+    check_summary(spath, summary)
     with reading(lpath, "run log (.npz)"):  # a truncated file raises BadZipFile, EOFError, ...
         with np.load(lpath, allow_pickle=False) as z:
             log = {k: z[k] for k in z.files}
