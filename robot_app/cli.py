@@ -189,7 +189,9 @@ def _record(sub):
         if out["wall_s"]:
             timing = f" (simulated {out['sim_s']:.1f} s in {out['wall_s']:.1f} s wall, " \
                      f"{out['sim_s'] / out['wall_s']:.1f}x real time)"
-        print(f"recorded {len(out['files'])} demo(s) into {out['folder']}/{timing}")
+        partial = sum(Path(f).stem.endswith("_partial") for f in out["files"])
+        kept = f" ({partial} partial, kept as demo_NNN_partial.npz)" if partial else ""
+        print(f"recorded {len(out['files'])} demo(s){kept} into {out['folder']}/{timing}")
 
     p.set_defaults(run=run)
 
@@ -345,7 +347,7 @@ def _report(sub):
 @subcommand
 def _demo(sub):
     p = sub.add_parser("demo", help="the main job end to end: calibrate, record a LASA shape, learn, execute, video")
-    p.add_argument("--shape", default="GShape", help="LASA shape to record and learn (default: GShape; e.g. Sshape)")
+    p.add_argument("--shape", help="LASA shape to record and learn (default: GShape; e.g. Sshape)")
     p.add_argument("--paper", action="store_true",
                    help="the paper's robot experiment instead: LASA Multi_Models_1 from 4 random starts")
     p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of training and of the new start points")
@@ -354,9 +356,11 @@ def _demo(sub):
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
     def run(args):
-        from robot_app.demo import DemoRequest, run_demo
+        from robot_app.demo import DEFAULT_SHAPE, PAPER_SHAPE, DemoRequest, run_demo
 
-        run_demo(DemoRequest(shape=args.shape, paper=args.paper, seed=args.seed, force=args.force,
+        if args.paper and args.shape:
+            raise UserError(f"--paper runs the paper's experiment on {PAPER_SHAPE}; leave out --shape {args.shape}")
+        run_demo(DemoRequest(shape=args.shape or DEFAULT_SHAPE, paper=args.paper, seed=args.seed, force=args.force,
                              workers=args.workers, progress=not args.quiet))
 
     p.set_defaults(run=run)

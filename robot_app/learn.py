@@ -25,9 +25,13 @@ def parse_indices(text):
     if text is None:
         return None
     try:
-        return [int(s) for s in str(text).split(",") if s.strip() != ""]
+        indices = [int(s) for s in str(text).split(",") if s.strip() != ""]
     except ValueError:
         raise UserError(f"--demos expects comma-separated integers, got '{text}'")
+    repeated = sorted({i for i in indices if indices.count(i) > 1})
+    if repeated:  # a repeated demo would weigh twice in the fit and appear twice in the benchmark's means
+        raise UserError(f"--demos {text}: demo {', '.join(map(str, repeated))} given more than once")
+    return indices
 
 
 def load_demonstrations(source_folder=None, lasa_shape=None, demos=None):

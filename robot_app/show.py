@@ -81,7 +81,7 @@ def show(folder, out_png=None) -> str:
     """Write the PNG (default ``<folder>/strokes.png``) and return the summary text."""
     if not Path(folder).is_dir():  # before the default PNG path inside it is checked (a wrong -o error)
         raise file_error(folder, "demo folder not found")
-    out_png = check_output_file(out_png if out_png else Path(folder) / "strokes.png", (".png",), "-o")
+    out_png = check_output_file(out_png if out_png else Path(folder) / demoio.FIGURE_NAME, (".png",), "-o")
     rows, meta = summarize(folder)
     plot_demos(rows, meta, out_png)
     return summary_text(folder, rows, meta) + f"\nwrote {out_png}"

@@ -61,6 +61,7 @@ CASES = [
     (None, ["learn", "--lasa", "GShape", "-o", "n.pt", "--set", "model.beta=nan"], "must be a finite number"),
     (None, ["learn", "--lasa", "GShape", "-o", "n.pt", "--set", "train.open_rate=0"], "open_rate > 0"),
     (None, ["learn", "--lasa", "GShape", "-o", "n.pt", "--method", "seds"], "--iterations applies to the Lyapunov"),
+    (None, ["learn", "--lasa", "GShape", "-o", "n.pt", "--demos", "0,2,0"], "--demos 0,2,0: demo 0 given more than once"),
     (None, ["learn", "demos/still", "-o", "n.pt"], "demo_000.npz: the pen moves only 0.55 mm"),
     (None, ["learn", "demos/bad", "-o", "n.pt"], "demos/bad/demo_000.npz: not a readable .npz file"),
     (None, ["learn", "demos/none", "-o", "n.pt"], "demos/none: demo folder not found"),
@@ -75,6 +76,7 @@ CASES = [
     (None, ["record", "--source", "lasa:GShape", "--rate-hz", "0"], "--rate-hz: must be > 0"),
     (None, ["record", "--source", "lasa:GShape:0", "--rate-hz", "0.01"], "--rate-hz 0.01: guide lasa:GShape:0"),
     (None, ["record", "--source", "lasa:GShape", "--center", "nan,0"], "expected finite numbers"),
+    (None, ["record", "--source", "lasa:GShape:-1"], "demo index '-1' is not a whole number >= 0"),
     (None, ["record", "--source", "keyboard"], "--source keyboard is interactive: add --gui"),
     (None, ["record", "--source", "browser", "--teleop-speed", "0"], "--teleop-speed: must be between"),
     (None, ["record", "--source", "browser", "--port", "70000"], "--port: must be <= 65535"),
@@ -119,6 +121,7 @@ CASES = [
     # demo
     (None, ["demo", "--workers", "0"], "--workers: must be >= 1"),
     (None, ["demo", "--seed", "-1"], "--seed: must be >= 0"),
+    (None, ["demo", "--paper", "--shape", "Sshape"], "--paper runs the paper's experiment on Multi_Models_1"),
 ]
 
 

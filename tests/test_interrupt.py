@@ -13,7 +13,8 @@ import pytest
 from procs import Watch, cli, descendants, temp_files, wait_gone
 from sim_fixtures import write_default_calibration
 
-from robot_app.io.demos import SCHEMA, SCHEMA_VERSION, DemoWriter, load_trajectories, read_demo, read_meta
+from robot_app.io.demos import (FIGURE_NAME, SCHEMA, SCHEMA_VERSION, DemoWriter, load_trajectories, read_demo,
+                                 read_meta)
 
 SIGNALS = [signal.SIGINT, signal.SIGTERM]
 RATE_HZ = 100.0
@@ -108,7 +109,9 @@ def test_interrupted_force_record_keeps_the_old_demos(tmp_path, calibration, sig
 def test_force_session_commits_or_restores(tmp_path):
     """In process: a --force session that ends normally replaces the demos; one that raises restores them."""
     folder = tmp_path / "s"
-    old = _old_skill(folder, 3)
+    _old_skill(folder, 3)
+    (folder / FIGURE_NAME).write_bytes(b"the old demos' figure")  # `show` drew it from the old demos
+    old = _snapshot(folder)
     meta = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "sample_rate_hz": RATE_HZ, "skill": "s"}
     t = np.arange(30) / RATE_HZ
     arrays = {"t_s": t, "q_rad": np.zeros((30, 7)), "dq_rad_s": np.zeros((30, 7)), "tip_world_m": np.zeros((30, 3)),
@@ -122,7 +125,7 @@ def test_force_session_commits_or_restores(tmp_path):
     with DemoWriter(folder, meta, force=True) as writer:
         writer.write_episode(arrays, {"source": "new"})
     assert [e["source"] for e in read_meta(folder)["episodes"]] == ["new"]
-    assert [p.name for p in sorted(folder.iterdir())] == ["demo_000.npz", "meta.json"]
+    assert [p.name for p in sorted(folder.iterdir())] == ["demo_000.npz", "meta.json"]  # no stale figure
     assert temp_files(tmp_path) == []
 
 

@@ -117,10 +117,12 @@ def test_closing_the_window_keeps_the_episode_in_progress(tmp_path, display):
         win.key("Left", hold_s=0.6)
         xdo(display, "windowkill", win.window)
         code, err = win.rec.finish()
+        out = win.rec.proc.stdout.read()
     finally:
         win.rec.kill()
     assert code == 0, err
     assert "Traceback" not in err
+    assert "recorded 1 demo(s) (1 partial, kept as demo_NNN_partial.npz)" in out, out
     d, _ = _displacement(win.folder / "demo_000_partial.npz")
     assert d[0] < -0.03
 

@@ -36,6 +36,7 @@ from robot_app.signals import interrupts_deferred
 SCHEMA = "robot_app.demos"
 SCHEMA_VERSION = 1
 META_NAME = "meta.json"
+FIGURE_NAME = "strokes.png"  # `show`'s default figure of the folder's demos (replaced with them by --force)
 DEMO_RE = re.compile(r"^demo_(\d{3,})\.npz$")
 ANY_DEMO_RE = re.compile(r"^demo_(\d{3,})(_partial)?\.npz$")
 ZIP_MAGIC = b"PK\x03\x04"  # every .npz is a zip archive
@@ -237,8 +238,9 @@ class DemoWriter:
         return old
 
     def _content(self, folder) -> list:
-        return [*demo_files(folder, include_partial=True), *([folder / META_NAME] if (folder / META_NAME).exists()
-                                                             else [])]
+        """The demos, meta.json and the figure drawn from them: what a --force session replaces."""
+        return [*demo_files(folder, include_partial=True),
+                *(folder / name for name in (META_NAME, FIGURE_NAME) if (folder / name).exists())]
 
     def _move_old_aside(self) -> None:
         old = self._content(self.folder) if self.folder.is_dir() else []

@@ -94,7 +94,7 @@ def lasa_guides(spec: str, scale_m_per_mm=LASA_SCALE_M_PER_MM, center_board_m=(0
     """
     name, _, index = spec.partition(":")
     if index and not index.isdigit():
-        raise UserError(f"--source lasa:{spec}: demo index {index!r} is not a number")
+        raise UserError(f"--source lasa:{spec}: demo index {index!r} is not a whole number >= 0")
     demos_all = lasa.load_shape(name)
     chosen = list(range(len(demos_all))) if not index else [int(index)]
     lasa.load_shape(name, chosen)  # validates the index
