@@ -185,6 +185,10 @@ class Window:
     # ----- input ---------------------------------------------------------------------------
     def events(self) -> list:
         """Key and pointer events since the last call, in `robot_app.teleop.core` terms."""
+        # Mouse before keys: PyBullet fills the two queues from its own thread, so a Ctrl press
+        # followed by a click can land between the two reads. Read in this order, any click seen
+        # comes with the modifier keys pressed before it, and a Ctrl-drag never moves the pen.
+        mouse = self.client.getMouseEvents()
         flags = {}
         for code, st in self.client.getKeyboardEvents().items():
             if code in GESTURE_KEYS:
@@ -194,7 +198,6 @@ class Window:
         events = core.decode_keys(flags, self.held)
         for ev in events:
             (self.held.add if ev.kind == "down" else self.held.discard)(ev.key)
-        mouse = self.client.getMouseEvents()
         if mouse:
             events.extend(self._pointer_events(mouse))
         return events
