@@ -122,7 +122,8 @@ def test_closing_the_window_keeps_the_episode_in_progress(tmp_path, display):
         win.rec.kill()
     assert code == 0, err
     assert "Traceback" not in err
-    assert "recorded 1 demo(s) (1 partial, kept as demo_NNN_partial.npz)" in out, out
+    assert out.startswith("recorded 1 demo(s) (1 partial, kept as demo_NNN_partial.npz) into "), out  # nothing else
+    assert out.count("\n") == 1, out  # (PyBullet's GUI thread printed its GL vendor here)
     d, _ = _displacement(win.folder / "demo_000_partial.npz")
     assert d[0] < -0.03
 

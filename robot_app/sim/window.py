@@ -18,6 +18,7 @@ Messages on the pipe: to the view ``("view", dict)`` and ``("close",)``; from it
 
 import os
 import signal
+import sys
 import time
 
 import numpy as np
@@ -73,6 +74,17 @@ def _as_background_process() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the physics process handles Ctrl-C and saves
     os.environ.setdefault("LP_NUM_THREADS", "1")
     os.nice(VIEW_NICENESS)
+    _silence_stdout()
+
+
+def _silence_stdout() -> None:
+    """Send this process's stdout to /dev/null: PyBullet's GUI thread prints its GL vendor and
+    thread messages there at any time after connecting (no block can catch them), and the
+    session's stdout is the recorder's result line, which scripts read. stderr stays open."""
+    sys.stdout.flush()
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.close(devnull)
 
 
 def _wait_spec(conn) -> dict:
