@@ -88,11 +88,12 @@ def _learn(sub):
 
 @subcommand
 def _calibrate(sub):
-    from robot_app.sim_defaults import BOARD_CENTER_M, BOARD_SIZE_M, BOARD_TILT_DEG
+    from robot_app.sim_defaults import BOARD_CENTER_M, BOARD_SIZE_M, BOARD_TILT_DEG, TOUCH_POINTS_MAX, TOUCH_POINTS_MIN
 
     p = sub.add_parser("calibrate", help="touch the board with the pen at >= 3 points, fit it, write board.json")
     p.add_argument("-o", "--out", default="calibration/board.json", help="file to write (default: %(default)s)")
-    p.add_argument("--points", type=int_at_least(3), default=5, help="number of touches, >= 3 (default: 5)")
+    p.add_argument("--points", type=int_between(TOUCH_POINTS_MIN, TOUCH_POINTS_MAX), default=5,
+                   help=f"number of touches, {TOUCH_POINTS_MIN}-{TOUCH_POINTS_MAX} (default: 5)")
     p.add_argument("--board-center", type=floats(3), default=BOARD_CENTER_M, metavar="X,Y,Z",
                    help="where the simulated board's centre is, base frame m (default: %(default)s)")
     p.add_argument("--board-tilt-deg", type=finite_float, default=BOARD_TILT_DEG,

@@ -35,13 +35,14 @@ def test_plane_fit_recovers_a_noisy_plane():
 
 
 def test_touch_points_spread_over_the_board():
-    for n in (3, 4, 5, 7):
+    for n in (3, 4, 5, 7, 100):
         pts = touch_points_board((0.5, 0.4), n)
         assert pts.shape == (n, 2)
         assert np.all(np.abs(pts) <= [0.25, 0.2])
         assert np.linalg.matrix_rank(np.column_stack([pts, np.ones(n)])) == 3  # not collinear
-    with pytest.raises(UserError, match="at least 3"):
-        touch_points_board((0.5, 0.4), 2)
+    for n in (2, 101):
+        with pytest.raises(UserError, match=f"--points {n}: between 3 \\(a plane\\) and 100"):
+            touch_points_board((0.5, 0.4), n)
 
 
 def test_calibration_finds_a_board_at_an_unknown_pose():

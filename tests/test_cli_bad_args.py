@@ -103,6 +103,7 @@ CASES = [
     (PATH, ["calibrate", "-o", "board.txt"], "-o board.txt: expected a .json file name"),
     (PATH, ["calibrate"], "calibration/board.json: exists; pass --force"),
     (None, ["calibrate", "-o", "new.json", "--points", "2"], "--points: must be >= 3"),
+    (None, ["calibrate", "-o", "new.json", "--points", "1000000"], "--points: must be <= 100, got 1000000"),
     (None, ["calibrate", "-o", "new.json", "--board-size", "1e-4,1e-4"], "--board-size 0.0001,0.0001 m: each side"),
     (None, ["calibrate", "-o", "new.json", "--board-size", "6,0.4"], "must be between 0.02 and 5 m"),
     # show

@@ -18,6 +18,7 @@ from robot_app.io.calibration import Calibration, utc_now
 from robot_app.robot.ik import pose_tracking_velocity, solve_tip_ik
 from robot_app.robot.paths import min_jerk, min_jerk_duration
 from robot_app.sim.scene import PEN_TIP_RADIUS_M
+from robot_app.sim_defaults import TOUCH_POINTS_MAX, TOUCH_POINTS_MIN
 
 APPROACH_M = 0.03  # start of each touch, in front of the nominal plane, m
 SEARCH_M = 0.05  # how far behind the nominal plane the search goes before giving up, m
@@ -26,7 +27,6 @@ TRANSIT_SPEED_M_S = 0.3  # peak speed between touch points, m/s
 SETTLE_S = 0.05  # hold at the end of each transit, s
 CONTACT_FORCE_N = 1.0  # contact detection threshold on the pen tip, N
 TOUCH_SPREAD = 0.35  # touch points at +-35 % of the board size from its centre
-MIN_POINTS = 3
 
 
 def touch_points_board(size_m, n_points: int) -> np.ndarray:
@@ -35,8 +35,8 @@ def touch_points_board(size_m, n_points: int) -> np.ndarray:
     5 points: the centre and four near the corners; other counts: the centre (for n >= 4)
     and the rest evenly on an ellipse at `TOUCH_SPREAD` of the board size.
     """
-    if n_points < MIN_POINTS:
-        raise UserError(f"--points {n_points}: a plane needs at least {MIN_POINTS} touch points")
+    if not TOUCH_POINTS_MIN <= n_points <= TOUCH_POINTS_MAX:
+        raise UserError(f"--points {n_points}: between {TOUCH_POINTS_MIN} (a plane) and {TOUCH_POINTS_MAX} touch points")
     half = np.asarray(size_m, dtype=float) * TOUCH_SPREAD
     if n_points == 5:
         corners = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=float) * half
