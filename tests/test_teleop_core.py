@@ -88,8 +88,9 @@ def test_presses_off_the_board_gestures_and_hover_never_move_the_pen(event):
 def test_space_toggles_discard_drops_and_quit_keeps_a_partial():
     _, actions = _run([[KeyEvent("space", "tap")], [KeyEvent("space", "down")], [KeyEvent("space", "up")]])
     assert actions == ["start", "stop"]
-    _, actions = _run([[Command("start")], [KeyEvent("backspace", "tap")], [Command("discard")], [Command("stop")]])
-    assert actions == ["start", "discard"]  # discard and stop do nothing when idle
+    for key in ("x", "backspace"):
+        _, actions = _run([[Command("start")], [KeyEvent(key, "tap")], [Command("discard")], [Command("stop")]])
+        assert actions == ["start", "discard"]  # discard and stop do nothing when idle
     state, actions = _run([[Command("start")], [KeyEvent("q", "tap")], [Command("start")]])
     assert actions == ["start", "partial", "quit"] and state.done  # nothing after the quit
     state, actions = _run([[KeyEvent("escape", "tap")]])

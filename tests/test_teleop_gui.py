@@ -128,16 +128,23 @@ def test_closing_the_window_keeps_the_episode_in_progress(tmp_path, display):
     assert d[0] < -0.03
 
 
-def test_backspace_in_the_real_window_discards_the_episode(tmp_path, display):
+def test_x_in_the_real_window_discards_and_unnamed_keys_do_nothing(tmp_path, display):
     win = Window(tmp_path, display)
     try:
         win.key("space")
         win.key("Right", hold_s=0.5)
-        win.key("BackSpace")
+        for name in ("Tab", "Delete", "Home"):  # PyBullet's X11 window reports these as BackSpace is: -1
+            win.key(name)
+        win.key("space")  # episode 1: saved despite them
+        win.key("space")
+        win.key("Up", hold_s=0.5)
+        win.key("x")  # episode 2: discarded
         win.key("q")
         code, err = win.rec.finish()
     finally:
         win.rec.kill()
     assert code == 0, err
     assert "discarded the episode" in err, err
-    assert list(win.folder.glob("demo_*.npz")) == [], err  # nor kept as a partial at Quit
+    assert sorted(p.name for p in win.folder.glob("demo_*.npz")) == ["demo_000.npz"], err  # no partial at Quit
+    d, _ = _displacement(win.folder / "demo_000.npz")
+    assert d[0] > 0.03 and abs(d[1]) < 0.01, d  # the Right episode, not the Up one

@@ -46,10 +46,11 @@ POLL_S = 0.005  # the window reads its keys and mouse this often between frames,
 VIEW_NICENESS = 5  # views run at lower CPU priority than the paced physics
 WARM_UP_MAX_S = 5.0  # longest wait for the window's first frames, s
 WARM_FRAME_S = 0.1  # frames faster than this count as warmed up, s
-X11_UNNAMED_KEY = -1  # PyBullet's X11 window reports BackSpace (and Delete, Tab, Home, ...) as this code
+# PyBullet's X11 window reports BackSpace as -1, the code of every key it has no name for (Tab,
+# Delete, Home, ...), so on Linux X discards and -1 means nothing: an Alt+Tab must not drop an episode.
 KEY_NAMES = {p.B3G_LEFT_ARROW: "left", p.B3G_RIGHT_ARROW: "right", p.B3G_UP_ARROW: "up",
              p.B3G_DOWN_ARROW: "down", ord(" "): "space", 27: "escape", p.B3G_BACKSPACE: "backspace",
-             X11_UNNAMED_KEY: "backspace", **{ord(ch): ch for ch in "wasdq"}}
+             **{ord(ch): ch for ch in "wasdqx"}}
 GESTURE_KEYS = (p.B3G_CONTROL, p.B3G_ALT)  # held with a drag, PyBullet moves the camera
 MOUSE_MOVE, MOUSE_BUTTON = 1, 2  # getMouseEvents event types (pybullet 3.2.7 exports no names for them)
 LEFT_BUTTON = 0

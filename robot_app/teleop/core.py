@@ -7,8 +7,9 @@ the virtual hand and emits episode actions, `episode_problem` says why an episod
 worth saving. Nothing here touches the simulator or the clock.
 
 Keys: arrows or W/A/S/D move the pen on the board (a tap nudges it one tick); SPACE starts
-an episode and, pressed again, stops and saves it; BACKSPACE discards the episode in
-progress; Q or ESC quits, saving an episode in progress as a partial.
+an episode and, pressed again, stops and saves it; X (or BACKSPACE, where the front end
+reports it) discards the episode in progress; Q or ESC quits, saving an episode in progress
+as a partial.
 """
 
 from dataclasses import dataclass
@@ -27,8 +28,8 @@ KEY_IS_DOWN, KEY_WAS_TRIGGERED, KEY_WAS_RELEASED = 1, 2, 4
 
 MOVE_KEYS = {"left": (-1.0, 0.0), "a": (-1.0, 0.0), "right": (1.0, 0.0), "d": (1.0, 0.0),
              "up": (0.0, 1.0), "w": (0.0, 1.0), "down": (0.0, -1.0), "s": (0.0, -1.0)}
-COMMAND_KEYS = {"space": "toggle", "backspace": "discard", "q": "quit", "escape": "quit"}
-HELP_TEXT = "arrows/WASD or drag on the board: move pen | SPACE: start/stop | BACKSPACE: discard | Q: quit"
+COMMAND_KEYS = {"space": "toggle", "x": "discard", "backspace": "discard", "q": "quit", "escape": "quit"}
+HELP_TEXT = "arrows/WASD or drag on the board: move pen | SPACE: start/stop | X: discard | Q: quit"
 
 
 @dataclass(frozen=True)
