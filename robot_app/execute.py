@@ -427,10 +427,11 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
                                            Path(req.model_path).name, req.video_per_start, req.workers, req.progress)
             summary["video"]["files"] = [str(run.final / Path(f).name) for f in summary["video"]["files"]]
             write_json_atomic(folder / "summary.json", summary)
-    summary["folder"] = str(run.final)
-    print_fn(format_summary(summary))
-    if req.report:
-        write_reports(run.final, model, print_fn)
+        run.commit()  # in place; the lock is kept while the report is written
+        summary["folder"] = str(run.final)
+        print_fn(format_summary(summary))
+        if req.report:
+            write_reports(run.final, model, print_fn)
     return summary
 
 
@@ -500,13 +501,14 @@ def run_grid(req: ExecuteRequest, print_fn=print) -> dict:
                                            req.workers, req.progress)
             summary["video"]["files"] = [str(run.final / Path(f).name) for f in summary["video"]["files"]]
             write_json_atomic(folder / "summary.json", summary)
-    summary["folder"] = str(run.final)
-    print_fn(format_summary(summary))
-    g = summary["grid"]
-    print_fn(f"grid {req.grid}x{req.grid}: {g['executed']} executed ({g['converged']} converged), {g['skipped']} "
-             f"skipped; {wall_s:.1f} s wall, {g['cpu_s_workers']:.1f} s CPU in the simulation processes")
-    if req.report:
-        write_reports(run.final, model, print_fn)
+        run.commit()  # in place; the lock is kept while the report is written
+        summary["folder"] = str(run.final)
+        print_fn(format_summary(summary))
+        g = summary["grid"]
+        print_fn(f"grid {req.grid}x{req.grid}: {g['executed']} executed ({g['converged']} converged), {g['skipped']} "
+                 f"skipped; {wall_s:.1f} s wall, {g['cpu_s_workers']:.1f} s CPU in the simulation processes")
+        if req.report:
+            write_reports(run.final, model, print_fn)
     return summary
 
 

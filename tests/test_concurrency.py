@@ -97,3 +97,36 @@ def test_two_executes_into_one_run_name(tmp_path, calibration):
     summary = json.loads((tmp_path / "runs" / "same" / "summary.json").read_text())
     assert summary["starts"][0]["start_board_m"][0] == [0.01, 0.02][winner]
     assert temp_files(tmp_path / "runs") == []
+
+
+def test_a_force_run_writes_its_report_under_the_run_folders_lock(tmp_path, monkeypatch):
+    """The report is written into this run's own folder while no other execute can swap one in.
+
+    Before the fix the lock was released before the report: a second ``--force`` run could
+    replace the folder meanwhile, and the first run's report vanished with the old folder
+    (it printed ``wrote runs/R/report.html``; the index linked a missing page).
+    """
+    import robot_app.execute as execute
+    from report_fixtures import SPEED_SCALE, tiny_model_file
+
+    from robot_app.errors import UserError
+    from robot_app.io.lock import folder_lock
+
+    cal = write_default_calibration(tmp_path / "board.json")
+    model = tiny_model_file(tmp_path / "tiny.pt")
+    seen = []
+
+    def reports(folder, model, print_fn):
+        with pytest.raises(UserError, match="writing it now"):
+            with folder_lock(folder, wait=False):
+                pass
+        seen.append((folder, json.loads((folder / "summary.json").read_text())["starts"][0]["start_board_m"]))
+
+    monkeypatch.setattr(execute, "write_reports", reports)
+    for start in ((0.05, 0.0), (0.04, 0.01)):
+        req = execute.ExecuteRequest(model_path=model, starts=(start,), calibration_path=cal, runs_root=tmp_path / "runs",
+                                     name="R", force=True, allow_uncertified=True, progress=False, time_limit_s=0.3,
+                                     speed_scale=SPEED_SCALE, video=False)
+        execute.run_execute(req, print_fn=lambda *_: None)
+    assert seen == [(tmp_path / "runs" / "R", [0.05, 0.0]), (tmp_path / "runs" / "R", [0.04, 0.01])]
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == [".R.lock", "R"]

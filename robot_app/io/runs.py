@@ -9,6 +9,8 @@
   interrupted or failed ``--force`` run leaves the old run intact.
 - Each claimed folder's advisory lock (`robot_app.io.lock`) is held for the whole run, so a
   ``--force`` run never replaces a folder another execute is still writing, and vice versa.
+  `commit` puts a complete run in place early and keeps the lock, so that what is written
+  after it (the report) still lands in this run's folder, not in one a later run swapped in.
 """
 
 import os
@@ -39,6 +41,7 @@ class RunFolder:
         self.root, self.name, self.stem, self.force = Path(root), name, stem, force
         self.final = self.path = None
         self._lock = None
+        self._committed = False
 
     def _try_lock(self, folder: Path) -> bool:
         lock = folder_lock(folder, wait=False, what="another execute")
@@ -84,10 +87,20 @@ class RunFolder:
         self.path.mkdir()
         return self
 
+    def commit(self) -> None:
+        """The run is complete: move it into place now (``--force``), keeping the lock until the block ends."""
+        with interrupts_deferred():
+            if self.path != self.final:
+                self._replace()
+                self.path = self.final
+            self._committed = True
+
     def __exit__(self, exc_type, exc, tb) -> None:
         try:
             with interrupts_deferred():
-                if self.path != self.final:  # --force staging
+                if self._committed:
+                    pass
+                elif self.path != self.final:  # --force staging
                     if exc_type is None:
                         self._replace()
                     else:
