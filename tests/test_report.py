@@ -223,6 +223,14 @@ def test_index_skips_summaries_of_another_shape(tmp_path, capsys):
     assert [c for c in page.cells if c[1].endswith(" / 1")] == [("", "1 / 1")]  # the one readable run only
 
 
+def test_index_leaves_out_the_staging_folder_of_a_force_run(tmp_path):
+    ok = {"starts": [{"converged": True}]}
+    _summary_folders(tmp_path, {"ok": ok, ".ok.new-1234": ok, ".ok.old-99": ok})  # execute --force mid-run
+    assert main(["report", "--index", str(tmp_path)]) == 0
+    text = (tmp_path / "index.html").read_text()
+    assert "1 run" in text and ".ok.new" not in text and ".ok.old" not in text
+
+
 def test_index_links_a_thumbnail_only_to_an_existing_report(tmp_path):
     _summary_folders(tmp_path, {"ok": {"starts": [{"converged": True}]}})
     (tmp_path / "ok" / "report").mkdir()

@@ -308,10 +308,14 @@ def _summary_row(folder: Path, s: dict, starts: list):
 
 
 def write_index(runs_root, print_fn=None) -> Path:
-    """Write ``runs_root/index.html``: one row per run folder with a summary, newest first."""
+    """Write ``runs_root/index.html``: one row per run folder with a summary, newest first.
+
+    Hidden folders are not runs: an ``execute --force`` stages its run in ``.<name>.new-PID``
+    until it is complete.
+    """
     root = Path(runs_root)
-    rows = [r for r in (_run_row(f) for f in sorted(root.iterdir()) if f.is_dir()) if r is not None] \
-        if root.is_dir() else []
+    folders = [f for f in sorted(root.iterdir()) if f.is_dir() and not f.name.startswith(".")] if root.is_dir() else []
+    rows = [r for r in (_run_row(f) for f in folders) if r is not None]
     rows.sort(key=lambda r: r[0], reverse=True)
     html = page.INDEX.substitute(style=page.STYLE, root=page.esc(root), count=f"{len(rows)} run{'s' * (len(rows) != 1)}",
                                  rows="\n".join(r for _, r in rows))
