@@ -312,10 +312,12 @@ def _execute(sub):
 
 
 def _wants_video(args) -> bool:
-    """A run renders its video unless --no-video; a --grid run only with --video."""
+    """A run renders its video unless --no-video; a --grid run only with --video or --video-per-start."""
     if args.video and args.no_video:
         raise UserError("--video and --no-video contradict each other")
-    return args.video or (args.grid is None and not args.no_video)
+    if args.video_per_start and args.no_video:
+        raise UserError("--video-per-start and --no-video contradict each other")
+    return args.video or args.video_per_start or (args.grid is None and not args.no_video)
 
 
 @subcommand

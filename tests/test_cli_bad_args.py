@@ -94,6 +94,7 @@ CASES = [
     (None, ["execute", "m.pt", E, "--start", "0,0", "--push", "1,nan,0"], "expected T_S,DU_M,DV_M"),
     (None, ["execute", "m.pt", E, "--start", "0,0", "--speed-scale", "1e9"], "the field's own path diverges"),
     (None, ["execute", "m.pt", E, "--start", "0,0", "--name", "../x"], "--name '../x': expected a plain folder"),
+    (None, ["execute", "m.pt", E, "--start", "0,0", "--video-per-start"], "--video-per-start and --no-video contradict"),
     (None, ["execute", "m.pt", E, "--start", "0.03,0.02", "--push", "1,10,10"], "is outside the 0.50 x 0.40 m board"),
     (None, ["execute", "m.pt", E, "--start", "0.03,0.02", "--push", "0.2,0,0.17"], "its speed limit; push at most"),
     (None, ["execute", "m.pt", "--start", "0,0"], "no stability certificate; retrain it or pass --allow-uncertified"),
@@ -154,3 +155,13 @@ def test_bad_argument(cell, monkeypatch, capsys, kind, argv, expected):
     assert _tree(cell) == before, "a refused command must not create or change any file"
     if kind == PATH:
         assert elapsed_s < PATH_ERROR_S, f"output-path error after {elapsed_s:.2f} s"
+
+
+@pytest.mark.parametrize("argv, video", [([], True), (["--no-video"], False), (["--grid", "3"], False),
+                                         (["--grid", "3", "--video"], True), (["--grid", "3", "--video-per-start"], True),
+                                         (["--video-per-start"], True)])
+def test_which_execute_runs_render_a_video(argv, video):
+    """``--grid N --video-per-start`` asks for videos: it once rendered none, silently."""
+    from robot_app.cli import _wants_video, build_parser
+
+    assert _wants_video(build_parser().parse_args(["execute", "m.pt", *argv])) is video
