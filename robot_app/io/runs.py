@@ -98,9 +98,9 @@ class RunFolder:
     def __exit__(self, exc_type, exc, tb) -> None:
         try:
             with interrupts_deferred():
-                if self._committed:
-                    pass
-                elif self.path != self.final:  # --force staging
+                if self._committed:  # in place already (`commit`)
+                    return
+                if self.path != self.final:  # --force staging
                     if exc_type is None:
                         self._replace()
                     else:
