@@ -330,13 +330,15 @@ def _report(sub):
     def run(args):
         from pathlib import Path
 
+        from robot_app.io.runs import run_folder_lock
         from robot_app.report import write_index, write_report
 
         if args.run_folder is None and args.index is None:
             raise UserError("give a run folder (runs/<name>) or --index [RUNS_DIR]")
         if args.run_folder is not None:
             folder = Path(args.run_folder)
-            write_report(folder, print_fn=print)
+            with run_folder_lock(folder):
+                write_report(folder, print_fn=print)
             write_index(folder.parent if args.index is None else Path(args.index), print_fn=print)
         else:
             root = Path(args.index)

@@ -279,6 +279,19 @@ def test_report_of_a_summary_missing_fields_is_one_line(tmp_path, capsys, edit):
     assert "can read" in err, err
 
 
+def test_report_refuses_a_run_folder_an_execute_is_writing(tmp_path, capsys):
+    from robot_app.io.lock import folder_lock
+
+    run = tmp_path / "R"
+    run.mkdir()
+    (run / "summary.json").write_text(json.dumps(_complete_summary()))
+    with folder_lock(run):  # as an execute (or its --force replacement) holds it
+        assert main(["report", str(run)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"error: {run}: an execute is writing it now; wait for it to finish or choose another name", err
+    assert not (run / "report.html").exists()
+
+
 @pytest.mark.parametrize("log_bytes", [b"", b"PK\x03\x04 truncated", b"not a zip at all"])
 def test_report_of_a_run_with_a_damaged_log_is_one_line(tmp_path, capsys, log_bytes):
     (tmp_path / "summary.json").write_text(json.dumps(_complete_summary()))

@@ -13,6 +13,7 @@
   after it (the report) still lands in this run's folder, not in one a later run swapped in.
 """
 
+import contextlib
 import os
 import shutil
 from pathlib import Path
@@ -116,3 +117,11 @@ class RunFolder:
             os.rename(self.final, aside)
         os.rename(self.path, self.final)
         shutil.rmtree(aside, ignore_errors=True)
+
+
+def run_folder_lock(folder):
+    """The lock an execute holds on its run folder, taken at once or refused (`report` rebuilding a
+    page must not race an ``execute --force`` replacing the folder); nothing for a missing folder,
+    which the reader then reports."""
+    folder = Path(folder)
+    return folder_lock(folder, wait=False, what="an execute") if folder.is_dir() else contextlib.nullcontext()
