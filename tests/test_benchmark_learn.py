@@ -39,14 +39,6 @@ def test_benchmark_learn_times_each_shape_in_its_own_process(tmp_path):
     assert "| Angle |" in (out / "table.md").read_text()
 
 
-def test_benchmark_learn_refuses_an_unknown_shape(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "robot_app", "benchmark", "learn", "--shapes", "Nope",
-                           "--out", str(tmp_path / "res")], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2
-    assert proc.stderr.strip().startswith("error:") and "Nope" in proc.stderr
-    assert len(proc.stderr.strip().splitlines()) == 1
-
-
 def test_accurate_is_held_to_its_own_budget():
     rows = [{"wall_s": w, "cpu_s": w, "returncode": 0, "certified": True} for w in (30.0, 40.0, 50.0)]
     accurate = summarise(rows, target_median_wall_s("accurate"))

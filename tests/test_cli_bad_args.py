@@ -120,6 +120,8 @@ CASES = [
     (None, ["benchmark", "lasa", "--seeds", "-1"], "--seeds expects distinct comma-separated integers >= 0"),
     (None, ["benchmark", "lasa", "--set", "train.lr=inf"], "--set train.lr=inf: must be a finite number"),
     (None, ["benchmark", "execute", "--workers", "0"], "--workers: must be >= 1"),
+    (None, ["benchmark", "learn", "--shapes", "Nope", "--out", "res"], "--shapes: unknown LASA shape(s) ['Nope']"),
+    (None, ["benchmark", "reference", "--shapes", "Line,Nope", "--out", "ref"], "--shapes: unknown LASA shape(s) ['Nope']"),
     # demo
     (None, ["demo", "--workers", "0"], "--workers: must be >= 1"),
     (None, ["demo", "--seed", "-1"], "--seed: must be >= 0"),

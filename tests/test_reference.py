@@ -57,12 +57,3 @@ def test_benchmark_reference_scores_every_setting_on_a_shape(tmp_path):
     assert sorted((m["bandwidth_mm"], m["gain_per_s"]) for m in r["means"]) == sorted(SETTINGS)
     assert all(np.isfinite(m[k]) and m[k] >= 0 for m in r["means"] for k in ("sea", "vrmse_demo", "dtw"))
     assert "| Line |" in (out / "table.md").read_text()
-
-
-def test_benchmark_reference_refuses_an_unknown_shape(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "robot_app", "benchmark", "reference", "--shapes", "Line,Nope",
-                           "--out", str(tmp_path / "ref")], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2
-    assert proc.stderr.strip().startswith("error:") and "Nope" in proc.stderr
-    assert len(proc.stderr.strip().splitlines()) == 1
-    assert not (tmp_path / "ref" / "results.json").exists()

@@ -42,7 +42,6 @@ class RunFolder:
         self.root, self.name, self.stem, self.force = Path(root), name, stem, force
         self.final = self.path = None
         self._lock = None
-        self._committed = False
 
     def _try_lock(self, folder: Path) -> bool:
         lock = folder_lock(folder, wait=False, what="another execute")
@@ -93,15 +92,12 @@ class RunFolder:
         with interrupts_deferred():
             if self.path != self.final:
                 self._replace()
-                self.path = self.final
-            self._committed = True
+                self.path = self.final  # so `__exit__` has nothing left to move
 
     def __exit__(self, exc_type, exc, tb) -> None:
         try:
             with interrupts_deferred():
-                if self._committed:  # in place already (`commit`)
-                    return
-                if self.path != self.final:  # --force staging
+                if self.path != self.final:  # --force staging, not committed
                     if exc_type is None:
                         self._replace()
                     else:

@@ -1,4 +1,4 @@
-"""Silence the C-level prints of PyBullet (build time on import, ``argv[0]=`` on connect)."""
+"""Silence the C-level prints of PyBullet (build time on import, ``argv[0]=`` on connect, its GUI thread)."""
 
 import contextlib
 import os
@@ -15,10 +15,8 @@ def quiet_c_output(fds=(1, 2)):
     except OSError:  # no real descriptors (some embedders): nothing to silence
         yield
         return
-    devnull = os.open(os.devnull, os.O_WRONLY)
     try:
-        for fd in fds:
-            os.dup2(devnull, fd)
+        _to_devnull(fds)
         yield
     finally:
         sys.stdout.flush()
@@ -26,4 +24,17 @@ def quiet_c_output(fds=(1, 2)):
         for fd, s in zip(fds, saved):
             os.dup2(s, fd)
             os.close(s)
-        os.close(devnull)
+
+
+def _to_devnull(fds) -> None:
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    for fd in fds:
+        os.dup2(devnull, fd)
+    os.close(devnull)
+
+
+def silence_stdout_for_good() -> None:
+    """Send this process's stdout (fd 1) to /dev/null for the rest of its life: for a process
+    whose PyBullet GUI thread prints at any time after connecting, which no block can catch."""
+    sys.stdout.flush()
+    _to_devnull((1,))

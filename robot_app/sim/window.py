@@ -18,14 +18,13 @@ Messages on the pipe: to the view ``("view", dict)`` and ``("close",)``; from it
 
 import os
 import signal
-import sys
 import time
 
 import numpy as np
 
 from robot_app.geometry import BoardFrame, camera_yaw_pitch_deg, fit_distance_m, pixel_ray, ray_board_point
 from robot_app.sim.bodies import add_board
-from robot_app.sim.quiet import quiet_c_output
+from robot_app.sim.quiet import quiet_c_output, silence_stdout_for_good
 from robot_app.teleop import core
 
 with quiet_c_output():
@@ -75,17 +74,7 @@ def _as_background_process() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the physics process handles Ctrl-C and saves
     os.environ.setdefault("LP_NUM_THREADS", "1")
     os.nice(VIEW_NICENESS)
-    _silence_stdout()
-
-
-def _silence_stdout() -> None:
-    """Send this process's stdout to /dev/null: PyBullet's GUI thread prints its GL vendor and
-    thread messages there at any time after connecting (no block can catch them), and the
-    session's stdout is the recorder's result line, which scripts read. stderr stays open."""
-    sys.stdout.flush()
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(devnull, 1)
-    os.close(devnull)
+    silence_stdout_for_good()  # the GUI thread's GL vendor lines; the session's stdout is its result line
 
 
 def _wait_spec(conn) -> dict:
