@@ -78,7 +78,7 @@ def _learn(sub):
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     def run(args):
-        from robot_app.learn import main_learn
+        from robot_app.modes.learn import main_learn
         return main_learn(args)
 
     p.set_defaults(run=run)
@@ -116,7 +116,7 @@ def _calibrate(sub):
         import numpy as np
 
         from robot_app.geometry import BoardFrame, upright_board_transform
-        from robot_app.sim.session import run_calibrate
+        from robot_app.modes.calibrate import run_calibrate
 
         def board(center, tilt, yaw):
             return BoardFrame(upright_board_transform(center, tilt, yaw), args.board_size)
@@ -177,7 +177,7 @@ def _record(sub):
             from robot_app.teleop.run import start_views
 
             views = start_views(args.source, args.gui)
-        from robot_app.sim.session import RecordRequest, run_record
+        from robot_app.modes.record import RecordRequest, run_record
 
         req = RecordRequest(source=args.source, skill=args.skill, demos_root=Path(args.demos_dir),
                             calibration_path=Path(args.calibration), rate_hz=args.rate_hz, scale_m_per_mm=args.scale,
@@ -204,7 +204,7 @@ def _show(sub):
     p.add_argument("-o", "--out", help="PNG to write (default: <folder>/strokes.png)")
 
     def run(args):
-        from robot_app.show import show
+        from robot_app.modes.show import show
 
         print(show(args.folder, args.out))
 
@@ -293,10 +293,10 @@ def _execute(sub):
     def run(args):
         from pathlib import Path
 
-        from robot_app.execute import ExecuteRequest, check_outputs, run_execute
+        from robot_app.modes.execute import ExecuteRequest, check_outputs, run_execute
 
         check_outputs(args.runs_dir, args.name, args.force)  # before importing the simulator
-        from robot_app.sim.execute import Push
+        from robot_app.sim.executor import Push
 
         run_execute(ExecuteRequest(
             model_path=Path(args.model), starts=tuple(args.start), from_demos=args.from_demos, random=args.random,
@@ -361,7 +361,7 @@ def _demo(sub):
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
     def run(args):
-        from robot_app.demo import DEFAULT_SHAPE, PAPER_SHAPE, DemoRequest, run_demo
+        from robot_app.modes.demo import DEFAULT_SHAPE, PAPER_SHAPE, DemoRequest, run_demo
 
         if args.paper and args.shape:
             raise UserError(f"--paper runs the paper's experiment on {PAPER_SHAPE}; leave out --shape {args.shape}")

@@ -106,7 +106,7 @@ def test_a_force_run_writes_its_report_under_the_run_folders_lock(tmp_path, monk
     replace the folder meanwhile, and the first run's report vanished with the old folder
     (it printed ``wrote runs/R/report.html``; the index linked a missing page).
     """
-    import robot_app.execute as execute
+    import robot_app.modes.execute as execute
     from report_fixtures import SPEED_SCALE, tiny_model_file
 
     from robot_app.errors import UserError

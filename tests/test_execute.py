@@ -12,11 +12,11 @@ from numpy.testing import assert_allclose
 from scipy.linalg import expm
 from sim_fixtures import write_default_calibration
 
-from robot_app.execute import ExecuteRequest, run_execute
+from robot_app.modes.execute import ExecuteRequest, run_execute
 from robot_app.geometry import BoardFrame, upright_board_transform
 from robot_app.io.calibration import load_calibration, save_calibration
 from robot_app.robot.paths import path_distance
-from robot_app.sim.execute import FIELD, PUSH, ExecuteConfig, Push
+from robot_app.sim.executor import FIELD, PUSH, ExecuteConfig, Push
 
 RATE_1_S = 1.5
 TURN = 0.5
@@ -105,7 +105,7 @@ def test_the_control_rate_sets_the_tick_and_a_1_khz_loop_also_follows_the_closed
 
 def test_a_control_rate_must_divide_the_physics_rate():
     from robot_app.errors import UserError
-    from robot_app.sim.execute import physics_steps_per_tick
+    from robot_app.sim.executor import physics_steps_per_tick
 
     assert physics_steps_per_tick(1000.0, 1000.0) == 1 and physics_steps_per_tick(1000.0, 250.0) == 4
     with pytest.raises(UserError, match="must divide the physics rate"):

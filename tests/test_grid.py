@@ -10,8 +10,9 @@ from sim_fixtures import write_default_calibration
 
 from robot_app.cli import main
 from robot_app.errors import UserError
-from robot_app.execute import ExecuteRequest, default_placement, load_board_model, run_execute
-from robot_app.grid import (GridInputs, GridSettings, close_contexts, decimate_log, grid_points, grid_run_parts,
+from robot_app.board_model import default_placement, load_board_model
+from robot_app.modes.execute import ExecuteRequest, run_execute
+from robot_app.modes.grid import (GridInputs, GridSettings, close_contexts, decimate_log, grid_points, grid_run_parts,
                             merge_logs, run_grid_start)
 
 BOARD_M = (0.5, 0.4)

@@ -196,7 +196,7 @@ def test_a_sample_cut_short_by_an_interrupt_is_dropped_not_misaligned():
     """An interrupt between the per-array appends of one sample (the CI failure of
     `test_interrupted_force_record_keeps_the_old_demos`: q_rad one row behind t_s) leaves
     every array at the samples they all have."""
-    from robot_app.sim.execute import RunLog
+    from robot_app.sim.executor import RunLog
     from robot_app.sim.recorder import EpisodeBuffer
 
     buffer = EpisodeBuffer()

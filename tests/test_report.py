@@ -23,10 +23,10 @@ from robot_app.benchmarks.harness import chromium, missing_browser
 from robot_app.cli import main
 from robot_app.errors import UserError
 from robot_app.ds import load_model
-from robot_app.execute import ExecuteRequest, run_execute
+from robot_app.modes.execute import ExecuteRequest, run_execute
 from robot_app.report import data
 from robot_app.report.build import placement_of
-from robot_app.sim.execute import FIELD, PUSH, Push
+from robot_app.sim.executor import FIELD, PUSH, Push
 
 NEAR, FAR = (0.05, 0.0), (-0.12, 0.08)  # board m; the model's goal is (0.02, -0.01)
 TIME_LIMIT_S = 2.5  # NEAR converges in ~1.7 s, FAR (0.17 m away, pushed) cannot

@@ -58,9 +58,10 @@ def _load() -> float:
 def prepare(cache: Path) -> dict:
     """Make (once) the calibrations, recorded demos and models the cases use."""
     from robot_app.geometry import BoardFrame, upright_board_transform
-    from robot_app.learn import learn
+    from robot_app.modes.learn import learn
     from robot_app.sim.scene import default_board
-    from robot_app.sim.session import RecordRequest, run_calibrate, run_record
+    from robot_app.modes.calibrate import run_calibrate
+    from robot_app.modes.record import RecordRequest, run_record
 
     paths = {"calibration": cache / "calibration" / "board.json", "moved": cache / "calibration" / "moved.json",
              "demos": cache / "demos" / "GShape", "gshape": cache / "models" / "GShape.pt",
@@ -82,7 +83,7 @@ def prepare(cache: Path) -> dict:
 
 
 def cases(paths, runs: Path):
-    from robot_app.execute import ExecuteRequest
+    from robot_app.modes.execute import ExecuteRequest
 
     common = dict(runs_root=runs, progress=False, force=True, skip_infeasible=True)
     yield ("GShape skill (recorded through the robot): 7 demo starts + 3 random + 1 push",
@@ -100,8 +101,8 @@ def run_case(name, req, push_mode):
     """Execute one case; returns a row and the summary."""
     from dataclasses import replace
 
-    from robot_app.demo import _planned_starts, push_towards_centre
-    from robot_app.execute import run_execute
+    from robot_app.modes.demo import _planned_starts, push_towards_centre
+    from robot_app.modes.execute import run_execute
 
     if push_mode == "push_last":
         starts, labels = _planned_starts(req)
@@ -131,7 +132,7 @@ def micro_step(paths) -> dict:
     import numpy as np
     import torch
 
-    from robot_app.execute import default_placement, load_board_model
+    from robot_app.board_model import default_placement, load_board_model
     from robot_app.io.calibration import load_calibration
     from robot_app.robot.control import PlaneController
     from robot_app.robot.field import BoardField
@@ -162,7 +163,7 @@ def micro_step(paths) -> dict:
 
 def video_case(summary_folder, paths, workers) -> dict:
     """A short GShape run (2 seeded random starts) with its review video: wall time vs duration."""
-    from robot_app.execute import ExecuteRequest, run_execute
+    from robot_app.modes.execute import ExecuteRequest, run_execute
 
     load0 = _load()
     req = ExecuteRequest(model_path=paths["gshape"], random=2, seed=1, calibration_path=paths["calibration"],

@@ -122,7 +122,7 @@ def main(args):
     shapes = chosen_shapes(args.shapes)
     seeds = parse_seeds(args.seeds or ",".join(map(str, DEFAULT_SEEDS)))
     from robot_app.ds.methods import BASELINES, check_method
-    from robot_app.learn import check_overrides_finite
+    from robot_app.modes.learn import check_overrides_finite
 
     check_overrides_finite(args.set)
     methods = args.methods.split(",") if args.methods else list(DEFAULT_METHODS)

@@ -10,7 +10,6 @@ else of this benchmark runs beside them); each row gives the process's wall and 
 the split `learn` prints (startup, energy, dynamics, certificate, files in place).
 """
 
-import json
 import os
 import re
 import resource

@@ -186,7 +186,7 @@ def write_report(folder, model=None, print_fn=None) -> Path:
     series = [data.series(run.log, i, dq_max) for i in range(n)]
     demos_board = []
     if model is not None:
-        from robot_app.execute import model_demos
+        from robot_app.board_model import model_demos
 
         demos_board = [placement.to_board(d) for d in model_demos(model)]
     energies = (data.energy_along(run, model, placement, dq_max)

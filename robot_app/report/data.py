@@ -12,7 +12,7 @@ import numpy as np
 
 from robot_app.errors import file_error, reading
 
-# phases of the log (robot_app.sim.execute; repeated here so the report never imports the simulator)
+# phases of the log (robot_app.sim.executor; repeated here so the report never imports the simulator)
 APPROACH, FIELD, PUSH, REST = 0, 1, 2, 3
 V_RISE_REL_TOL = 1e-3  # a rise of V smaller than this fraction of V where it began is numerical noise
 V_MIN_DIST_M = 1e-3  # inside this distance of the goal (the convergence tolerance) V is not checked, m

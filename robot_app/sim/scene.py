@@ -32,6 +32,7 @@ with quiet_c_output():
 from robot_app.errors import UserError
 from robot_app.geometry import BoardFrame, upright_board_transform
 from robot_app.io.atomic import write_bytes_atomic
+from robot_app.io.calibration import load_calibration
 from robot_app.sim.bodies import add_board
 from robot_app.sim_defaults import BOARD_CENTER_M, BOARD_SIZE_M, BOARD_TILT_DEG
 from robot_app.robot.kinematics import (
@@ -353,3 +354,10 @@ class Scene:
         """Total normal force of the pen tip on the board now, N (0 without contact)."""
         contacts = self.client.getContactPoints(self.robot, self.board_body, self.tip_link, -1)
         return float(sum(c[9] for c in contacts))
+
+
+def load_calibration_for_sim(path):
+    """The calibration and a scene config of the cell it was measured in."""
+    cal = load_calibration(path)
+    config = SceneConfig(board=cal.sim_board or default_board(), pen_offset_m=cal.pen_offset_m)
+    return cal, config

@@ -111,12 +111,12 @@ def _context(inputs: GridInputs, settings: GridSettings) -> dict:
     if key not in _CONTEXT:
         import torch
 
-        from robot_app.execute import load_board_model
+        from robot_app.board_model import load_board_model
         from robot_app.robot.field import BoardField, Placement
         from robot_app.robot.kinematics import PandaKinematics
-        from robot_app.sim.execute import ExecuteConfig
+        from robot_app.sim.executor import ExecuteConfig
         from robot_app.sim.scene import Scene
-        from robot_app.sim.session import load_calibration_for_sim
+        from robot_app.sim.scene import load_calibration_for_sim
 
         torch.set_num_threads(1)
         close_contexts()  # one scene per process
@@ -152,7 +152,7 @@ def grid_rollouts(inputs: GridInputs, starts_board_m, settings: GridSettings) ->
     One batched integration per job instead of one per start: a single-state field call costs
     about as much as a 100-state one.
     """
-    from robot_app.sim.execute import field_rollouts
+    from robot_app.sim.executor import field_rollouts
 
     ctx = _context(inputs, settings)
     return field_rollouts(ctx["field"], np.asarray(starts_board_m, dtype=float).reshape(-1, 2), ctx["config"])
@@ -171,8 +171,8 @@ def run_grid_start(inputs: GridInputs, start_board_m, settings: GridSettings, ro
         entry of ``summary.json``'s starts), ``log`` (its decimated log arrays, time from 0),
         ``rollout (K, 2)``, ``simulated_s`` and ``cpu_s``.
     """
-    from robot_app.execute import start_metrics
-    from robot_app.sim.execute import Executor, plan
+    from robot_app.sim.run_metrics import start_metrics
+    from robot_app.sim.executor import Executor, plan
 
     cpu0 = time.process_time()
     ctx = _context(inputs, settings)

@@ -1,4 +1,4 @@
-"""The `calibrate` and `record` modes: validate everything first, then simulate and write.
+"""The `record` mode: validate everything first, then simulate and write.
 
 Bad input (unknown shape, malformed CSV, a stroke off the board or out of reach, a missing
 calibration) is reported before anything is written. Episodes are written atomically as
@@ -16,73 +16,21 @@ import numpy as np
 from tqdm import tqdm
 
 from robot_app.errors import UserError
-from robot_app.geometry import BoardFrame
 from robot_app.io import calibration as calio
 from robot_app.io import demos as demoio
 from robot_app.io.calibration import utc_now
-from robot_app.io.paths import check_output_dir, check_output_file
+from robot_app.io.paths import check_output_dir
 from robot_app.robot.kinematics import ARM_JOINTS, TIP_FRAME, URDF_RELATIVE, PandaKinematics, urdf_sha256
 from robot_app.sim import guide as guides
-from robot_app.sim.calibrate import calibrate_board
 from robot_app.sim.recorder import EpisodeBuffer, RecordConfig, check_guide, record_episode
-from robot_app.sim.scene import ARM_FRICTION_NM_S, Scene, SceneConfig, default_board
+from robot_app.sim.scene import ARM_FRICTION_NM_S, Scene, load_calibration_for_sim
 from robot_app.sim_defaults import LASA_SCALE_M_PER_MM
 
 MAX_NOISE = 3.0  # --noise above this (0.9 mm tremor, +-45 % speed) shakes the pen off the board
 MIN_EPISODE_SAMPLES = 2  # an episode with fewer samples is not saved
-MIN_BOARD_SIDE_M = 0.02  # calibrate: touches on a smaller board are too close together to measure its tilt, m
 
 VELOCITY_SOURCE = ("J(q) @ dq: Pinocchio LOCAL_WORLD_ALIGNED pen_tip Jacobian times the measured joint "
                    "velocities, rotated into the calibrated board frame")
-
-
-# ----- calibrate ----------------------------------------------------------------------------
-def run_calibrate(out_path, sim_board: BoardFrame, guess_board: BoardFrame, n_points: int = 5,
-                  force: bool = False, gui: bool = False, progress: bool = True) -> calio.Calibration:
-    """Touch the simulated board, fit it and write the calibration file.
-
-    Parameters
-    ----------
-    out_path : path
-        Calibration file to write (refuses to replace one without `force`).
-    sim_board : BoardFrame
-        Where the board really is in the simulated cell.
-    guess_board : BoardFrame
-        The nominal pose the robot starts its search from.
-    """
-    out_path = check_output_file(out_path, (".json",), "-o")
-    if n_points < 3:
-        raise UserError(f"--points {n_points}: need at least 3 touches to fit a plane")
-    if out_path.exists() and not force:
-        raise UserError(f"{out_path}: exists; pass --force to measure and replace it")
-    check_board_size(sim_board.size_m)
-    check_board_size(guess_board.size_m)
-    kin = PandaKinematics()
-    with Scene(SceneConfig(board=sim_board, gui=gui)) as scene, \
-            tqdm(total=n_points, desc="calibrate", unit="touch", disable=not progress, file=sys.stderr) as bar:
-        cal = calibrate_board(scene, kin, guess_board, n_points, on_point=bar.update)
-    calio.save_calibration(out_path, cal)
-    return cal
-
-
-def check_board_size(size_m) -> None:
-    """Refuse a board whose touches could not measure its tilt, or that the calibration reader refuses.
-
-    The touches are `robot_app.sim.calibrate.TOUCH_SPREAD` of the board size apart: on a 0.1 mm board the fit
-    was dominated by the contact detection's 0.02 mm steps and wrote a normal 27 degrees off,
-    with a fit rms of 0.0002 mm.
-    """
-    size = np.asarray(size_m, dtype=float)
-    if size.min() < MIN_BOARD_SIDE_M or size.max() > calio.MAX_BOARD_SIDE_M:
-        raise UserError(f"--board-size {','.join(f'{x:g}' for x in size)} m: each side must be between "
-                        f"{MIN_BOARD_SIDE_M:g} and {calio.MAX_BOARD_SIDE_M:g} m")
-
-
-def load_calibration_for_sim(path):
-    """The calibration and a scene config of the cell it was measured in."""
-    cal = calio.load_calibration(path)
-    config = SceneConfig(board=cal.sim_board or default_board(), pen_offset_m=cal.pen_offset_m)
-    return cal, config
 
 
 # ----- record -------------------------------------------------------------------------------

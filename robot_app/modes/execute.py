@@ -2,18 +2,9 @@
 
 Order of work: read and check the model (2-D, known units, certificate passed unless
 ``force``), the calibration and every start (on the board, reachable, the field's own path
-too) before the arm moves; then simulate all starts (`robot_app.sim.execute`), write
+too) before the arm moves; then simulate all starts (`robot_app.sim.executor`), write
 ``runs/<name>/log.npz`` and ``summary.json``, then render the review video from the log
 (`robot_app.sim.review`).
-
-Placement of a model on the board (`robot_app.robot.field.Placement`): a board skill (units
-m) runs in board coordinates as recorded (scale 1, goal where it was demonstrated); a LASA
-model (units mm) is scaled by the recorder's 0.004 board m per mm and its goal put where the
-recorder's default placement (``record --source lasa:<Shape>``: the shape's bounding box
-centred on the board) puts it, so a LASA model and a model learned from the same shape
-recorded through the robot land on the same strokes. Other models without LASA provenance
-centre their certificate box (1.5x the demo box) on the board. ``--scale`` and ``--goal``
-override both.
 """
 
 import sys
@@ -23,18 +14,18 @@ from pathlib import Path
 
 import numpy as np
 
+from robot_app.board_model import check_model, default_placement, load_board_model, model_demos
 from robot_app.errors import UserError
 from robot_app.io.atomic import write_json_atomic, write_npz_compressed_atomic
 from robot_app.io.paths import check_output_dir
 from robot_app.io.runs import RunFolder
-from robot_app.sim_defaults import LASA_SCALE_M_PER_MM
+from robot_app.sim.run_metrics import control_step_timing, start_metrics
 
 RUN_SCHEMA = "robot_app.run"
 RUN_SCHEMA_VERSION = 1
 RANDOM_MARGIN_M = 0.02  # random starts keep this far inside the board, m
 RANDOM_MIN_GOAL_DIST_M = 0.05  # ... and at least this far from the goal, m
 RANDOM_CANDIDATES = 8  # candidates drawn per requested random start
-PATH_SPACING_M = 2e-5  # resolution of the path-deviation measure, m
 VIDEO_FPS = 30
 OFF_PLANE_FAIL_MM = 5.0  # a start whose pen leaves the plane by more than this (field or push) failed, mm
 JOINT_SPEED_FAIL_RATIO = 1.0  # ... or whose joints ran faster than their URDF limits
@@ -67,89 +58,16 @@ class ExecuteRequest:
     video_per_start: bool = False
     workers: int = None
     progress: bool = True
-    grid: int = None  # run an N x N grid of starts over the board instead (robot_app.grid)
+    grid: int = None  # run an N x N grid of starts over the board instead (robot_app.modes.grid)
     report: bool = True  # write report.html and refresh the runs' index.html
     executor: str = "process"  # where --grid jobs run: "process" (local pool of `workers`) or "ray"
     address: str = None  # with executor "ray": a running cluster (default: a local instance)
 
 
-# ----- model and placement --------------------------------------------------------------------
-def load_board_model(path, allow_uncertified: bool):
-    """Open a model file and check it can run on the board (2-D, units, certificate)."""
-    from robot_app.ds import load_model
-
-    return check_model(load_model(path), path, allow_uncertified)
-
-
-def check_model(model, path, allow_uncertified: bool):
-    """Refuse a model that cannot run on the board, or whose certificate is missing or failed (unless allowed)."""
-    from robot_app.robot.field import check_board_model
-
-    check_board_model(model, path)
-    cert = getattr(model, "certificate", None)
-    if not allow_uncertified and (not isinstance(cert, dict) or not cert.get("passed", False)):
-        state = "has no stability certificate" if not isinstance(cert, dict) else "failed its stability certificate"
-        raise UserError(f"{path}: model {state}; retrain it or pass --allow-uncertified to run it anyway")
-    return model
-
-
-def model_demos(model) -> list:
-    """The model's demonstrations in model units (list of (K, 2)), from its provenance; [] if not found."""
-    prov = getattr(model, "provenance", {}) or {}
-    source = str(prov.get("source", ""))
-    demos = prov.get("demos")
-    if source.startswith("lasa:"):
-        from robot_app.ds.lasa import load_shape
-
-        try:
-            return [tr.x for tr in load_shape(source[len("lasa:"):], demos)]
-        except UserError:
-            return []
-    if source and Path(source).is_dir():
-        from robot_app.io.demos import load_trajectories
-
-        try:
-            trajectories, _ = load_trajectories(source)
-        except UserError:
-            return []
-        chosen = range(len(trajectories)) if demos is None else [i for i in demos if 0 <= i < len(trajectories)]
-        return [trajectories[i].x for i in chosen]
-    return []
-
-
-def default_placement(model, scale=None, goal=None):
-    """Where the model sits on the board (see the module docstring)."""
-    from robot_app.robot.field import Placement
-
-    goal_model = np.asarray(model.goal, dtype=float)
-    if model.units == "m":
-        s = 1.0 if scale is None else float(scale)
-        return Placement(s, goal_model, goal_model if goal is None else goal)
-    from robot_app.ds.stability import METRES_PER_UNIT
-
-    s = LASA_SCALE_M_PER_MM * METRES_PER_UNIT[model.units] / 1e-3 if scale is None else float(scale)
-    if goal is not None:
-        return Placement(s, goal_model, goal)
-    prov = getattr(model, "provenance", {}) or {}
-    centre = None
-    if str(prov.get("source", "")).startswith("lasa:"):
-        from robot_app.ds.lasa import bounding_box_centre, load_shape
-
-        try:  # the recorder centres the bounding box of all the shape's demos
-            centre = bounding_box_centre(load_shape(prov["source"][len("lasa:"):]))
-        except UserError:
-            centre = None
-    cert = getattr(model, "certificate", None) or {}
-    if centre is None and "box_lo" in cert:
-        centre = (np.asarray(cert["box_lo"], dtype=float) + np.asarray(cert["box_hi"], dtype=float)) / 2
-    goal_board = np.zeros(2) if centre is None else s * (goal_model - centre)
-    return Placement(s, goal_model, goal_board)
-
-
 # ----- start points ---------------------------------------------------------------------------
 def random_starts(n, rng, kin, board, field, model, config) -> list:
     """`n` seeded random starts on the board, in the model's region, reachable, with on-board paths."""
-    from robot_app.sim.execute import plan
+    from robot_app.sim.executor import plan
 
     half = board.size_m / 2 - RANDOM_MARGIN_M
     lo, hi = -half, half
@@ -215,63 +133,6 @@ def free_run_folder(root, stem: str) -> Path:
     return folder
 
 
-# ----- metrics --------------------------------------------------------------------------------
-def _timing(a, sel) -> dict:
-    us = lambda k: a[k][sel] * 1e6  # noqa: E731
-    if not sel.any():
-        return {}
-    return {"ticks": int(sel.sum()), "median_us": float(np.median(us("step_s"))),
-            "p95_us": float(np.percentile(us("step_s"), 95)), "max_us": float(np.max(us("step_s"))),
-            "field_median_us": float(np.median(us("field_s"))),
-            "kinematics_median_us": float(np.median(us("kinematics_s"))),
-            "dls_median_us": float(np.median(us("solve_s")))}
-
-
-def start_metrics(a, i, outcome, rollout, field, kin, config) -> dict:
-    """Per-start figures of a run from its log arrays (see `summary.json`)."""
-    from robot_app.robot.paths import path_distance, path_deviation, rollout_to_goal
-    from robot_app.sim.execute import FIELD, PUSH, ROLLOUT_DT_S
-
-    mine = a["start"] == i
-    fld, push = mine & (a["phase"] == FIELD), mine & (a["phase"] == PUSH)
-    idx = np.flatnonzero(fld)
-    p = a["p_board_m"]
-    # field-phase segments between pushes: before the first, then from each release
-    breaks = [int(k) for k in np.flatnonzero(np.diff(idx) > 1) + 1]
-    segments = np.split(idx, breaks)
-    dev = []
-    for s, seg in enumerate(segments):
-        if len(seg) < 2:
-            continue
-        if s == 0:
-            ref = rollout
-        else:
-            ref = rollout_to_goal(field.velocity, p[seg[0]][None], field.goal_board_m, ROLLOUT_DT_S,
-                                  config.time_limit_s, config.goal_tol_m)[0]
-        last = s == len(segments) - 1
-        dev.append(path_deviation(p[seg], ref, PATH_SPACING_M) if last else
-                   float(path_distance(p[seg], ref, PATH_SPACING_M).max()))
-    ratio = np.abs(a["dq_rad_s"]) / kin.dq_max_rad_s
-    out = {
-        "converged": bool(outcome["converged"]),
-        "final_error_mm": outcome["final_error_m"] * 1e3,
-        "time_to_converge_s": outcome["time_to_converge_s"],
-        "max_deviation_from_rollout_mm": max(dev) * 1e3 if dev else None,
-        "rollout_duration_s": (len(rollout) - 1) * ROLLOUT_DT_S,
-        "max_off_plane_mm": float(np.abs(a["w_board_m"][fld]).max() * 1e3) if fld.any() else None,
-        "peak_joint_speed_ratio": float(ratio[fld].max()) if fld.any() else None,
-        "peak_joint_speed_ratio_whole_start": float(ratio[mine].max()),
-        "min_joint_margin_rad": float(kin.joint_margin_rad(a["q_rad"][mine]).min()),
-        "control_step": _timing(a, fld),
-        "pushes": [{"t_s": ps.t_s, "du_m": ps.du_m, "dv_m": ps.dv_m,
-                    "displacement_mm": float(np.linalg.norm(p[np.flatnonzero(push)[-1]] - p[k]) * 1e3)
-                    if push.any() else None} for k, ps in outcome["pushes"]],
-    }
-    if push.any():
-        out["max_off_plane_during_push_mm"] = float(np.abs(a["w_board_m"][push]).max() * 1e3)
-    return out
-
-
 def report_failures(st: dict, p_board_m, board) -> None:
     """Mark a start failed (not converged) if it left the board, broke a joint limit or left the plane.
 
@@ -303,7 +164,7 @@ def report_failures(st: dict, p_board_m, board) -> None:
 # ----- video ----------------------------------------------------------------------------------
 def video_captions(a, ticks, starts, labels, goal_board_m, model_label) -> list:
     """Two caption lines per frame: model and start; time, distance to the goal and phase."""
-    from robot_app.sim.execute import FIELD, PHASE_NAMES
+    from robot_app.sim.executor import FIELD, PHASE_NAMES
 
     field_t0 = {}
     for i in range(len(starts)):
@@ -367,9 +228,9 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
 
     from robot_app.robot.field import BoardField
     from robot_app.robot.kinematics import PandaKinematics
-    from robot_app.sim.execute import ExecuteConfig, Executor, check_pushes, plan
+    from robot_app.sim.executor import ExecuteConfig, Executor, check_pushes, plan
     from robot_app.sim.scene import Scene
-    from robot_app.sim.session import load_calibration_for_sim
+    from robot_app.sim.scene import load_calibration_for_sim
 
     if req.grid is not None:
         return run_grid(req, print_fn)
@@ -445,12 +306,12 @@ def write_reports(folder: Path, model, print_fn) -> None:
 
 def run_grid(req: ExecuteRequest, print_fn=print) -> dict:
     """``execute --grid N``: an N x N grid of starts over the board, simulated in parallel processes."""
-    from robot_app.grid import (GridInputs, GridSettings, default_workers, grid_points, grid_run_parts, merge_logs,
+    from robot_app.modes.grid import (GridInputs, GridSettings, default_workers, grid_points, grid_run_parts, merge_logs,
                                 model_file, run_grid_jobs)
     from robot_app.robot.field import BoardField
     from robot_app.robot.kinematics import PandaKinematics
-    from robot_app.sim.execute import ExecuteConfig, check_point
-    from robot_app.sim.session import load_calibration_for_sim
+    from robot_app.sim.executor import ExecuteConfig, check_point
+    from robot_app.sim.scene import load_calibration_for_sim
 
     if req.starts or req.from_demos or req.random:
         raise UserError("--grid N replaces the start points: drop --start, --from-demos and --random")
@@ -549,7 +410,7 @@ def run_summary(req, model, cal, scene_config, field, config, pushes, skipped_li
                 loop_wall) -> dict:
     """The ``summary.json`` of a run (see the README's execute section)."""
     from robot_app.io.calibration import file_sha256
-    from robot_app.sim.execute import FIELD
+    from robot_app.sim.executor import FIELD
 
     summary = {
         "schema": RUN_SCHEMA, "schema_version": RUN_SCHEMA_VERSION,
@@ -568,7 +429,7 @@ def run_summary(req, model, cal, scene_config, field, config, pushes, skipped_li
         "max_final_error_mm": max(s["final_error_mm"] for s in per_start),
         "max_deviation_from_rollout_mm": max((s["max_deviation_from_rollout_mm"] or 0.0) for s in per_start),
         "max_off_plane_mm": max((s["max_off_plane_mm"] or 0.0) for s in per_start),
-        "control_step": _timing(a, a["phase"] == FIELD),
+        "control_step": control_step_timing(a, a["phase"] == FIELD),
         "simulated_s": sim_s, "control_loop_wall_s": loop_wall,
         "starts": per_start,
         "run": run_info(),

@@ -42,7 +42,7 @@ class DemoRequest:
 
 def ensure_calibration(req, say) -> None:
     from robot_app.sim.scene import default_board
-    from robot_app.sim.session import run_calibrate
+    from robot_app.modes.calibrate import run_calibrate
 
     if req.calibration_path.is_file() and not req.force:
         say(f"calibration: using {req.calibration_path}")
@@ -54,7 +54,7 @@ def ensure_calibration(req, say) -> None:
 
 def ensure_demos(req, say) -> Path:
     from robot_app.io.demos import demo_files
-    from robot_app.sim.session import RecordRequest, run_record
+    from robot_app.modes.record import RecordRequest, run_record
 
     folder = req.demos_root / req.shape
     if folder.is_dir() and demo_files(folder) and not req.force:
@@ -68,7 +68,7 @@ def ensure_demos(req, say) -> Path:
 
 
 def ensure_model(req, say, out: Path, **source) -> Path:
-    from robot_app.learn import learn
+    from robot_app.modes.learn import learn
 
     if out.is_file() and not req.force:
         say(f"model: using {out}")
@@ -79,7 +79,7 @@ def ensure_model(req, say, out: Path, **source) -> Path:
 
 def push_towards_centre(start_board_m, t_s=PUSH_T_S, distance_m=PUSH_M, index=None):
     """A push of `distance_m` from `start_board_m` towards the board centre (stays on the board)."""
-    from robot_app.sim.execute import Push
+    from robot_app.sim.executor import Push
 
     d = -np.asarray(start_board_m, dtype=float)
     d = d / max(np.linalg.norm(d), 1e-9) * distance_m
@@ -88,7 +88,7 @@ def push_towards_centre(start_board_m, t_s=PUSH_T_S, distance_m=PUSH_M, index=No
 
 def run_demo(req: DemoRequest, say=print) -> dict:
     """Run the whole demo; returns the execute summary."""
-    from robot_app.execute import ExecuteRequest, free_run_folder, run_execute
+    from robot_app.modes.execute import ExecuteRequest, free_run_folder, run_execute
 
     ensure_calibration(req, say)
     if req.paper:
@@ -114,11 +114,12 @@ def run_demo(req: DemoRequest, say=print) -> dict:
 
 def _planned_starts(req):
     """The start points (S, 2) and labels `run_execute` would gather for `req`."""
-    from robot_app.execute import default_placement, gather_starts, load_board_model, model_demos
+    from robot_app.board_model import default_placement, load_board_model, model_demos
+    from robot_app.modes.execute import gather_starts
     from robot_app.io.calibration import load_calibration
     from robot_app.robot.field import BoardField
     from robot_app.robot.kinematics import PandaKinematics
-    from robot_app.sim.execute import ExecuteConfig
+    from robot_app.sim.executor import ExecuteConfig
 
     model = load_board_model(req.model_path, req.allow_uncertified)
     cal = load_calibration(req.calibration_path)
