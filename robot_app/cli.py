@@ -158,6 +158,12 @@ def _record(sub):
     p.add_argument("--gui", action="store_true", help="show the PyBullet GUI (needs a display)")
     p.add_argument("--teleop-speed", type=float_between(0.001, 1.0), default=0.08, metavar="M_S",
                    help="teleop: pen speed while an arrow/WASD key is held, m/s (default: %(default)s)")
+    p.add_argument("--draw-speed", type=float_between(0.001, 1.0), default=0.3, metavar="M_S",
+                   help="teleop: speed cap of the pen following a drawn path, m/s; faster parts are drawn at it "
+                        "(default: %(default)s)")
+    p.add_argument("--stroke-per-episode", action=argparse.BooleanOptionalAction, default=True,
+                   help="teleop: pointer down starts an episode, pointer up ends and saves it (default); with "
+                        "--no-stroke-per-episode only Start/Stop (SPACE) frame episodes")
     p.add_argument("--host", default="127.0.0.1", help="browser pad: interface to bind (default: %(default)s)")
     p.add_argument("--port", type=int_between(0, 65535), default=0, help="browser pad: port (default: 0 = any free port)")
     p.add_argument("--trace", help="teleop: write a timing trace (JSON) of ticks and inputs here")
@@ -183,7 +189,8 @@ def _record(sub):
                             calibration_path=Path(args.calibration), rate_hz=args.rate_hz, scale_m_per_mm=args.scale,
                             center_board_m=args.center, speed_m_s=args.speed, noise=args.noise, seed=args.seed,
                             force=args.force, gui=args.gui, progress=not args.quiet,
-                            teleop_speed_m_s=args.teleop_speed, host=args.host, port=args.port,
+                            teleop_speed_m_s=args.teleop_speed, draw_speed_m_s=args.draw_speed,
+                            stroke_per_episode=args.stroke_per_episode, host=args.host, port=args.port,
                             trace=Path(args.trace) if args.trace else None)
         out = run_record(req, views=views)
         timing = ""

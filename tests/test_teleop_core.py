@@ -1,24 +1,27 @@
 """What input means: key polls, commands, drags and the episode rules, as pure functions."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
 from robot_app.geometry import camera_yaw_pitch_deg, fit_distance_m, pixel_ray, ray_board_point
 from robot_app.teleop.core import (KEY_IS_DOWN, KEY_WAS_RELEASED, KEY_WAS_TRIGGERED, Command, KeyEvent, PointerEvent,
-                                   TeleopState, decode_keys, episode_problem, teleop_step)
+                                   TeleopConfig, TeleopState, decode_keys, episode_problem, teleop_step)
 
 BOARD = (0.5, 0.4)
 DT = 0.01
 SPEED = 0.08
 DRAW = 0.3
+CFG = TeleopConfig(BOARD, teleop_speed_m_s=SPEED, draw_speed_m_s=DRAW)
 
 
-def _run(events_per_tick, state=None):
+def _run(events_per_tick, state=None, config=CFG):
     state = state or TeleopState(hand_board_m=np.zeros(2))
     actions = []
     for evs in events_per_tick:
-        state, acts = teleop_step(state, evs, DT, BOARD, SPEED, DRAW)
+        state, acts = teleop_step(state, evs, DT, config)
         actions.extend(acts)
     return state, actions
 
@@ -65,23 +68,12 @@ def test_hand_stays_on_the_board():
     assert_allclose(state.hand_board_m, [BOARD[0] / 2 - 0.02, 0.0])
 
 
-def test_drag_follows_the_pointer_at_capped_speed():
-    target = (0.1, -0.05)
-    state, _ = _run([[PointerEvent("down", target)]])
-    assert_allclose(np.linalg.norm(state.hand_board_m), DRAW * DT)
-    state, _ = _run([[]] * 50, state)
-    assert_allclose(state.hand_board_m, target)
-    state, _ = _run([[PointerEvent("move", None)]] + [[]] * 5, state)  # off the board: the target stays
-    assert_allclose(state.hand_board_m, target)
-    state, _ = _run([[PointerEvent("up", None), PointerEvent("move", (0.0, 0.0))]] + [[]] * 5, state)
-    assert_allclose(state.hand_board_m, target)  # moves after the release do nothing
-
-
 @pytest.mark.parametrize("event", [PointerEvent("down", None), PointerEvent("down", (0.1, 0.1), gesture=True),
                                    PointerEvent("move", (0.1, 0.1))])
 def test_presses_off_the_board_gestures_and_hover_never_move_the_pen(event):
-    state, _ = _run([[event]] + [[]] * 10)
+    state, actions = _run([[event]] + [[]] * 10)
     assert_allclose(state.hand_board_m, [0.0, 0.0])
+    assert actions == []
 
 
 # ----- episode commands -----------------------------------------------------------------------
@@ -91,6 +83,10 @@ def test_space_toggles_discard_drops_and_quit_keeps_a_partial():
     for key in ("x", "backspace"):
         _, actions = _run([[Command("start")], [KeyEvent(key, "tap")], [Command("discard")], [Command("stop")]])
         assert actions == ["start", "discard"]  # discard and stop do nothing when idle
+    _, actions = _run([[Command("start")], [KeyEvent("r", "tap")], [Command("redo")]], config=replace(CFG, stroke_per_episode=False))
+    assert actions == ["start", "discard", "redo", "start", "discard", "redo", "start"]  # Start/Stop framed takes
+    state, actions = _run([[Command("redo")]])
+    assert actions == ["redo"] and not state.recording  # the next stroke is the new take
     state, actions = _run([[Command("start")], [KeyEvent("q", "tap")], [Command("start")]])
     assert actions == ["start", "partial", "quit"] and state.done  # nothing after the quit
     state, actions = _run([[KeyEvent("escape", "tap")]])
@@ -106,7 +102,9 @@ def test_stop_then_quit_in_one_poll_saves_the_episode():
 def test_episode_rules():
     t = np.arange(50) * 0.01
     still = np.zeros((50, 2))
-    assert "too short" in episode_problem(t[:20], still[:20])
+    assert "moved only 0.0 mm" in episode_problem(t[:20], still[:20])  # a click: nothing drawn, whatever its length
+    short = np.column_stack([np.linspace(0, 0.02, 20), np.zeros(20)])
+    assert "too short" in episode_problem(t[:20], short)
     assert "moved only 0.0 mm" in episode_problem(t, still)
     moving = np.column_stack([np.linspace(0, 0.006, 50), np.zeros(50)])
     assert episode_problem(t, moving) is None

@@ -4,6 +4,7 @@ sent with xdotool to the real window on a virtual X display, then the demo files
 import json
 import time
 
+import numpy as np
 import pytest
 from sim_fixtures import write_default_calibration
 
@@ -76,13 +77,12 @@ def test_keys_and_drags_in_the_real_window_record_what_was_done(tmp_path, displa
         win.key("Right", hold_s=1.0)
         win.key("Up", hold_s=0.5)
         win.key("space")
-        # episode 2: a mouse drag on the board, from the window centre (the board centre) right and down
-        win.key("space")
+        # episode 2: a mouse drag on the board, from the window centre (the board centre) right and down;
+        # pen on paper: the press starts the episode (the pen is placed there first), the release saves it
         cx, cy = WINDOW_W // 2, WINDOW_H // 2
         win.drag((cx, cy), (cx + 150, cy + 100))
         shot = tmp_path / "window.png"
         screenshot(display, shot)
-        win.key("space")
         # episode 3: a press on the floor and a Ctrl-drag (camera) must not move the pen: not saved
         win.key("space")
         win.drag((20, WINDOW_H - 20), (200, WINDOW_H - 60))
@@ -98,15 +98,16 @@ def test_keys_and_drags_in_the_real_window_record_what_was_done(tmp_path, displa
     assert "Traceback" not in err
     assert win.rec.ready_s < 30.0  # the 5 s target is measured by `benchmark teleop` on an idle machine
     files = sorted(p.name for p in win.folder.glob("demo_*.npz"))
-    assert files == ["demo_000.npz", "demo_001.npz"], err  # no tap lost: 3 starts, 3 stops, 2 episodes saved
+    assert files == ["demo_000.npz", "demo_001.npz"], err  # no tap lost: 2 starts, 2 stops, a stroke, 2 episodes saved
     d1, _ = _displacement(win.folder / "demo_000.npz")
     assert d1[0] == pytest.approx(0.08, rel=0.10), d1  # Right = +u, 1.0 s at 0.08 m/s
     assert 0.02 < d1[1] < 0.06, d1  # Up = +v (a 0.5 s hold: the direction; speed is checked on Right)
     _, p2 = _displacement(win.folder / "demo_001.npz")
     assert 0.06 < p2[-1, 0] < 0.14 and -0.10 < p2[-1, 1] < -0.03, p2[-1]  # right and down on screen
+    assert np.linalg.norm(p2[0]) < 3e-3, p2[0]  # from the press, not from where episode 1 left the pen
     assert "not saved: the pen moved only" in err  # episode 3: nothing moved the pen
     meta = json.loads((win.folder / "meta.json").read_text())
-    assert [e["source"] for e in meta["episodes"]] == ["keyboard", "keyboard"]
+    assert [e["source"] for e in meta["episodes"]] == ["keyboard", "mouse"]
     assert shot.stat().st_size > 10_000  # the screen was captured (README's picture comes from benchmark teleop)
 
 

@@ -139,15 +139,52 @@ def test_a_stall_drops_the_backlog_instead_of_racing_to_catch_up(tmp_path):
     assert result.wall_s == pytest.approx(0.61 + 0.5, abs=0.011)
 
 
-def test_a_drag_pulls_the_pen_to_the_pointer(tmp_path):
+def _stroke_ticks(points_m, speed_m_s, burst_ticks=5, t0_s=7000.0):
+    """Pointer events along a polyline (every 8 ms, stamped on a front-end clock), delivered in bursts."""
+    points_m = np.asarray(points_m, dtype=float)
+    s_at = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points_m, axis=0), axis=1))])
+    t = np.union1d(np.arange(0.0, s_at[-1] / speed_m_s, 0.008), s_at / speed_m_s)
+    p = np.column_stack([np.interp(t * speed_m_s, s_at, points_m[:, i]) for i in range(2)])
+    kinds = ["down"] + ["move"] * (len(t) - 2) + ["up"]
+    events = [PointerEvent(k, tuple(q), t_s=t0_s + ti) for k, q, ti in zip(kinds, p, t)]
+    ticks = [[] for _ in range(int(t[-1] / TICK_S) + burst_ticks + 1)]
+    for ev, ti in zip(events, t):
+        ticks[(int(ti / TICK_S) // burst_ticks + 1) * burst_ticks].append(ev)
+    return ticks, p
+
+
+def test_a_fast_stroke_away_from_the_pen_is_recorded_from_its_down_point_along_its_path(tmp_path):
     clock = FakeClock()
-    target = (0.06, 0.04)
-    fe = Script([[Command("start"), PointerEvent("down", target)]] + [[]] * 60 + [[PointerEvent("up", target)]] +
-                [[]] * 10 + [[Command("stop")]])
+    w = [(0.12, 0.08), (0.08, -0.04), (0.04, 0.06), (0.0, -0.04), (-0.04, 0.08)]  # starts 144 mm from the pen
+    ticks, drawn = _stroke_ticks(w, 0.6)
+    fe = Script(ticks + [[]] * 250)
     scene, session = _session(tmp_path, fe, clock)
     with scene:
         session.run()
     demo = read_demo(tmp_path / "skill" / "demo_000.npz", 100.0)
-    np.testing.assert_allclose(demo["p_board_m"][-1], target, atol=1e-3)
-    speed = np.linalg.norm(np.diff(demo["p_board_m"], axis=0), axis=1) / TICK_S
-    assert speed.max() < 0.3 * 1.1  # the drawing-speed cap, measured at the pen
+    p = demo["p_board_m"]
+    assert np.linalg.norm(p[0] - drawn[0]) < 3e-3  # the approach was not recorded
+    assert np.linalg.norm(p[-1] - drawn[-1]) < 3e-3
+    from robot_app.geometry import point_to_polyline_distance
+
+    assert point_to_polyline_distance(p, drawn).max() < 3e-3
+    assert point_to_polyline_distance(drawn, p).max() < 3e-3
+    speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / TICK_S
+    assert np.percentile(speed, 95) < 0.3 * 1.05  # drawn at the cap, 0.3 m/s, not at 0.6 (the arm swings at corners)
+    meta = json.loads((tmp_path / "skill" / "meta.json").read_text())
+    assert meta["episodes"][0]["source"] == "mouse" and meta["episodes"][0]["take"]["at_cap_fraction"] > 0.5
+    assert "warning: at the speed cap" in fe.said[-1] and fe.said[-1].startswith("saved demo_000.npz: ")
+    assert [f.name for f in session.result.files] == ["demo_000.npz"]
+
+
+def test_a_click_records_nothing_and_keys_are_recorded_as_keyboard(tmp_path):
+    clock = FakeClock()
+    click = [[PointerEvent("down", (0.1, 0.05), t_s=1.0)], [], [PointerEvent("up", (0.101, 0.05), t_s=1.05)]]
+    fe = Script(click + [[]] * 80 + [[KeyEvent("space", "tap")]] + _hold("up", 0.5) + [[KeyEvent("space", "tap")]])
+    scene, session = _session(tmp_path, fe, clock)
+    with scene:
+        result = session.run()
+    assert [f.name for f in result.files] == ["demo_000.npz"]
+    assert any(s.startswith("not saved: the pen moved only") for s in fe.said)
+    meta = json.loads((tmp_path / "skill" / "meta.json").read_text())
+    assert meta["episodes"][0]["source"] == "keyboard"

@@ -173,10 +173,11 @@ def test_ctrl_c_in_the_terminal_keeps_the_episode_in_progress(tmp_path):
     port, token = re.match(r"http://127\.0\.0\.1:(\d+)/\?token=(\S+)", rec.url).groups()
     try:
         with connect(f"ws://127.0.0.1:{port}/ws?token={token}", origin=f"http://127.0.0.1:{port}") as ws:
-            ws.send(json.dumps({"type": "command", "name": "start"}))
-            ws.send(json.dumps({"type": "pointer", "kind": "down", "u": -0.05, "v": 0.03}))
+            ws.send(json.dumps({"type": "pointer", "kind": "down", "u": -0.05, "v": 0.0, "t_ms": 1000}))
+            for k in range(1, 31):  # 3 cm up in 0.3 s, the pointer held down after it
+                ws.send(json.dumps({"type": "pointer", "kind": "move", "u": -0.05, "v": 0.001 * k, "t_ms": 1000 + 10 * k}))
             deadline = time.monotonic() + 30
-            while time.monotonic() < deadline:  # wait until the robot has moved the pen there
+            while time.monotonic() < deadline:  # wait until the robot has drawn it
                 msg = ws.recv(timeout=5)
                 if isinstance(msg, str) and json.loads(msg).get("type") == "state":
                     state = json.loads(msg)

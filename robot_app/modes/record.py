@@ -52,6 +52,8 @@ class RecordRequest:
     gui: bool = False
     progress: bool = True
     teleop_speed_m_s: float = 0.08  # teleop: hand speed of held keys, m/s
+    draw_speed_m_s: float = 0.3  # teleop: speed cap of the hand following a drawn path, m/s
+    stroke_per_episode: bool = True  # teleop: pointer down starts an episode, pointer up ends and saves it
     host: str = "127.0.0.1"  # browser pad: interface to bind
     port: int = 0  # browser pad: port (0: a free one)
     trace: Path = None  # teleop: write a timing trace (JSON) here, for benchmark teleop

@@ -3,8 +3,11 @@
 The physics runs headless (PyBullet DIRECT) at the scene's 1 kHz, in ticks of one recorder
 sample (10 steps at 100 Hz), each tick paced to the wall clock; front ends never render in
 this loop. Every tick reads the input that arrived since the last one, moves the virtual
-hand (`core.teleop_step`) and, while an episode is on, samples what the robot measured
-(`EpisodeBuffer.measure`). At the display rate each front end gets a `LiveView` (joint
+hand (`core.teleop_step`: it places the pen at a pointer-down point, then follows the
+pointer's queued path; in a tick the hand is moved through every path point it passes) and,
+while the core says so (`TeleopState.sampling`), samples what the robot measured
+(`EpisodeBuffer.measure`). After each take the terminal and the front ends get its numbers
+(`core.take_feedback`); Redo deletes the demo this session saved last (`io.demos.delete_demos`). At the display rate each front end gets a `LiveView` (joint
 angles, the pen, the ink of the episode in progress, the recording state), which it draws in
 its own process or thread, so drawing can never slow the physics.
 """
@@ -28,6 +31,7 @@ class RealtimeConfig:
     max_lag_s: float = 0.2  # further behind the wall clock than this, the loop drops the backlog (counted), s
     teleop_speed_m_s: float = core.TELEOP_SPEED_M_S  # hand speed for held keys, m/s
     draw_speed_m_s: float = core.DRAW_SPEED_M_S  # hand speed cap when following a pointer, m/s
+    stroke_per_episode: bool = True  # pointer down starts an episode, pointer up ends and saves it
 
     def __post_init__(self):
         if not 1.0 <= self.display_hz <= 120.0:
@@ -54,6 +58,7 @@ class LiveView:
     ink_board_m: np.ndarray  # measured pen positions of the episode in progress (K, 2), m
     saved: int  # episodes saved in this session
     status: str  # the latest message (ready / saved demo_003.npz / not saved: ... )
+    take: dict = None  # the last saved take's numbers (`core.take_feedback`, plus "file"), None before one
 
 
 @dataclass
@@ -69,6 +74,18 @@ class SessionResult:
     @property
     def realtime_factor(self) -> float:
         return self.sim_s / self.wall_s if self.wall_s > 0 else float("nan")
+
+
+def hand_route(previous_m, via_m, end_m, n: int) -> np.ndarray:
+    """The hand's targets at the `n` physics steps of a tick: evenly along the polyline
+    previous -> via points -> end (so a corner passed within the tick is not cut), (n, 2) m."""
+    poly = np.vstack([np.reshape(previous_m, (1, 2)), np.reshape(np.asarray(via_m, dtype=float), (-1, 2)),
+                      np.reshape(end_m, (1, 2))])
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))])
+    if s[-1] == 0:
+        return np.repeat(poly[-1:], n, axis=0)
+    at = s[-1] * np.arange(1, n + 1) / n
+    return np.column_stack([np.interp(at, s, poly[:, 0]), np.interp(at, s, poly[:, 1])])
 
 
 class TeleopSession:
@@ -102,8 +119,11 @@ class TeleopSession:
         self.clock, self.sleep = clock, sleep
         self.log = log or (lambda text: print(text, file=sys.stderr, flush=True))
         self.result = SessionResult(trace={"epoch_s": [], "work_s": [], "pen_board_m": []})
+        self.core_config = core.TeleopConfig(tuple(board.size_m), config.teleop_speed_m_s, config.draw_speed_m_s,
+                                             stroke_per_episode=config.stroke_per_episode)
         self.state = core.TeleopState(hand_board_m=self._measured_pen())
         self.buffer, self.k_episode, self.episode_id, self.status = None, 0, 0, "ready"
+        self.take, self.pointer_source = None, "mouse"
 
     # ----- measurement and display -------------------------------------------------------
     def _measured_pen(self) -> np.ndarray:
@@ -115,7 +135,8 @@ class TeleopSession:
         ink = np.array(self.buffer.rows["p_board_m"]).reshape(-1, 2) if self.buffer is not None else np.zeros((0, 2))
         return LiveView(t_s=t_s, q_rad=q, pen_board_m=self._measured_pen(), hand_board_m=self.state.hand_board_m,
                         recording=self.buffer is not None, episode_s=self.k_episode / self.record_config.rate_hz,
-                        episode_id=self.episode_id, ink_board_m=ink, saved=len(self.result.files), status=self.status)
+                        episode_id=self.episode_id, ink_board_m=ink, saved=len(self.result.files), status=self.status,
+                        take=self.take)
 
     def _say(self, text: str) -> None:
         """Tell the user: on the terminal now, on the front ends with the next LiveView."""
@@ -124,10 +145,11 @@ class TeleopSession:
 
     # ----- episodes ------------------------------------------------------------------------
     def _act(self, action: str) -> None:
-        if action == "start":
+        if action in ("start", "rewind"):  # rewind: the resting samples go, the take starts where the pen is placed
             self.buffer, self.k_episode = EpisodeBuffer(), 0
             self.episode_id += 1
-            self._say(f"recording episode {len(self.result.files) + 1}")
+            if action == "start":
+                self._say(f"recording episode {len(self.result.files) + 1}")
         elif action == "stop":
             self._finish(partial=False)
         elif action == "partial":
@@ -135,42 +157,77 @@ class TeleopSession:
         elif action == "discard":
             self.buffer = None
             self._say("discarded the episode")
+        elif action == "redo":
+            self._redo()
+
+    def _redo(self) -> None:
+        """Delete the demo this session saved last (from disk and meta.json); the next take replaces it."""
+        from robot_app.io.demos import ANY_DEMO_RE, delete_demos
+
+        if not self.result.files:
+            self._say("redo: this session has saved no demo yet")
+            return
+        path = self.result.files[-1]
+        try:
+            delete_demos(path.parent, [int(ANY_DEMO_RE.match(path.name).group(1))])
+        except UserError as e:
+            self._say(f"redo: {path.name} not deleted ({e})")
+            return
+        self.result.files.pop()
+        self.take = None
+        self._say(f"redo: deleted {path.name}; record it again")
+
+    def _episode_source(self, default: str) -> str:
+        """What really moved the pen in this take: keyboard, the pointer's front end (mouse, browser), or both."""
+        used = sorted(self.pointer_source if i == "pointer" else i for i in self.state.inputs)
+        return "+".join(used) if used else default
 
     def _finish(self, partial: bool) -> None:
         buffer, self.buffer = self.buffer, None
         if buffer is None:
             return
         arrays = buffer.arrays()
-        problem = core.episode_problem(arrays["t_s"], arrays["p_board_m"]) if not partial else None
+        # a partial keeps whatever was drawn, however short; a pen that never moved drew nothing
+        problem = core.episode_problem(arrays["t_s"], arrays["p_board_m"], min_duration_s=0.0 if partial else
+                                       core.MIN_EPISODE_S)
         if partial and len(buffer) < 2:
             problem = "nothing captured"
         if problem is not None:
             self._say(f"not saved: {problem}")
             return
-        path = self.writer.write_episode(arrays, self.episode_info(), partial=partial)
+        info = self.episode_info()
+        feedback = core.take_feedback(arrays["t_s"], arrays["p_board_m"], self.config.draw_speed_m_s)
+        info = {**info, "source": self._episode_source(info.get("source")),
+                "take": {k: v for k, v in feedback.items() if k != "warnings"}}
+        path = self.writer.write_episode(arrays, info, partial=partial)
         self.result.files.append(path)
-        self._say(f"saved {path.name} ({len(buffer)} samples, {arrays['t_s'][-1]:.1f} s)"
-                  + (" as a partial episode" if partial else ""))
+        self.take = {**feedback, "file": path.name, "partial": partial}
+        self._say(f"saved {path.name}" + (" as a partial episode" if partial else "") + f": {core.feedback_line(feedback)}")
 
     # ----- the loop ------------------------------------------------------------------------
     def _tick(self, events, dt_s: float) -> None:
         previous = self.state.hand_board_m
-        cfg = self.config
-        self.state, actions = core.teleop_step(self.state, events, dt_s, self.board.size_m, cfg.teleop_speed_m_s,
-                                               cfg.draw_speed_m_s)
+        self.state, actions = core.teleop_step(self.state, events, dt_s, self.core_config, self._measured_pen())
         for action in actions:
             self._act(action)
-        if self.buffer is not None:
+        if self.buffer is not None and self.state.sampling:
             self.buffer.measure(self.scene, self.kin, self.board, self.k_episode / self.record_config.rate_hz,
                                 previous)
             self.k_episode += 1
         n_sub = self.record_config.steps_per_sample
-        for i in range(1, n_sub + 1):
-            self.scene.move_hand(self.board.board_to_world(previous + (self.state.hand_board_m - previous) * i / n_sub))
+        route = hand_route(previous, self.state.via_board_m, self.state.hand_board_m, n_sub)
+        for p in route:
+            self.scene.move_hand(self.board.board_to_world(p))
             self.scene.step()
 
     def _poll(self) -> list:
-        return [ev for fe in self.front_ends for ev in fe.poll()]
+        events = []
+        for fe in self.front_ends:
+            new = fe.poll()
+            if any(isinstance(ev, core.PointerEvent) for ev in new):
+                self.pointer_source = getattr(fe, "pointer_source", "mouse")
+            events.extend(new)
+        return events
 
     def run(self, max_s: float = None) -> SessionResult:
         """Run until a quit (or `max_s` of session time); Ctrl-C saves the episode in progress.

@@ -103,7 +103,8 @@ def run_teleop_session(req, kind, folder, cal, scene_config, config, kin, writer
     views = views if views is not None else start_views(kind, req.gui)
     front_ends = views
     try:
-        rt = RealtimeConfig(teleop_speed_m_s=req.teleop_speed_m_s, display_hz=DISPLAY_HZ)
+        rt = RealtimeConfig(teleop_speed_m_s=req.teleop_speed_m_s, draw_speed_m_s=req.draw_speed_m_s,
+                            stroke_per_episode=req.stroke_per_episode, display_hz=DISPLAY_HZ)
         start = solve_tip_ik(kin, cal.board.board_to_world([0.0, 0.0]), -cal.board.normal_world)
         if not start.converged:
             raise UserError("the board centre is not reachable with the pen perpendicular; recalibrate the board")

@@ -13,6 +13,7 @@ the episode in progress is saved as a partial.
 
 import hmac
 import json
+import math
 import queue
 import secrets
 import string
@@ -33,7 +34,7 @@ TAB_GONE_S = 10.0  # an episode in progress with no page connected this long is 
 SEND_HZ = 40.0  # state checks per second per page; a state is sent when the view changed (33 Hz)
 STATIC = {"/": ("pad.html", "text/html; charset=utf-8"), "/pad.js": ("pad.js", "text/javascript; charset=utf-8"),
           "/pad.css": ("pad.css", "text/css; charset=utf-8")}
-COMMANDS = ("start", "stop", "discard", "quit")
+COMMANDS = ("start", "stop", "discard", "redo", "quit")
 
 
 def _response(status: int, body: bytes, content_type: str = "text/plain; charset=utf-8") -> Response:
@@ -46,8 +47,9 @@ def _response(status: int, body: bytes, content_type: str = "text/plain; charset
 def parse_message(text: str, board_size_m):
     """A page message -> a core event, or None if it is not one (bad JSON, unknown type, NaN).
 
-    ``{"type": "pointer", "kind": "down"|"move"|"up", "u": m, "v": m}`` (u, v null off the
-    board) or ``{"type": "command", "name": "start"|"stop"|"discard"|"quit"}``.
+    ``{"type": "pointer", "kind": "down"|"move"|"up", "u": m, "v": m, "t_ms": epoch ms}`` (u, v
+    null off the board; t_ms the event's own time stamp, which times the replayed path) or
+    ``{"type": "command", "name": "start"|"stop"|"discard"|"redo"|"quit"}``.
     """
     try:
         msg = json.loads(text)
@@ -60,12 +62,18 @@ def parse_message(text: str, board_size_m):
     if msg.get("type") == "pointer" and msg.get("kind") in ("down", "move", "up"):
         u, v = msg.get("u"), msg.get("v")
         point = None
-        if all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in (u, v)):
+        if all(_finite_number(x) for x in (u, v)):
             half_w, half_h = board_size_m[0] / 2, board_size_m[1] / 2
             if abs(u) <= half_w and abs(v) <= half_h:
                 point = (float(u), float(v))
-        return core.PointerEvent(msg["kind"], point)
+        t_ms = msg.get("t_ms")
+        t_s = float(t_ms) / 1e3 if _finite_number(t_ms) else None
+        return core.PointerEvent(msg["kind"], point, t_s=t_s)
     return None
+
+
+def _finite_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
 class WebPad:
@@ -82,6 +90,8 @@ class WebPad:
     camera : ViewProcess, optional
         Source of JPEG frames of the arm (``camera.frame``).
     """
+
+    pointer_source = "browser"  # the source named in meta.json for episodes drawn here
 
     def __init__(self, board_size_m, host: str = "127.0.0.1", port: int = 0, camera=None):
         self.board_size_m = [float(x) for x in board_size_m]
