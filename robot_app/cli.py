@@ -1,4 +1,4 @@
-"""Command line: ``python -m robot_app <mode> ...``.
+"""Command line of robot_app: teach a simulated Panda to draw strokes, learn a stable field, run it.
 
 Thin by design: each subcommand parses its arguments and calls one function of the package.
 Expected failures (`UserError`) become one line on stderr and exit status 2.
@@ -20,10 +20,31 @@ class OneLineParser(argparse.ArgumentParser):
         sys.exit(2)
 
 
+DESCRIPTION = ("Teach a simulated Franka Panda to draw strokes on a whiteboard, learn a provably stable\n"
+               "motion model from the demonstrations, and execute it from any start point.")
+# The modes in the order a person meets them; a mode not named here is listed after these.
+MODE_ORDER = ("demo", "studio", "record", "demos", "show", "learn", "certify", "execute", "report", "calibrate",
+              "benchmark")
+EXAMPLES = """examples:
+  python -m robot_app demo                                  # calibrate, record GShape, learn, execute, video
+  python -m robot_app record --source lasa:Angle            # record a LASA shape through the robot
+  python -m robot_app record --source browser               # draw demos on a pad in the browser
+  python -m robot_app learn demos/Angle -o models/Angle.pt  # fit a certified stable field
+  python -m robot_app execute models/Angle.pt --from-demos  # run it; runs/Angle/report.html
+  python -m robot_app MODE --help                           # the options of one mode
+"""
+
+
+def _mode_rank(add_parser_fn) -> int:
+    name = add_parser_fn.__name__.lstrip("_")
+    return MODE_ORDER.index(name) if name in MODE_ORDER else len(MODE_ORDER)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = OneLineParser(prog="python -m robot_app", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="python -m robot_app", description=DESCRIPTION, epilog=EXAMPLES,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="mode", required=True, metavar="MODE")
-    for add in _SUBCOMMANDS:
+    for add in sorted(_SUBCOMMANDS, key=_mode_rank):
         add(sub)
     return parser
 
@@ -39,11 +60,24 @@ def subcommand(add_parser_fn):
     return add_parser_fn
 
 
+def add_progress_flags(p) -> None:
+    """``--quiet`` and ``--progress``: how a mode shows its progress on stderr (see `robot_app.progress`)."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--quiet", action="store_true", help="no progress output")
+    g.add_argument("--progress", action="store_true",
+                   help="live progress bars even when stderr is not a terminal (default there: a plain line "
+                        "at most every 10 s)")
+
+
 def main(argv=None) -> int:
     from robot_app.signals import install_sigterm_as_interrupt
 
     install_sigterm_as_interrupt()  # SIGTERM unwinds like Ctrl-C: temp files removed, workers stopped
     args = build_parser().parse_args(argv)
+    if getattr(args, "progress", False):
+        from robot_app.progress import set_style
+
+        set_style("bar")
     try:
         return int(args.run(args) or 0)
     except UserError as e:
@@ -75,7 +109,7 @@ def _learn(sub):
     p.add_argument("--force", action="store_true", help="overwrite an existing model file")
     p.add_argument("--figure", action="store_true",
                    help="also write the field figure (<model>.png: streamlines, level sets, reproductions)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_progress_flags(p)
 
     def run(args):
         from robot_app.modes.learn import main_learn
@@ -107,7 +141,7 @@ def _calibrate(sub):
     p.add_argument("--guess-yaw-deg", type=finite_float, help="nominal yaw (default: --board-yaw-deg)")
     p.add_argument("--force", action="store_true", help="replace an existing calibration file")
     p.add_argument("--gui", action="store_true", help="show the PyBullet GUI (needs a display)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_progress_flags(p)
 
     def run(args):
         from robot_app.io.paths import check_output_file
@@ -161,7 +195,7 @@ def _record(sub):
     p.add_argument("--host", default="127.0.0.1", help="browser pad: interface to bind (default: %(default)s)")
     p.add_argument("--port", type=int_between(0, 65535), default=0, help="browser pad: port (default: 0 = any free port)")
     p.add_argument("--trace", help="teleop: write a timing trace (JSON) of ticks and inputs here")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_progress_flags(p)
 
     def run(args):
         from pathlib import Path
@@ -288,7 +322,7 @@ def _execute(sub):
                    help="replace an existing --name folder (only once the new run is complete)")
     p.add_argument("--allow-uncertified", action="store_true",
                    help="run a model whose stability certificate is missing or failed")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_progress_flags(p)
 
     def run(args):
         from pathlib import Path
@@ -358,7 +392,7 @@ def _demo(sub):
     p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of training and of the new start points")
     p.add_argument("--workers", type=int_at_least(1), help="render processes (default: CPU count, at most 4)")
     p.add_argument("--force", action="store_true", help="re-measure, re-record and re-train instead of reusing")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_progress_flags(p)
 
     def run(args):
         from robot_app.modes.demo import DEFAULT_SHAPE, PAPER_SHAPE, DemoRequest, run_demo

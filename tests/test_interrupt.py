@@ -59,7 +59,8 @@ def _interrupt(watch, sig, group=False):
 # ----- record -------------------------------------------------------------------------------
 @pytest.mark.parametrize("sig", SIGNALS)
 def test_killed_recording_leaves_readable_files(tmp_path, calibration, sig):
-    args = ["record", "--source", "lasa:GShape", "--calibration", calibration, "--demos-dir", tmp_path / "demos"]
+    args = ["record", "--source", "lasa:GShape", "--calibration", calibration, "--demos-dir", tmp_path / "demos",
+            "--progress"]
     folder = tmp_path / "demos" / "GShape"
     watch = Watch(cli(tmp_path, *args))
 
@@ -83,7 +84,7 @@ def test_killed_recording_leaves_readable_files(tmp_path, calibration, sig):
     assert len(trajs) == len(flags) - 1
     assert temp_files(tmp_path / "demos") == []
     # recording again extends after the partial episode instead of overwriting it
-    again = cli(tmp_path, "record", "--source", "lasa:GShape:1", *args[3:], "--quiet")
+    again = cli(tmp_path, "record", "--source", "lasa:GShape:1", *args[3:-1], "--quiet")
     _, err = again.communicate(timeout=300)
     assert again.returncode == 0, err
     assert (folder / f"demo_{len(flags):03d}.npz").exists() and (folder / last["file"]).exists()
@@ -94,7 +95,7 @@ def test_interrupted_force_record_keeps_the_old_demos(tmp_path, calibration, sig
     folder = tmp_path / "demos" / "GShape"
     old = _old_skill(folder)
     watch = Watch(cli(tmp_path, "record", "--source", "lasa:GShape", "--force", "--calibration", calibration,
-                      "--demos-dir", tmp_path / "demos"))
+                      "--demos-dir", tmp_path / "demos", "--progress"))
     watch.wait_for(lambda w: w.progress() >= INTO_EPISODE_SAMPLES, 300, "progress into the first new episode")
     err = _interrupt(watch, sig)
     assert _snapshot(folder) == old  # every old demo and meta.json, byte for byte
@@ -136,7 +137,7 @@ def test_interrupted_learn_force_keeps_the_old_model(tmp_path, sig, when):
     for p, data in old.items():
         p.write_bytes(data)
     quick = ["--iterations", "5", "--set", "train.warmup_iterations=0"]  # reach the certificate soon
-    args = ["learn", "--lasa", "GShape", "--force", "-o", "m.pt", *(quick if when == "certificate" else [])]
+    args = ["learn", "--lasa", "GShape", "--force", "-o", "m.pt", "--progress", *(quick if when == "certificate" else [])]
     watch = Watch(cli(tmp_path, *args))
     if when == "training":
         watch.wait_for(lambda w: w.progress() >= 1, 300, "training progress")
@@ -163,7 +164,7 @@ def test_interrupted_video_stops_the_workers(tmp_path, calibration, sig, force, 
         old = _snapshot(runs / "r")
     watch = Watch(cli(tmp_path, "execute", model, "--allow-uncertified", "--start", "0.03,0.02", "--time-limit", "2",
                       "--calibration", calibration, "--runs-dir", runs, "--name", "r", "--workers", "2",
-                      *(["--force"] if force else []), start_new_session=group))
+                      "--progress", *(["--force"] if force else []), start_new_session=group))
     watch.wait_for(lambda w: any(runs.rglob(".video.mp4.*.mp4")) and w.progress() >= 1, 300,
                    "video frames being encoded")
     workers = descendants(watch.proc.pid)
@@ -186,7 +187,7 @@ def test_terminal_ctrl_c_during_a_grid_run(tmp_path, calibration):
     runs = tmp_path / "runs"
     watch = Watch(cli(tmp_path, "execute", tiny_model_file(tmp_path / "m.pt"), "--grid", "4", "--allow-uncertified",
                       "--time-limit", "4", "--calibration", calibration, "--runs-dir", runs, "--name", "g",
-                      "--workers", "2", start_new_session=True))
+                      "--workers", "2", "--progress", start_new_session=True))
     watch.wait_for(lambda w: w.progress() >= 2, 300, "grid starts finishing")
     _interrupt(watch, signal.SIGINT, group=True)
     assert temp_files(runs) == [] and not (runs / "g").exists()

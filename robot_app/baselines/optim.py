@@ -5,7 +5,6 @@ quasi-Newton method replaces the MATLAB code's ``fmincon`` interior-point solver
 """
 
 import functools
-import sys
 import time
 from contextlib import contextmanager
 
@@ -13,7 +12,8 @@ import numpy as np
 import torch
 from scipy.optimize import minimize
 from threadpoolctl import threadpool_limits
-from tqdm import tqdm
+
+from robot_app.progress import progress_bar
 
 
 @contextmanager
@@ -91,8 +91,7 @@ def minimize_lbfgs(objective, theta0, *, max_iterations, tolerance, progress, de
 
     v0 = np.concatenate([np.asarray(theta0[n], dtype=np.float64).ravel() for n in names])
     start = time.perf_counter()
-    with tqdm(total=max_iterations, desc=desc, disable=not progress, file=sys.stderr,
-                                     leave=False) as bar:
+    with progress_bar(max_iterations, desc, "it", disable=not progress) as bar:
         f0 = fun(v0)[0]
 
         def callback(intermediate_result):

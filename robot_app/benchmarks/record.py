@@ -12,7 +12,6 @@ followed (noise included). Off-plane is the recorded tip height above the calibr
 and against the simulator's true board.
 """
 
-import sys
 import time
 from pathlib import Path
 
@@ -138,11 +137,10 @@ def format_table(cal_rows, rec_rows) -> str:
 def main(args):
     import platform
 
-    from tqdm import tqdm
-
     from robot_app.io.atomic import write_bytes_atomic, write_json_atomic
     from robot_app.robot.kinematics import PandaKinematics
     from robot_app.sim.recorder import RecordConfig
+    from robot_app.progress import progress_bar
     from robot_app.sim.scene import Scene
 
     from robot_app.errors import UserError
@@ -159,9 +157,10 @@ def main(args):
     guides = _guides(shapes, demos)
     config = RecordConfig()
     rec_rows = []
-    with Scene() as scene:
-        for g in tqdm(guides, desc="benchmark record", unit="stroke", file=sys.stderr):
+    with Scene() as scene, progress_bar(len(guides), "benchmark record", "stroke") as bar:
+        for g in guides:
             rec_rows.append(_record_row(scene, kin, cal, g, config))
+            bar.update()
     table = format_table(cal_rows, rec_rows)
     print(table)
     out = Path(args.out)

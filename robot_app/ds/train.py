@@ -30,13 +30,11 @@ dynamics phase may use full-batch L-BFGS instead of AdamW (``dynamics_optimizer`
 import csv
 import io
 import math
-import sys
 import time
 from dataclasses import dataclass
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from robot_app.ds import config as cfgmod
 from robot_app.ds.data import Trajectory, check_same_dim, common_goal
@@ -46,6 +44,7 @@ from robot_app.ds.nets import exact_spectral_norms, power_iteration
 from robot_app.ds.optim import FlatAdamW, flat_gradient
 from robot_app.ds.rollout import rk4_step, rollout
 from robot_app.io.atomic import write_bytes_atomic
+from robot_app.progress import progress_bar
 
 MIN_IMPROVEMENT = 0.005    # early stopping: a state becomes the best (kept, patience reset) only by improving on it by this fraction
 VALIDATION_POINTS = 1000   # with stride 1, validate on this many of the training points
@@ -299,7 +298,6 @@ def _optimise(net, params, batch_loss, val_loss, n_points: int, iterations: int,
     opt = _adamw(params, lr0, tc)
     best = (math.inf, _snapshot(net), 0)  # (validation loss, state, iteration)
     lr_scale, recoveries, skipped, it = 1.0, 0, 0, 0
-    bar.set_description(phase)
     for it in range(1, iterations + 1):
         bar.update(1)
         lr = lr_scale * learning_rate(tc, lr0, it - 1, iterations)
@@ -374,7 +372,6 @@ def _lbfgs(net, params, batch_loss, val_loss, iterations: int, tc: cfgmod.TrainC
     opt = fresh()
     best = (math.inf, _snapshot(net), 0)  # (validation loss, state, evaluation)
     recoveries, it = 0, 0
-    bar.set_description(phase)
     while it < iterations:
         for group in opt.param_groups:  # the last round stops at `iterations`
             group["max_iter"] = group["max_eval"] = min(tc.eval_every, iterations - it)
@@ -440,41 +437,40 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
             ("rollout", tc.rollout_iterations if frozen else 0), ("finetune", tc.finetune_iterations if frozen else 0)]
     log, phases = [], {}
     start = time.perf_counter()
-    with tqdm(total=sum(n for _, n in plan), unit="it", file=sys.stderr, disable=not progress,
-              leave=False, dynamic_ncols=True) as bar:
-        for phase, iterations in plan:
-            if iterations == 0:
-                continue
-            fit_set = train_set
-            if phase == "energy":
-                args = (list(net.m1.parameters()) + list(net.m2.parameters()),
-                        lambda idx: energy_loss(net, _subset(train_set, idx)),
-                        lambda: energy_loss(net, val_set), tc.energy_lr)
-            elif phase == "dynamics":
-                if tc.tube_width > 0:
-                    spread = demo_disagreement(trajectories, norm, tc.stride) if tc.tube_focus_copies else None
-                    fit_set = _concat(train_set, tube_samples(train_set, tc, spread))
-                if tc.open_samples:
-                    fit_set = _concat(fit_set, open_space_samples(tc, train_set, dtype))
-                fit, check, dynamics_set = FrozenG(net, fit_set), FrozenG(net, val_set), fit_set
-                if tc.select_by == "reproduction":
-                    select = YReproduction(net, trajectories, norm, tc.stride, dtype).error
-                else:
-                    select = check.loss
-                args = (net.n.parameters(), lambda idx: fit.loss(net, idx), lambda: select(net), tc.lr)
-            elif phase == "rollout":
-                shooting, fit_set = YRollout(net, trajectories, norm, tc, dtype), dynamics_set
-                if shooting.empty:
-                    continue
-                # Validated on the held-out velocity loss plus the rollout loss of the training windows.
-                args = (net.n.parameters(),
-                        lambda idx: fit.loss(net, idx) + tc.rollout_weight * shooting.loss(net),
-                        lambda: check.loss(net) + tc.rollout_weight * shooting.loss(net), tc.finetune_lr)
+    for phase, iterations in plan:
+        if iterations == 0:
+            continue
+        fit_set = train_set
+        if phase == "energy":
+            args = (list(net.m1.parameters()) + list(net.m2.parameters()),
+                    lambda idx: energy_loss(net, _subset(train_set, idx)),
+                    lambda: energy_loss(net, val_set), tc.energy_lr)
+        elif phase == "dynamics":
+            if tc.tube_width > 0:
+                spread = demo_disagreement(trajectories, norm, tc.stride) if tc.tube_focus_copies else None
+                fit_set = _concat(train_set, tube_samples(train_set, tc, spread))
+            if tc.open_samples:
+                fit_set = _concat(fit_set, open_space_samples(tc, train_set, dtype))
+            fit, check, dynamics_set = FrozenG(net, fit_set), FrozenG(net, val_set), fit_set
+            if tc.select_by == "reproduction":
+                select = YReproduction(net, trajectories, norm, tc.stride, dtype).error
             else:
-                lr0 = tc.finetune_lr if phase == "finetune" else tc.lr
-                args = (net.parameters(), lambda idx: velocity_loss(net, _subset(train_set, idx)),
-                        lambda: velocity_loss(net, val_set), lr0)
-            params, batch_loss, val_loss, lr0 = args
+                select = check.loss
+            args = (net.n.parameters(), lambda idx: fit.loss(net, idx), lambda: select(net), tc.lr)
+        elif phase == "rollout":
+            shooting, fit_set = YRollout(net, trajectories, norm, tc, dtype), dynamics_set
+            if shooting.empty:
+                continue
+            # Validated on the held-out velocity loss plus the rollout loss of the training windows.
+            args = (net.n.parameters(),
+                    lambda idx: fit.loss(net, idx) + tc.rollout_weight * shooting.loss(net),
+                    lambda: check.loss(net) + tc.rollout_weight * shooting.loss(net), tc.finetune_lr)
+        else:
+            lr0 = tc.finetune_lr if phase == "finetune" else tc.lr
+            args = (net.parameters(), lambda idx: velocity_loss(net, _subset(train_set, idx)),
+                    lambda: velocity_loss(net, val_set), lr0)
+        params, batch_loss, val_loss, lr0 = args
+        with progress_bar(iterations, f"train {phase}", "it", disable=not progress) as bar:
             if phase == "dynamics" and tc.dynamics_optimizer == "lbfgs":
                 phases[phase] = _lbfgs(net, params, batch_loss, val_loss, iterations, tc, phase, log, bar, start)
             else:

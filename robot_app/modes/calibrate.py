@@ -1,10 +1,9 @@
 """The `calibrate` mode: touch the simulated board, fit its plane and the pen offset, write the file."""
 
-import sys
 
 import numpy as np
-from tqdm import tqdm
 
+from robot_app.progress import progress_bar
 from robot_app.errors import UserError
 from robot_app.geometry import BoardFrame
 from robot_app.io import calibration as calio
@@ -38,7 +37,7 @@ def run_calibrate(out_path, sim_board: BoardFrame, guess_board: BoardFrame, n_po
     check_board_size(guess_board.size_m)
     kin = PandaKinematics()
     with Scene(SceneConfig(board=sim_board, gui=gui)) as scene, \
-            tqdm(total=n_points, desc="calibrate", unit="touch", disable=not progress, file=sys.stderr) as bar:
+            progress_bar(n_points, "calibrate", "touch", disable=not progress) as bar:
         cal = calibrate_board(scene, kin, guess_board, n_points, on_point=bar.update)
     calio.save_calibration(out_path, cal)
     return cal

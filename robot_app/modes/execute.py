@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from robot_app.progress import progress_bar
 from robot_app.board_model import check_model, default_placement, load_board_model, model_demos
 from robot_app.errors import UserError
 from robot_app.io.atomic import write_json_atomic, write_npz_compressed_atomic
@@ -224,7 +225,6 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
     if req.grid is None and (req.executor != "process" or req.address is not None):
         raise UserError("--executor and --address apply to --grid runs only")
     import torch
-    from tqdm import tqdm
 
     from robot_app.robot.field import BoardField
     from robot_app.robot.kinematics import PandaKinematics
@@ -261,8 +261,7 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
     with RunFolder(req.runs_root, req.name, Path(req.model_path).stem, req.force) as run:
         folder = run.path
         wall0 = time.perf_counter()
-        with Scene(scene_config) as scene, tqdm(total=len(starts), desc="execute", unit="start",
-                                                disable=not req.progress, file=sys.stderr) as bar:
+        with Scene(scene_config) as scene, progress_bar(len(starts), "execute", "start", disable=not req.progress) as bar:
             def start_done(t_s):
                 bar.set_postfix_str(f"simulated {t_s:.1f} s")
                 bar.update()

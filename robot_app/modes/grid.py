@@ -15,7 +15,6 @@ never fatal: a grid over the whole board always has some.
 import atexit
 import multiprocessing as mp
 import os
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -23,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from robot_app.progress import progress_bar
 from robot_app.errors import UserError
 from robot_app.signals import leave_interrupts_to_parent
 
@@ -283,12 +283,10 @@ def run_grid_jobs(inputs: GridInputs, starts, settings: GridSettings, workers: i
     The rollouts are split into one batch per worker; the starts then run longest rollout
     first, so that no long start is left running alone at the end.
     """
-    from tqdm import tqdm
-
     starts = np.asarray(starts, dtype=float).reshape(-1, 2)
     workers = default_workers() if workers is None else int(workers)
     runner = make_executor(executor, workers, address)
-    bar = tqdm(total=len(starts), desc="grid", unit="start", disable=not progress, file=sys.stderr)
+    bar = progress_bar(len(starts), "grid", "start", disable=not progress)
     try:
         parts = np.array_split(np.arange(len(starts)), max(1, min(len(starts), workers)))
         paths = [None] * len(starts)

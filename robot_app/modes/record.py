@@ -13,8 +13,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
+from robot_app.progress import progress_bar
 from robot_app.errors import UserError
 from robot_app.io import calibration as calio
 from robot_app.io import demos as demoio
@@ -188,7 +188,7 @@ def run_record(req: RecordRequest, views=None) -> dict:
     writer = demoio.DemoWriter(folder, session_meta(req, skill, cal, config, kin), force=req.force)
     try:
         with writer, Scene(scene_config) as scene, \
-                tqdm(total=total, desc=f"record {skill}", unit="sample", disable=not req.progress, file=sys.stderr) as bar:
+                progress_bar(total, f"record {skill}", "sample", disable=not req.progress) as bar:
             for g, q0 in zip(all_guides, q_starts):
                 buffer = EpisodeBuffer()
                 try:

@@ -10,7 +10,6 @@ its own PyBullet client) and encoded in order by the parent (H.264, `robot_app.i
 
 import multiprocessing as mp
 import os
-import sys
 import time
 from collections import deque
 from concurrent.futures import ProcessPoolExecutor
@@ -20,6 +19,7 @@ from itertools import islice
 
 import numpy as np
 
+from robot_app.progress import progress_bar
 from robot_app.signals import leave_interrupts_to_parent
 
 INK_RGB = (170, 20, 30)  # ink on the board (dark red)
@@ -347,8 +347,6 @@ def render_videos(job: VideoJob, outputs, fps: int, workers: int = None, progres
     dict
         ``frames``, ``wall_s``, ``video_s`` (total duration) and ``workers`` used.
     """
-    from tqdm import tqdm
-
     from robot_app.io.video import H264Writer
 
     n_frames = len(job.q_rad)
@@ -356,7 +354,7 @@ def render_videos(job: VideoJob, outputs, fps: int, workers: int = None, progres
     chunks = [(a, min(a + CHUNK_FRAMES, n_frames)) for a in range(0, n_frames, CHUNK_FRAMES)]
     H, W = job.camera.height, job.camera.width
     wall = time.perf_counter()
-    bar = tqdm(total=n_frames, desc="render video", unit="frame", disable=not progress, file=sys.stderr)
+    bar = progress_bar(n_frames, "render video", "frame", disable=not progress)
     pool = writer = None
     finished = False
     try:
