@@ -6,6 +6,8 @@ removed, workers stopped and partial data kept where that is the contract.
 """
 
 import contextlib
+import ctypes
+import os
 import signal
 import threading
 
@@ -30,6 +32,27 @@ def leave_interrupts_to_parent() -> None:
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+PR_SET_PDEATHSIG = 1  # prctl option (linux/prctl.h): the signal a process gets when its parent dies
+
+
+def die_with_parent(parent_pid: int = None, sig: int = signal.SIGKILL) -> None:
+    """In a child process: have the kernel send `sig` when the parent dies (kill -9 included).
+
+    Call it first thing in a worker (a pool's initializer). Linux only (``prctl``); elsewhere a
+    no-op. `parent_pid` is the pid that started the worker: when given and already gone (it died
+    before the call), the worker exits at once instead of living on under another parent.
+    """
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        prctl = libc.prctl
+    except (OSError, AttributeError):
+        return
+    if prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) != 0:
+        return
+    if parent_pid is not None and os.getppid() != parent_pid:
+        os._exit(1)
 
 
 @contextlib.contextmanager

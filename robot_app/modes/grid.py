@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from robot_app.errors import UserError
-from robot_app.signals import leave_interrupts_to_parent
+from robot_app.signals import die_with_parent, leave_interrupts_to_parent
 
 GRID_MAX = 40  # --grid N: at most N x N = 1600 starts
 LOG_STRIDE = 10  # a grid run logs every 10th control tick (100 Hz); metrics use every tick
@@ -196,7 +196,8 @@ def run_grid_start(inputs: GridInputs, start_board_m, settings: GridSettings, ro
 EXECUTORS = ("process", "ray")
 
 
-def _init_worker() -> None:
+def _init_worker(parent_pid: int) -> None:
+    die_with_parent(parent_pid)  # a kill -9 of the parent takes its workers with it
     leave_interrupts_to_parent()
     atexit.register(close_contexts)  # close the scene before the interpreter tears PyBullet down
 
@@ -220,7 +221,8 @@ class _Processes:
     """A local pool of spawned processes; each keeps its scene for all the jobs it runs."""
 
     def __init__(self, workers: int):
-        self.pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker)
+        self.pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                                        initargs=(os.getpid(),))
 
     def map_unordered(self, fn, calls):
         futures = {self.pool.submit(fn, *args): i for i, args in enumerate(calls)}
