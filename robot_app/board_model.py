@@ -52,14 +52,14 @@ def model_demos(model) -> list:
         except UserError:
             return []
     if source and Path(source).is_dir():
-        from robot_app.io.demos import load_trajectories
+        from robot_app.io.demos import demo_index, load_demo_set
 
         try:
-            trajectories, _ = load_trajectories(source)
+            trajectories, _, files = load_demo_set(source)
         except UserError:
             return []
-        chosen = range(len(trajectories)) if demos is None else [i for i in demos if 0 <= i < len(trajectories)]
-        return [trajectories[i].x for i in chosen]
+        by_index = {demo_index(f): tr for f, tr in zip(files, trajectories)}  # demos: the NNN of demo_NNN.npz
+        return [by_index[i].x for i in (by_index if demos is None else demos) if i in by_index]  # deleted: skipped
     return []
 
 

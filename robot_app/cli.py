@@ -61,7 +61,8 @@ def _learn(sub):
     p = sub.add_parser("learn", help="fit a stable DS to demonstrations or a LASA shape")
     p.add_argument("demo_folder", nargs="?", help="a recorded skill folder, demos/<skill>/")
     p.add_argument("--lasa", metavar="SHAPE", help="learn a LASA handwriting shape instead (e.g. GShape)")
-    p.add_argument("--demos", help="comma-separated demo indices to use (default: all), e.g. 0")
+    p.add_argument("--demos", help="comma-separated demos to use (default: all): for a folder the NNN of its demo_NNN.npz "
+                                    "files (as `demos SKILL` lists them), for --lasa the shape's demo numbers, e.g. 0")
     p.add_argument("-o", "--out", required=True, help="model file to write, e.g. models/lasa_GShape.pt")
     p.add_argument("--preset", "--method", dest="preset", default="tuned",
                    help="lyapunov = tuned (default), accurate, faithful, paper or linear (presets of the Lyapunov DS), "
@@ -207,6 +208,24 @@ def _show(sub):
         from robot_app.modes.show import show
 
         print(show(args.folder, args.out))
+
+    p.set_defaults(run=run)
+
+
+@subcommand
+def _demos(sub):
+    p = sub.add_parser("demos", help="list a skill's demos, or delete some by index (--delete N[,M...])")
+    p.add_argument("skill", help="a skill name (a folder under --demos-dir) or a folder path, e.g. demos/GShape")
+    p.add_argument("--demos-dir", "--demos-root", dest="demos_dir", default="demos",
+                   help="root of the skill folders (default: %(default)s)")
+    p.add_argument("--delete", metavar="N[,M...]",
+                   help="delete demo_NNN.npz (or demo_NNN_partial.npz) of these indices; the others keep their "
+                        "names; a bad index deletes nothing")
+
+    def run(args):
+        from robot_app.modes.demos import run_demos
+
+        print(run_demos(args.skill, args.demos_dir, args.delete))
 
     p.set_defaults(run=run)
 

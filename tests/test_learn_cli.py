@@ -66,7 +66,7 @@ def test_learn_errors_are_one_line_and_write_nothing(tmp_path, capsys):
     assert "either a demo folder or --lasa" in run_error(capsys, ["learn", "-o", str(out)])
     assert "model.beta" in run_error(capsys, ["learn", "--lasa", "GShape", "-o", str(out), "--set", "beta=1"])
     skill = write_skill(tmp_path / "skill", n_demos=1)
-    assert "has demos 0..0" in run_error(capsys, ["learn", str(skill), "--demos", "3", "-o", str(out)])
+    assert "has complete demos 0, not 3" in run_error(capsys, ["learn", str(skill), "--demos", "3", "-o", str(out)])
     assert not out.exists()
     out.write_bytes(b"precious")
     assert "--force" in run_error(capsys, ["learn", "--lasa", "GShape", "-o", str(out)])

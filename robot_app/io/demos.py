@@ -17,6 +17,11 @@ array              shape     meaning
 
 An episode interrupted before its end is kept as ``demo_NNN_partial.npz`` (and flagged in
 ``meta.json``); `load_trajectories` reads only complete ``demo_NNN.npz`` files.
+
+A demo's index ``NNN`` is its name for good: `delete_demos` removes files without renaming the
+others, moves their ``meta.json`` entries to ``deleted_episodes``, and a new recording takes the
+index after every one the folder has used, deleted ones included (a model's provenance or a
+person's note "demo 2" never comes to mean another stroke).
 """
 
 import json
@@ -30,12 +35,15 @@ import numpy as np
 from robot_app.ds.data import Trajectory
 from robot_app.errors import UserError, describe, file_error, reading
 from robot_app.io.atomic import npz_bytes, write_bytes_exclusive, write_json_atomic
+from robot_app.io.calibration import utc_now
 from robot_app.io.lock import folder_lock
 from robot_app.signals import interrupts_deferred
 
 SCHEMA = "robot_app.demos"
 SCHEMA_VERSION = 1
 META_NAME = "meta.json"
+DELETE_JOURNAL_NAME = ".delete-journal.json"  # a delete's decided file list, until its meta.json is rewritten
+DELETE_SCHEMA = "robot_app.demos.delete"
 FIGURE_NAME = "strokes.png"  # `show`'s default figure of the folder's demos (replaced with them by --force)
 DEMO_RE = re.compile(r"^demo_(\d{3,})\.npz$")
 ANY_DEMO_RE = re.compile(r"^demo_(\d{3,})(_partial)?\.npz$")
@@ -78,6 +86,9 @@ def read_meta(folder) -> dict:
     episodes = meta.setdefault("episodes", [])
     if not isinstance(episodes, list) or not all(isinstance(e, dict) for e in episodes):
         raise file_error(path, "episodes is not a list of objects")
+    deleted = meta.get("deleted_episodes", [])
+    if not isinstance(deleted, list) or not all(isinstance(e, dict) for e in deleted):
+        raise file_error(path, "deleted_episodes is not a list of objects")
     return meta
 
 
@@ -125,18 +136,40 @@ def read_demo(path, sample_rate_hz: float = None) -> dict:
     return arrays
 
 
+def demo_index(path) -> int:
+    """The index ``N`` of ``demo_NNN.npz`` or ``demo_NNN_partial.npz`` (`ValueError` for another name)."""
+    m = ANY_DEMO_RE.match(Path(path).name)
+    if m is None:
+        raise ValueError(f"{path}: not a demo_NNN.npz file name")
+    return int(m.group(1))
+
+
 def demo_files(folder, include_partial: bool = False) -> list:
     """Demo files of a folder sorted by index (partial ones only if asked)."""
     pattern = ANY_DEMO_RE if include_partial else DEMO_RE
     files = [p for p in Path(folder).iterdir() if pattern.match(p.name)]
-    return sorted(files, key=lambda p: int(pattern.match(p.name).group(1)))
+    return sorted(files, key=demo_index)
+
+
+def next_demo_index(folder, meta: dict) -> int:
+    """The index a new episode gets: one more than any the folder has used (files, entries, deleted entries)."""
+    used = [demo_index(p) for p in demo_files(folder, True)] if Path(folder).is_dir() else []
+    used += [demo_index(e["file"]) for e in [*meta.get("episodes", []), *meta.get("deleted_episodes", [])]
+             if isinstance(e, dict) and ANY_DEMO_RE.match(str(e.get("file", "")))]
+    return max(used, default=-1) + 1
 
 
 def open_demo_folder(folder, include_partial: bool = False):
-    """A skill folder's ``meta.json`` and its demo files (sorted); one-line error if no folder."""
+    """A skill folder's ``meta.json`` and its demo files (sorted); one-line error if no folder.
+
+    A delete interrupted by a kill is completed first (under the folder's lock).
+    """
     folder = Path(folder)
     if not folder.is_dir():
         raise file_error(folder, "demo folder not found")
+    if _delete_pending(folder):
+        with folder_lock(folder), interrupts_deferred():
+            finish_interrupted_delete(folder)
     return read_meta(folder), demo_files(folder, include_partial)
 
 
@@ -155,11 +188,34 @@ def load_trajectories(folder):
     meta : dict
         The folder's ``meta.json``.
     """
+    trajectories, meta, _ = load_demo_set(folder)
+    return trajectories, meta
+
+
+def load_demo_set(folder, indices=None):
+    """The complete demos of a skill folder (those of `indices`, the NNN of ``demo_NNN.npz``, if given).
+
+    Returns
+    -------
+    trajectories : list of Trajectory
+        As `load_trajectories`, in the order of `indices` (default: by index).
+    meta : dict
+        The folder's ``meta.json``.
+    files : list of Path
+        The file of each trajectory.
+    """
     meta, files = open_demo_folder(folder)
     if not files:
         partial = demo_files(folder, include_partial=True)
         hint = f" (only {len(partial)} partial episode(s))" if partial else ""
         raise file_error(folder, f"contains no complete demo_NNN.npz{hint}")
+    if indices is not None:
+        by_index = {demo_index(f): f for f in files}
+        bad = [i for i in indices if i not in by_index]
+        if bad:
+            raise file_error(folder, f"has complete demos {', '.join(map(str, by_index))}, not "
+                                     f"{', '.join(map(str, bad))} (indices are the NNN of demo_NNN.npz)")
+        files = [by_index[i] for i in indices]
     trajectories = []
     for f in files:
         a = read_demo(f, meta["sample_rate_hz"])
@@ -167,7 +223,7 @@ def load_trajectories(folder):
             trajectories.append(Trajectory(a["t_s"], a["p_board_m"], a["v_board_m_s"]))
         except UserError as e:
             raise file_error(f, str(e))
-    return trajectories, meta
+    return trajectories, meta, files
 
 
 # ----- writing ------------------------------------------------------------------------------
@@ -260,12 +316,6 @@ class DemoWriter:
             os.rename(f, self.folder / f.name)
         shutil.rmtree(self._aside)
 
-    def _next_index(self, meta: dict) -> int:
-        used = [int(ANY_DEMO_RE.match(p.name).group(1)) for p in demo_files(self.folder, True)]
-        used += [int(ANY_DEMO_RE.match(e["file"]).group(1)) for e in meta["episodes"]
-                 if isinstance(e, dict) and ANY_DEMO_RE.match(str(e.get("file", "")))]
-        return max(used, default=-1) + 1
-
     def write_episode(self, arrays: dict, info: dict, partial: bool = False) -> Path:
         """Write one episode's arrays and add its entry to meta.json (both atomically, under the lock).
 
@@ -286,6 +336,8 @@ class DemoWriter:
         data = npz_bytes({k: np.asarray(v, dtype=float) for k, v in arrays.items()})
         t = np.asarray(arrays["t_s"])
         with folder_lock(self.folder), interrupts_deferred():
+            if self.folder.is_dir():
+                finish_interrupted_delete(self.folder)
             if self.force and self._aside is None:
                 self._move_old_aside()
             self.folder.mkdir(parents=True, exist_ok=True)
@@ -293,7 +345,9 @@ class DemoWriter:
             meta = {**self.session_meta, "episodes": []}
             if old is not None:
                 meta.update(created_utc=old.get("created_utc", meta.get("created_utc")), episodes=old["episodes"])
-            index = self._next_index(meta)
+                if old.get("deleted_episodes"):
+                    meta["deleted_episodes"] = old["deleted_episodes"]
+            index = next_demo_index(self.folder, meta)
             while True:
                 name = f"demo_{index:03d}{'_partial' if partial else ''}.npz"
                 try:
@@ -315,3 +369,166 @@ def _free_folder(root: Path, stem: str) -> Path:
     while folder.exists():
         folder, k = root / f"{stem}_{k}", k + 1
     return folder
+
+
+# ----- listing and deleting -----------------------------------------------------------------
+def path_length_m(p_board_m) -> float:
+    """Length of the polyline through (K, 2) board points, m."""
+    return float(np.linalg.norm(np.diff(np.asarray(p_board_m), axis=0), axis=1).sum())
+
+
+def peak_speed_m_s(v_board_m_s) -> float:
+    """Largest norm of (K, 2) board velocities, m/s."""
+    return float(np.linalg.norm(np.asarray(v_board_m_s), axis=1).max())
+
+
+def source_kind(source: str) -> str:
+    """``lasa:GShape:0 -> lasa``, ``strokes/s.csv(+noise1) -> csv``, ``mouse -> mouse``; ``?`` if unknown."""
+    source = str(source or "?")
+    if source.startswith("lasa:"):
+        return "lasa"
+    if source.split("+noise")[0].lower().endswith(".csv"):
+        return "csv"
+    return source
+
+
+def list_demos(folder) -> list:
+    """One plain (JSON-ready) row per demo file of a skill folder, partial ones included, by index.
+
+    A file that does not load is listed with its `problem` (and None figures), so that it can
+    be seen and deleted.
+
+    Returns
+    -------
+    list of dict
+        ``index`` (int, the NNN of the name), ``file`` (name), ``path`` (str), ``partial``
+        (bool), ``source`` (as recorded in meta.json, ``?`` if absent), ``kind`` (`source_kind`),
+        ``created_utc`` (str or None), ``samples`` (int), ``duration_s``, ``path_length_m``,
+        ``peak_speed_m_s`` (floats; board frame, measured ``v_board_m_s``), ``problem`` (str or None).
+    """
+    meta, files = open_demo_folder(folder, include_partial=True)
+    entries = {e.get("file"): e for e in meta["episodes"]}
+    rows = []
+    for f in files:
+        entry = entries.get(f.name, {})
+        row = {"index": demo_index(f), "file": f.name, "path": str(f), "partial": f.name.endswith("_partial.npz"),
+               "source": str(entry.get("source", "?")), "kind": source_kind(entry.get("source")),
+               "created_utc": entry.get("created_utc"), "samples": None, "duration_s": None,
+               "path_length_m": None, "peak_speed_m_s": None, "problem": None}
+        try:
+            a = read_demo(f, meta["sample_rate_hz"])
+        except UserError as e:
+            row["problem"] = str(e)
+        else:
+            row.update(samples=int(len(a["t_s"])), duration_s=float(a["t_s"][-1] - a["t_s"][0]),
+                       path_length_m=path_length_m(a["p_board_m"]), peak_speed_m_s=peak_speed_m_s(a["v_board_m_s"]))
+        rows.append(row)
+    return rows
+
+
+def delete_demos(folder, indices, wait: bool = True, on_wait=None) -> list:
+    """Delete demos of a skill folder by index (``demo_NNN.npz`` or ``demo_NNN_partial.npz``).
+
+    All or nothing: every index is checked first (an int >= 0, given once, naming a file of the
+    folder); one bad index raises `UserError` and deletes nothing. Then, under the folder's lock
+    (the one every episode write takes, so a running recording's next episode waits, and is
+    added after) and with Ctrl-C / SIGTERM deferred, the decision is written to a journal, the
+    files are removed, their ``meta.json`` entries move to ``deleted_episodes`` and the journal
+    goes. Killed in between (kill -9, power loss), the next reader or writer of the folder
+    completes the delete (`finish_interrupted_delete`). The other demos keep their names; the
+    folder stays a valid skill, empty if every demo was deleted.
+
+    Parameters
+    ----------
+    folder : path
+        ``demos/<skill>/``.
+    indices : iterable of int
+        The ``NNN`` of the files to delete.
+    wait : bool
+        Wait for the folder's lock if another process holds it; otherwise refuse at once.
+    on_wait : callable () -> None, optional
+        Called once before waiting for the lock (see `robot_app.io.lock.folder_lock`).
+
+    Returns
+    -------
+    list of Path
+        The files deleted, by index.
+    """
+    folder = Path(folder)
+    indices = list(indices)
+    if not folder.is_dir():
+        raise file_error(folder, "demo folder not found; nothing deleted")
+    with folder_lock(folder, wait=wait, what="a recording or another delete", on_wait=on_wait), \
+            interrupts_deferred():
+        finish_interrupted_delete(folder)
+        read_meta(folder)  # a meta.json that cannot be read cannot be kept consistent: refuse before deleting
+        doomed = _files_of(folder, indices)
+        write_json_atomic(folder / DELETE_JOURNAL_NAME, {"schema": DELETE_SCHEMA, "deleted_utc": utc_now(),
+                                                         "files": [f.name for f in doomed]})
+        finish_interrupted_delete(folder)
+    return doomed
+
+
+def _files_of(folder: Path, indices: list) -> list:
+    """The demo files of `indices` (all of them valid, or a `UserError` naming the bad ones)."""
+    by_index = {}
+    for f in demo_files(folder, include_partial=True):
+        by_index.setdefault(demo_index(f), []).append(f)
+    have = ", ".join(map(str, sorted(by_index))) or "none"
+    if not indices:
+        raise file_error(folder, "no demo index given; nothing deleted")
+    for i in indices:
+        if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or i < 0:
+            raise file_error(folder, f"demo index {i!r} is not a whole number >= 0; nothing deleted")
+    repeated = sorted({int(i) for i in indices if indices.count(i) > 1})
+    if repeated:
+        raise file_error(folder, f"demo index {', '.join(map(str, repeated))} given more than once; nothing deleted")
+    missing = [int(i) for i in indices if int(i) not in by_index]
+    if missing:
+        raise file_error(folder, f"no demo {', '.join(map(str, missing))} (demos here: {have}); nothing deleted")
+    return [f for i in sorted(int(i) for i in indices) for f in by_index[i]]
+
+
+def _journal_temporaries(folder: Path) -> list:
+    return list(folder.glob(f".{DELETE_JOURNAL_NAME}.*.tmp"))
+
+
+def _delete_pending(folder: Path) -> bool:
+    """A delete's journal, or the temporary of one, is in `folder` (left by a kill)."""
+    return (folder / DELETE_JOURNAL_NAME).exists() or bool(_journal_temporaries(folder))
+
+
+def finish_interrupted_delete(folder) -> None:
+    """Complete the delete whose journal is in `folder`, if any; call it holding the folder's lock.
+
+    Idempotent: files already gone are skipped and entries already moved are not moved twice.
+    A temporary journal left by a kill before the journal was complete is removed (the delete
+    had not been decided, so the folder is unchanged).
+    """
+    folder = Path(folder)
+    for tmp in _journal_temporaries(folder):
+        tmp.unlink()
+    journal = folder / DELETE_JOURNAL_NAME
+    if not journal.exists():
+        return
+    with reading(journal, "delete journal"):
+        plan = json.loads(journal.read_bytes().decode("utf-8"))
+        names, when = plan["files"], plan["deleted_utc"]
+    if plan.get("schema") != DELETE_SCHEMA or not isinstance(names, list) or \
+            not all(isinstance(n, str) and ANY_DEMO_RE.match(n) for n in names):
+        raise file_error(journal, "not a robot_app delete journal (remove it if meta.json is as it should be)")
+    for name in names:
+        (folder / name).unlink(missing_ok=True)
+    write_json_atomic(folder / META_NAME, meta_without(read_meta(folder), names, str(when)))
+    journal.unlink()
+
+
+def meta_without(meta: dict, names: list, deleted_utc: str) -> dict:
+    """`meta` with the episodes of files `names` moved to ``deleted_episodes`` (stamped); idempotent."""
+    gone = set(names)
+    entries = {e.get("file"): e for e in meta["episodes"] if e.get("file") in gone}
+    deleted = list(meta.get("deleted_episodes", []))
+    done = {e.get("file") for e in deleted}
+    deleted += [{**entries.get(n, {"file": n}), "deleted_utc": deleted_utc} for n in names if n not in done]
+    return {**meta, "episodes": [e for e in meta["episodes"] if e.get("file") not in gone],
+            "deleted_episodes": deleted, "updated_utc": deleted_utc}

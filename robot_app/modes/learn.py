@@ -43,15 +43,10 @@ def load_demonstrations(source_folder=None, lasa_shape=None, demos=None):
         trajectories = load_shape(lasa_shape, demos)
         names = [f"lasa:{lasa_shape} demo {i}" for i in (demos if demos is not None else range(len(trajectories)))]
         return trajectories, UNITS, {"source": f"lasa:{lasa_shape}", "demos": demos}, names
-    from robot_app.io.demos import demo_files, load_trajectories
-    trajectories, meta = load_trajectories(source_folder)
-    names = [str(f) for f in demo_files(source_folder)]
-    if demos is not None:
-        bad = [i for i in demos if not 0 <= i < len(trajectories)]
-        if bad:
-            raise file_error(source_folder, f"has demos 0..{len(trajectories) - 1}, not {bad}")
-        trajectories, names = [trajectories[i] for i in demos], [names[i] for i in demos]
-    return trajectories, "m", {"source": str(source_folder), "demos": demos, "skill_meta": meta}, names
+    from robot_app.io.demos import load_demo_set
+    trajectories, meta, files = load_demo_set(source_folder, demos)  # demos: the NNN of demo_NNN.npz
+    return trajectories, "m", {"source": str(source_folder), "demos": demos, "skill_meta": meta,
+                               "demo_files": [f.name for f in files]}, [str(f) for f in files]
 
 
 def check_demos_move(trajectories, units: str, names, min_samples: int = MIN_DEMO_SAMPLES) -> None:
