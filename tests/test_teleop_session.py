@@ -188,3 +188,22 @@ def test_a_click_records_nothing_and_keys_are_recorded_as_keyboard(tmp_path):
     assert any(s.startswith("not saved: the pen moved only") for s in fe.said)
     meta = json.loads((tmp_path / "skill" / "meta.json").read_text())
     assert meta["episodes"][0]["source"] == "keyboard"
+
+
+def test_redo_deletes_the_last_saved_demo_on_disk_and_the_next_stroke_is_the_new_take(tmp_path):
+    clock = FakeClock()
+    first, _ = _stroke_ticks([(-0.1, 0.0), (-0.1, 0.05)], 0.1)
+    second, _ = _stroke_ticks([(0.1, 0.0), (0.1, 0.05)], 0.1, t0_s=8000.0)
+    again, drawn = _stroke_ticks([(0.1, -0.05), (0.05, -0.05)], 0.1, t0_s=9000.0)
+    fe = Script(first + [[]] * 100 + second + [[]] * 100 + [[KeyEvent("r", "tap")]] + again + [[]] * 100)
+    scene, session = _session(tmp_path, fe, clock)
+    with scene:
+        result = session.run()
+    folder = tmp_path / "skill"
+    assert sorted(p.name for p in folder.glob("demo_*.npz")) == ["demo_000.npz", "demo_002.npz"]
+    assert [f.name for f in result.files] == ["demo_000.npz", "demo_002.npz"]
+    meta = json.loads((folder / "meta.json").read_text())
+    assert [e["file"] for e in meta["episodes"]] == ["demo_000.npz", "demo_002.npz"]
+    assert "redo: deleted demo_001.npz; record it again" in fe.said
+    p = read_demo(folder / "demo_002.npz", 100.0)["p_board_m"]
+    assert np.linalg.norm(p[0] - drawn[0]) < 3e-3 and np.linalg.norm(p[-1] - drawn[-1]) < 3e-3

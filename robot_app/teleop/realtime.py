@@ -162,14 +162,14 @@ class TeleopSession:
 
     def _redo(self) -> None:
         """Delete the demo this session saved last (from disk and meta.json); the next take replaces it."""
-        from robot_app.io.demos import ANY_DEMO_RE, delete_demos
+        from robot_app.io.demos import delete_demos, demo_index
 
         if not self.result.files:
             self._say("redo: this session has saved no demo yet")
             return
         path = self.result.files[-1]
         try:
-            delete_demos(path.parent, [int(ANY_DEMO_RE.match(path.name).group(1))])
+            delete_demos(path.parent, [demo_index(path)])
         except UserError as e:
             self._say(f"redo: {path.name} not deleted ({e})")
             return
