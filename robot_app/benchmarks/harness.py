@@ -122,9 +122,19 @@ class Recorder:
         self._reader = threading.Thread(target=lambda: self.lines.extend(iter(self.proc.stderr.readline, "")),
                                         daemon=True)
         self._reader.start()
+        self.out_lines = []  # the pad's stdout after its first line (more "open URL" lines, the result line)
+        self._out_reader = threading.Thread(target=lambda: self.out_lines.extend(iter(self.proc.stdout.readline, "")),
+                                            daemon=True)
         if source == "browser":
             self.url = self.proc.stdout.readline().strip().partition("open ")[2]
+            self._out_reader.start()
         self.ready_s = self._wait_ready()
+
+    @property
+    def urls(self) -> list:
+        """Every URL the pad printed (one per address of the machine with --host 0.0.0.0)."""
+        rest = [line.strip().partition("open ")[2] for line in self.out_lines if line.startswith("open ")]
+        return [self.url] + rest
 
     def _wait_ready(self) -> float:
         deadline = time.monotonic() + READY_TIMEOUT_S
@@ -144,6 +154,8 @@ class Recorder:
         """Wait for the exit; ``(exit code, all stderr)``."""
         self.proc.wait(timeout=timeout_s)
         self._reader.join(timeout=5)
+        if self._out_reader.is_alive():
+            self._out_reader.join(timeout=5)
         return self.proc.returncode, self.stderr
 
     def kill(self) -> None:

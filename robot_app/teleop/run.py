@@ -61,7 +61,7 @@ def _front_ends(kind: str, req, views: list, spec: dict) -> list:
         return views
     from robot_app.teleop.web import WebPad
 
-    return [WebPad(spec["size_m"], req.host, req.port, camera=views[0])]
+    return [WebPad(spec["size_m"], req.host, req.port, camera=views[0], keep_inputs=req.trace is not None)]
 
 
 def _wait_ready(front_ends) -> None:
@@ -70,7 +70,8 @@ def _wait_ready(front_ends) -> None:
     for fe in front_ends:
         if isinstance(fe, WebPad):  # the camera view joins when it is up: the pad works without it
             fe.start()
-            print(f"open {fe.url}", flush=True)
+            for url in fe.urls:  # one per address of the machine when bound to every interface
+                print(f"open {url}", flush=True)
         else:
             fe.wait_ready()
 
@@ -146,5 +147,6 @@ def _instructions(kind: str) -> str:
     from robot_app.teleop.core import HELP_TEXT
 
     if kind == "browser":
-        return "draw on the page; Start / Stop / Discard / Quit there (Ctrl-C here saves and quits)"
+        return ("draw on the page: pen down places the pen, pen up saves the take; Start / Stop / Discard / Redo / "
+                "Quit there (Ctrl-C here saves and quits)")
     return HELP_TEXT

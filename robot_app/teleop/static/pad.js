@@ -6,10 +6,10 @@ const token = new URLSearchParams(location.search).get("token") || "";
 const canvas = document.getElementById("board");
 const ctx = canvas.getContext("2d");
 const statusEl = document.getElementById("status");
-const buttons = Object.fromEntries(["start", "stop", "discard", "quit"].map(id => [id, document.getElementById(id)]));
+const buttons = Object.fromEntries(["start", "stop", "discard", "redo", "quit"].map(id => [id, document.getElementById(id)]));
 let board = null;            // [W, H] m
 let ink = [];                // measured pen positions of the episode in progress, [[u, v], ...]
-let episode = null, pen = null, hand = null, recording = false, ended = false;
+let episode = null, pen = null, hand = null, recording = false, ended = false, control = true;
 let frameUrl = null;
 window.padStats = { states: 0, frames: 0 };  // messages received, for `benchmark teleop`
 
@@ -73,23 +73,42 @@ ws.onmessage = ev => {
     return;
   }
   const msg = JSON.parse(ev.data);
-  if (msg.type === "hello") { board = msg.board_size_m; setStatus("ready"); draw(); return; }
+  if (msg.type === "hello") {
+    board = msg.board_size_m; setStatus("ready"); draw();
+    return;
+  }
   if (msg.type !== "state" || ended) return;                    // after Quit the session's last states change nothing
   window.padStats.states++;
   if (msg.episode_id !== episode) { episode = msg.episode_id; ink = []; }
   if (msg.recording) { ink.length = msg.ink_from; ink.push(...msg.ink); }
-  pen = msg.pen; hand = msg.hand; recording = msg.recording;
+  pen = msg.pen; hand = msg.hand; recording = msg.recording; control = msg.control;
   document.getElementById("pen").textContent = `u ${(1e3 * pen[0]).toFixed(1)} mm, v ${(1e3 * pen[1]).toFixed(1)} mm`;
   document.getElementById("saved").textContent = msg.saved;
-  buttons.start.disabled = recording; buttons.stop.disabled = buttons.discard.disabled = !recording;
+  document.getElementById("viewonly").hidden = control;
+  buttons.start.disabled = recording || !control;
+  buttons.stop.disabled = buttons.discard.disabled = !recording || !control;
+  buttons.redo.disabled = buttons.quit.disabled = !control;
   if (recording) setStatus(`recording ${msg.episode_s.toFixed(1)} s`, "rec");
   else {
     const saved = msg.status.match(/^saved (demo_\d+)/);
-    setStatus(saved ? `saved ${saved[1]}` : msg.status, msg.status.startsWith("not saved") ? "err" : "");
+    const bad = msg.status.startsWith("not saved") || msg.status.includes("warning");
+    setStatus(saved ? `saved ${saved[1]}` : msg.status, bad ? "err" : "");
   }
+  showTake(msg.take);
   draw();
 };
 ws.onclose = () => { if (!ended) setStatus("disconnected: is the recorder still running?", "err"); buttons.start.disabled = true; };
+
+function showTake(take) {  // the last saved take's numbers and warnings
+  document.getElementById("take").hidden = !take;
+  if (!take) return;
+  document.getElementById("take-file").textContent = take.file + (take.partial ? " (partial)" : "");
+  document.getElementById("take-duration").textContent = `${take.duration_s.toFixed(2)} s`;
+  document.getElementById("take-path").textContent = `${(1e3 * take.path_length_m).toFixed(0)} mm`;
+  document.getElementById("take-peak").textContent = `${take.peak_speed_m_s.toFixed(2)} m/s`;
+  const list = document.getElementById("take-warnings");
+  list.replaceChildren(...take.warnings.map(w => { const li = document.createElement("li"); li.textContent = w; return li; }));
+}
 
 let dragging = false;
 function pointer(kind, ev) {
@@ -98,7 +117,7 @@ function pointer(kind, ev) {
   send({ type: "pointer", kind, u: p ? p[0] : null, v: p ? p[1] : null, t_ms: performance.timeOrigin + ev.timeStamp });
 }
 canvas.addEventListener("pointerdown", ev => {
-  if (!board || (ev.pointerType === "mouse" && ev.button !== 0)) return;
+  if (!board || !control || (ev.pointerType === "mouse" && ev.button !== 0)) return;
   canvas.setPointerCapture(ev.pointerId);
   dragging = true;
   pointer("down", ev);
@@ -112,11 +131,25 @@ canvas.addEventListener("pointermove", ev => {
 for (const type of ["pointerup", "pointercancel"]) {
   canvas.addEventListener(type, ev => { if (dragging) { dragging = false; pointer("up", ev); } });
 }
-for (const name of ["start", "stop", "discard"]) buttons[name].addEventListener("click", () => send({ type: "command", name }));
-buttons.quit.addEventListener("click", () => {
+for (const name of ["start", "stop", "discard", "redo"]) {
+  buttons[name].addEventListener("click", ev => { ev.currentTarget.blur(); send({ type: "command", name }); });  // blur: SPACE is a shortcut, not a click
+}
+function quit() {
   ended = true;
   send({ type: "command", name: "quit" });
   Object.values(buttons).forEach(b => { b.disabled = true; });
   setStatus("session ended");
+}
+buttons.quit.addEventListener("click", quit);
+document.getElementById("takecontrol").addEventListener("click", () => send({ type: "take_control", token }));
+document.addEventListener("keydown", ev => {   // SPACE start/stop, X discard, R redo, Esc quit
+  if (!board || !control || ended || ev.repeat || ev.ctrlKey || ev.altKey || ev.metaKey) return;
+  const key = ev.key.toLowerCase();
+  if (key === " ") send({ type: "command", name: recording ? "stop" : "start" });
+  else if (key === "x") send({ type: "command", name: "discard" });
+  else if (key === "r") send({ type: "command", name: "redo" });
+  else if (key === "escape") quit();
+  else return;
+  ev.preventDefault();
 });
 window.addEventListener("resize", draw);
