@@ -92,54 +92,75 @@ def _start_recorder(tmp_path):
     return rec
 
 
-@pytest.mark.skipif(bool(missing_browser()), reason=missing_browser() or "")
-def _pen_readout_m(driver):
-    """The pen position the page shows ("u 12.3 mm, v -4.5 mm"), in metres, or None before the first state."""
-    from selenium.webdriver.common.by import By
+NEEDS_BROWSER = pytest.mark.skipif(bool(missing_browser()), reason=missing_browser() or "")
+TOL_M = 3e-3  # a demo's samples against the drawn path: 3 mm (+ one CSS pixel of the page)
+# strokes in board metres; the pen rests at the board centre, and each begins >= 10 cm from where the last ended
+STROKES = [([(-0.15, 0.08), (-0.12, 0.0), (-0.08, -0.05), (-0.02, -0.08)], 0.15),
+           ([(0.05, 0.10), (0.08, -0.06), (0.11, 0.06), (0.14, -0.06), (0.17, 0.10)], 0.6),  # a W at 0.6 m/s
+           ([(-0.12, -0.15), (0.0, -0.10), (0.10, -0.14)], 0.1)]
 
-    m = re.match(r"u (-?[\d.]+) mm, v (-?[\d.]+) mm", driver.find_element(By.ID, "pen").text)
-    return None if m is None else np.array([float(m.group(1)), float(m.group(2))]) * 1e-3
 
-
-def test_a_pen_stroke_drawn_in_chromium_is_recorded_by_the_robot(tmp_path):
-    from selenium.webdriver.common.actions import interaction
-    from selenium.webdriver.common.actions.action_builder import ActionBuilder
-    from selenium.webdriver.common.actions.pointer_input import PointerInput
+def _open_pad(driver, url):
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import WebDriverWait
 
+    driver.get(url)
+    status = driver.find_element(By.ID, "status")
+    WebDriverWait(driver, 30).until(lambda d: status.text == "ready" or d.find_element(By.ID, "pen").text != "–")
+    board = driver.find_element(By.ID, "board")
+    driver.execute_script("window.drawn = []; arguments[0].addEventListener('pointermove', "
+                          "e => window.drawn.push([e.timeStamp, e.clientX, e.clientY]));", board)
+    return status, board
+
+
+def _px_per_m(driver, board):
+    """CSS pixels per board metre of the page's drawing area now (aspect kept, centred)."""
+    width, height = driver.execute_script("const r = arguments[0].getBoundingClientRect(); return [r.width, r.height];",
+                                          board)
+    return min(width / BOARD[0], height / BOARD[1])
+
+
+def _page_speed_m_s(driver, px_per_m):
+    """The speed of the stroke just drawn, from the page's own event time stamps, m/s."""
+    pts = np.array(driver.execute_script("const d = window.drawn; window.drawn = []; return d;"), dtype=float)
+    length_px = np.linalg.norm(np.diff(pts[:, 1:], axis=0), axis=1).sum()
+    return length_px / px_per_m / ((pts[-1, 0] - pts[0, 0]) / 1e3)
+
+
+def _check_demo(path, drawn_m, px_per_m):
+    """Distances (mm) of a demo to the drawn stroke: first, last, recorded->drawn, drawn->recorded."""
+    p = read_demo(path, 100.0)["p_board_m"]
+    got = (np.linalg.norm(p[0] - drawn_m[0]), np.linalg.norm(p[-1] - drawn_m[-1]),
+           point_to_polyline_distance(p, drawn_m).max(), point_to_polyline_distance(drawn_m, p).max())
+    tol = TOL_M + 1.0 / px_per_m
+    assert got[0] < TOL_M and got[1] < TOL_M and got[2] < tol and got[3] < tol, (path.name, np.round(got, 4) * 1e3)
+    return got
+
+
+@NEEDS_BROWSER
+def test_pen_strokes_begun_away_from_the_pen_are_recorded_from_pen_down_to_pen_up(tmp_path):
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    from robot_app.benchmarks.harness import pen_stroke
+
     rec = _start_recorder(tmp_path)
     driver = chromium()
+    drawn, speeds = [], []
     try:
-        driver.get(rec.url)
-        status = driver.find_element(By.ID, "status")
-        WebDriverWait(driver, 30).until(lambda d: status.text == "ready")
-        driver.find_element(By.ID, "start").click()
-        WebDriverWait(driver, 10).until(lambda d: status.text.startswith("recording"))
-        board = driver.find_element(By.ID, "board")
-        width, height = driver.execute_script("const r = arguments[0].getBoundingClientRect();"
-                                              "return [r.width, r.height];", board)
-        # an arc from the board centre, as offsets from the element's centre in CSS pixels
-        angles = np.linspace(0.0, np.pi / 2, 25)
-        offsets = np.column_stack([140 * np.sin(angles), -90 * (1 - np.cos(angles)) - 60 * angles]).astype(int)
-        pen = PointerInput(interaction.POINTER_PEN, "pen")
-        actions = ActionBuilder(driver, mouse=pen, duration=50)
-        actions.pointer_action.move_to(board, 0, 0)
-        actions.pointer_action.pointer_down()
-        for dx, dy in offsets[1:]:
-            actions.pointer_action.move_to(board, int(dx), int(dy))
-        actions.pointer_action.pointer_up()
-        actions.perform()
-        # the robot's pen catches up with the last point, as the page's readout shows (not a fixed sleep: under load it lags)
-        px_per_m = min(width / BOARD[0], height / BOARD[1])
-        drawn_board_m = np.column_stack([offsets[:, 0], -offsets[:, 1]]) / px_per_m
-        WebDriverWait(driver, 20).until(lambda d: _pen_readout_m(d) is not None
-                                        and np.linalg.norm(_pen_readout_m(d) - drawn_board_m[-1]) < 1e-3)
-        driver.find_element(By.ID, "view")  # the camera view element is on the page
+        status, board = _open_pad(driver, rec.url)
+        rest, _px_per_m_first = np.zeros(2), _px_per_m(driver, board)
+        for k, (corners, speed) in enumerate(STROKES):
+            assert np.linalg.norm(np.subtract(corners[0], rest)) >= 0.10  # begun away from where the pen rests
+            px_per_m = _px_per_m(driver, board)
+            # slow strokes in 25 px moves; the W corner to corner (each WebDriver move costs 10-100 ms)
+            drawn.append(pen_stroke(driver, board, corners, px_per_m, speed, step_px=25 if speed < 0.3 else None))
+            speeds.append(_page_speed_m_s(driver, px_per_m))
+            WebDriverWait(driver, 60).until(lambda d: status.text.startswith(f"saved demo_00{k}"))
+            rest = drawn[-1][-1]
+        take = driver.find_element(By.ID, "take").text
         shot = tmp_path / "pad.png"
         driver.save_screenshot(str(shot))
-        driver.find_element(By.ID, "stop").click()
-        WebDriverWait(driver, 10).until(lambda d: status.text.startswith("saved demo_"))
         frame_w = driver.execute_script("return document.getElementById('view').naturalWidth")
         driver.find_element(By.ID, "quit").click()
         code, err = rec.finish()
@@ -154,15 +175,19 @@ def test_a_pen_stroke_drawn_in_chromium_is_recorded_by_the_robot(tmp_path):
     assert console == []
     assert ended_status == "session ended" and start_disabled, ended_status
     assert frame_w == 320  # a JPEG of the arm arrived from the simulation's camera
-    # the page maps its whole drawing area onto the board, aspect kept and centred (drawn_board_m above)
-    demo = read_demo(tmp_path / "demos" / "pad" / "demo_000.npz", 100.0)
-    p = demo["p_board_m"]
-    moving = np.linalg.norm(p - p[0], axis=1) > 1e-3
-    dist = point_to_polyline_distance(p[moving], drawn_board_m)
-    assert dist.max() < 2e-3, dist.max()  # the robot's pen followed the drawn stroke within 2 mm
-    assert np.linalg.norm(p[-1] - drawn_board_m[-1]) < 2e-3
-    meta = json.loads((tmp_path / "demos" / "pad" / "meta.json").read_text())
-    assert meta["episodes"][0]["source"] == "browser"
+    assert speeds[1] > 0.45, speeds  # the W was drawn well above the 0.3 m/s cap (0.6 nominal)
+    folder = tmp_path / "demos" / "pad"
+    assert sorted(p.name for p in folder.glob("demo_*.npz")) == ["demo_000.npz", "demo_001.npz", "demo_002.npz"]
+    for k, stroke in enumerate(drawn):  # no approach line, nothing cut, nothing lost at the end
+        _check_demo(folder / f"demo_00{k}.npz", stroke, px_per_m)
+    assert px_per_m == pytest.approx(_px_per_m_first, rel=1e-6)  # the layout kept the board's scale
+    meta = json.loads((folder / "meta.json").read_text())
+    assert [e["source"] for e in meta["episodes"]] == ["browser"] * 3
+    assert meta["episodes"][1]["take"]["at_cap_fraction"] > 0.2  # the W was drawn at the cap
+    assert "demo_002.npz" in take and "duration" in take and "peak speed" in take, take  # the page's last-take panel
+    saved_lines = [line for line in err.splitlines() if line.startswith("saved demo_")]
+    assert len(saved_lines) == 3 and all(" mm, peak " in line for line in saved_lines), err
+    assert "warning: at the speed cap" in saved_lines[1], saved_lines  # the terminal says the W was slowed
     assert shot.stat().st_size > 10_000
 
 

@@ -19,6 +19,8 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
+
 SCREEN = "1280x800x24"
 X_START_TIMEOUT_S = 10.0
 READY_TIMEOUT_S = 60.0
@@ -100,6 +102,57 @@ def chromium():
     options.binary_location = CHROMIUM
     options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
     return webdriver.Chrome(options=options, service=Service(CHROMEDRIVER))
+
+
+def resample_polyline(points, step: float) -> np.ndarray:
+    """Points along a polyline (M, 2) every `step` of arc length, its corners kept, (K, 2)."""
+    points = np.asarray(points, dtype=float)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    at = np.union1d(np.arange(0.0, s[-1], step), s)
+    return np.column_stack([np.interp(at, s, points[:, 0]), np.interp(at, s, points[:, 1])])
+
+
+def pen_stroke(driver, element, points_board_m, px_per_m: float, speed_m_s: float, step_px: float = None):
+    """Draw a stroke with a pen (Pointer Events, pointerType "pen") on a board element, as a person would.
+
+    Parameters
+    ----------
+    points_board_m : array (M, 2)
+        The stroke's corners in board metres (u right, v up, origin at the element's centre).
+    px_per_m : float
+        CSS pixels per board metre.
+    speed_m_s : float
+        Nominal drawing speed; each move lasts its length / speed (WebDriver's pointer move
+        duration: the browser fills in the pointer events along it).
+    step_px : float, optional
+        Moves of at most this many CSS pixels (default: one move per corner; each WebDriver
+        action costs ~10-100 ms, so short moves cannot be drawn fast).
+
+    Returns
+    -------
+    array (K, 2)
+        The points drawn, board metres (whole CSS pixels, as sent).
+    """
+    from selenium.webdriver.common.actions import interaction
+    from selenium.webdriver.common.actions.action_builder import ActionBuilder
+    from selenium.webdriver.common.actions.pointer_input import PointerInput
+
+    corners_px = np.asarray(points_board_m) * px_per_m * [1, -1]
+    px = np.rint(corners_px if step_px is None else resample_polyline(corners_px, step_px)).astype(int)
+    px = px[np.r_[True, np.any(np.diff(px, axis=0) != 0, axis=1)]]
+    cx, cy = driver.execute_script("const r = arguments[0].getBoundingClientRect();"
+                                   "return [r.left + r.width / 2, r.top + r.height / 2];", element)
+    at = np.rint(px + [cx, cy]).astype(int)  # viewport pixels: the element's centre, even if partly hidden
+    pen = PointerInput(interaction.POINTER_PEN, "pen")
+    actions = ActionBuilder(driver, mouse=pen, duration=0)
+    pen.create_pointer_move(duration=0, x=int(at[0, 0]), y=int(at[0, 1]), origin="viewport")
+    pen.create_pointer_down(button=0)
+    for a, b in zip(at[:-1], at[1:]):
+        ms = max(1, int(round(np.linalg.norm(b - a) / px_per_m / speed_m_s * 1e3)))
+        pen.create_pointer_move(duration=ms, x=int(b[0]), y=int(b[1]), origin="viewport")
+    pen.create_pointer_up(button=0)
+    actions.perform()
+    return (at - [cx, cy]) * [1, -1] / px_per_m
 
 
 # ----- a recording process -------------------------------------------------------------------

@@ -18,8 +18,9 @@ as a partial.
 Pen up / pen down (the pointer: mouse, touch, pen):
 
 - Pointer down *places* the pen: the hand travels to the down point at `PLACE_SPEED_M_S`
-  without recording, waits until the measured pen is there (`SETTLE_M`) and at least
-  `PATH_BUFFER_S` after the down arrived, and the episode's first sample is taken there.
+  without recording, waits until the measured pen is there (`SETTLE_M`, at most
+  `SETTLE_MAX_S`) and at least `PATH_BUFFER_S` after the down arrived, and the episode's
+  first sample is taken there.
 - The hand then follows the pointer's *path*: every point in order, replayed with the
   drawing's own timing (a replay clock in the front end's time base, advanced by the tick
   length). Where the drawing is faster than the cap `draw_speed_m_s`, the hand moves along
@@ -148,6 +149,7 @@ class Stroke:
     phase: str = "new"  # "new" (queued), "placing", "drawing", "settling"
     clock_s: float = 0.0  # replay clock (front-end time base) while drawing, s
     waited_s: float = 0.0  # time spent in the placing / settling phase, s
+    settle_s: float = 0.0  # time the hand has been at the down point while placing, s
     lifted: bool = False  # the pointer came up (its last point is queued)
     shift_s: float = 0.0  # pauses cut so far, s
 
@@ -394,10 +396,11 @@ class _Tick:
         if s.phase == "new":
             s = self._activate(s)
         if s.phase == "placing":
+            there_before = np.array_equal(self.hand, s.prev[1:])
             self.hand = _toward(self.hand, s.prev[1:], self.cfg.place_speed_m_s * dt_s)
-            s = replace(s, waited_s=s.waited_s + dt_s)
-            there = np.allclose(self.hand, s.prev[1:], atol=1e-9)
-            if there and s.waited_s >= PATH_BUFFER_S and (self._settled(pen_m) or s.waited_s >= SETTLE_MAX_S):
+            s = replace(s, waited_s=s.waited_s + dt_s, settle_s=s.settle_s + dt_s if there_before else 0.0)
+            settled = there_before and (self._settled(pen_m) or s.settle_s >= SETTLE_MAX_S)
+            if settled and s.waited_s >= PATH_BUFFER_S:
                 s = replace(s, phase="drawing", clock_s=s.prev[0], waited_s=0.0)
                 if self.recording:
                     self.origin, self.moved = self.hand.copy(), False  # the take begins here
