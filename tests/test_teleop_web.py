@@ -42,7 +42,9 @@ def test_binds_loopback_and_refuses_requests_without_the_token(pad):
     assert pad.server.socket.getsockname()[0] == "127.0.0.1"
     base = pad.origin
     for path in ("/", "/pad.js", "/view.jpg", "/ws", "/?token=wrong", f"/pad.js?token={pad.token}x"):
-        assert _status(base + path)[0] == 403, path
+        status, body = _status(base + path)
+        assert status == 403, path
+        assert b"Open the address that the recorder printed in its terminal" in body and b"?token=" in body
     status, body = _status(pad.url)
     assert status == 200 and b'<canvas id="board"' in body
     assert f"pad.js?token={pad.token}".encode() in body  # the page's own links carry the token
@@ -55,7 +57,9 @@ def test_websocket_needs_the_token_and_the_pads_own_origin(pad):
     from websockets.sync.client import connect
 
     ws_url = f"ws://127.0.0.1:{pad.port}/ws"
+    # the Origin must be the page's own: http:// + the Host the upgrade was sent to (here 127.0.0.1:port)
     for url, origin in ((ws_url, pad.origin), (f"{ws_url}?token={pad.token}", "http://evil.example"),
+                        (f"{ws_url}?token={pad.token}", f"http://localhost:{pad.port}"),
                         (f"{ws_url}?token={pad.token}", None)):
         with pytest.raises(InvalidStatus) as e:
             connect(url, origin=origin, open_timeout=5).close()
@@ -70,6 +74,23 @@ def test_websocket_needs_the_token_and_the_pads_own_origin(pad):
             events += pad.poll()
             time.sleep(0.01)
     assert events == [Command("start"), PointerEvent("down", (0.1, -0.05))]
+
+
+def test_access_urls_and_origin_rules():
+    from robot_app.teleop import access
+
+    lan = access.lan_addresses()
+    assert all(not ip.startswith("127.") for ip in lan)
+    assert access.page_urls("0.0.0.0", 8123, "T") == [f"http://{ip}:8123/?token=T" for ip in lan] + \
+        ["http://localhost:8123/?token=T"]
+    assert access.page_urls("192.0.2.7", 8123, "T") == ["http://192.0.2.7:8123/?token=T"]
+    assert access.origin_matches_host("http://192.0.2.7:8123", "192.0.2.7:8123")
+    assert access.origin_matches_host("http://LOCALHOST:8123", "localhost:8123")
+    assert not access.origin_matches_host("http://192.0.2.7:8124", "192.0.2.7:8123")
+    assert not access.origin_matches_host("https://192.0.2.7:8123", "192.0.2.7:8123")
+    assert not access.origin_matches_host(None, "192.0.2.7:8123") and not access.origin_matches_host("http://a", None)
+    assert access.token_ok("/x?token=T", "T") and not access.token_ok("/x?token=U", "T")
+    assert not access.token_ok("//[?token=T", "T")
 
 
 @pytest.mark.parametrize("text", ["", "nonsense", "[1, 2]", '{"type": "command", "name": "format_disk"}',
@@ -231,3 +252,146 @@ def test_a_tab_closed_while_recording_keeps_the_episode_after_the_grace_time(pad
     time.sleep(0.3)
     assert pad.poll() == [Command("partial")]
     assert pad.poll() == []  # once
+
+
+@NEEDS_BROWSER
+def test_the_pad_through_a_lan_address_records_and_a_second_tab_only_watches(tmp_path):
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    from robot_app.benchmarks.harness import pen_stroke
+    from robot_app.teleop.access import lan_addresses
+
+    lan = lan_addresses()
+    if not lan:
+        pytest.skip("this machine has no non-loopback IPv4 address")
+    cal = write_default_calibration(tmp_path / "board.json")
+    rec = Recorder("browser", ["--skill", "pad", "--calibration", cal, "--demos-dir", tmp_path / "demos",
+                               "--host", "0.0.0.0"], tmp_path)
+    folder = tmp_path / "demos" / "pad"
+    driver = chromium()
+    try:
+        urls = rec.urls
+        port = re.match(r"http://[^/]+:(\d+)/", urls[0]).group(1)
+        token = urls[0].rpartition("token=")[2]
+        assert urls == [f"http://{ip}:{port}/?token={token}" for ip in lan] + [f"http://localhost:{port}/?token={token}"]
+        status, board = _open_pad(driver, urls[0])  # through the LAN address, as from a tablet
+        first = driver.current_window_handle
+        drawn = pen_stroke(driver, board, [(-0.12, 0.1), (-0.05, 0.0), (0.02, 0.08)], _px_per_m(driver, board), 0.15,
+                           step_px=25)
+        WebDriverWait(driver, 60).until(lambda d: status.text.startswith("saved demo_000"))
+        # a second tab (through localhost) only watches: a notice, its strokes and keys do nothing
+        driver.switch_to.new_window("tab")
+        status2, board2 = _open_pad(driver, urls[-1])
+        notice = driver.find_element(By.ID, "viewonly")
+        WebDriverWait(driver, 10).until(lambda d: notice.is_displayed())
+        assert "another page controls" in notice.text
+        pen_stroke(driver, board2, [(0.1, -0.1), (0.15, 0.05)], _px_per_m(driver, board2), 0.3)
+        ActionChains(driver).send_keys("r").perform()
+        time.sleep(2.0)
+        assert sorted(p.name for p in folder.glob("demo_*.npz")) == ["demo_000.npz"]
+        # it takes control; the first tab then shows the notice
+        driver.find_element(By.ID, "takecontrol").click()
+        WebDriverWait(driver, 10).until(lambda d: not notice.is_displayed())
+        driver.switch_to.window(first)
+        WebDriverWait(driver, 10).until(lambda d: d.find_element(By.ID, "viewonly").is_displayed())
+        driver.switch_to.window(driver.window_handles[-1])
+        ActionChains(driver).send_keys("r").perform()  # R: redo deletes the demo saved last
+        WebDriverWait(driver, 20).until(lambda d: not (folder / "demo_000.npz").exists())
+        ActionChains(driver).send_keys(Keys.ESCAPE).perform()  # Esc: quit
+        code, err = rec.finish()
+        console = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+    finally:
+        driver.quit()
+        rec.kill()
+    assert code == 0, err
+    assert console == []
+    assert "redo: deleted demo_000.npz" in err
+    meta = json.loads((folder / "meta.json").read_text())
+    assert meta["episodes"] == [] and [e["file"] for e in meta["deleted_episodes"]] == ["demo_000.npz"]
+    assert meta["deleted_episodes"][0]["source"] == "browser"
+    assert len(drawn) > 2
+
+
+def test_hostile_clients_do_not_disturb_the_recording_terminal(tmp_path):
+    """Broken handshakes, a deeply nested message, an oversize one and a flood of 150k messages:
+    no traceback, bounded memory, one summary line, and the session still ends normally."""
+    import socket
+
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    rec = _start_recorder(tmp_path)
+    port, token = re.match(r"http://127\.0\.0\.1:(\d+)/\?token=(\S+)", rec.url).groups()
+    ws_url, origin = f"ws://127.0.0.1:{port}/ws?token={token}", f"http://127.0.0.1:{port}"
+
+    def rss_mb():
+        return int(re.search(r"VmRSS:\s+(\d+)", open(f"/proc/{rec.proc.pid}/status").read()).group(1)) / 1024
+
+    try:
+        for k in range(80):  # broken clients: garbage, a handshake without its key, a cut request, a broken path
+            with socket.create_connection(("127.0.0.1", int(port)), timeout=5) as s:
+                s.sendall([b"\x16\x03\x01\x02\x00garbage\r\n\r\n",
+                           f"GET /ws?token={token} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nOrigin: {origin}\r\n"
+                           f"Upgrade: websocket\r\nConnection: Upgrade\r\n\r\n".encode(),
+                           b"GET /ws?tok",
+                           f"GET //[?token={token} HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n".encode()][k % 4])
+                if k % 4 == 3:  # once 'process_request failed' and a traceback in the terminal; now a 403
+                    assert s.recv(100).startswith(b"HTTP/1.1 403")
+        with connect(ws_url, origin=origin, open_timeout=10) as ws:
+            ws.send("[" * 2000 + "]" * 2000)  # deep nesting: once a RecursionError in the terminal
+            ws.send('{"type": "pointer", "kind": "move", "u": ' + "[" * 1000 + "]" * 1000 + "}")
+        before = rss_mb()
+        with connect(ws_url, origin=origin, open_timeout=10) as ws:  # a flood: dropped over the budget, then cut
+            move = json.dumps({"type": "pointer", "kind": "move", "u": 0.01, "v": 0.02, "t_ms": 1.0})
+            try:
+                for _ in range(150_000):
+                    ws.send(move)
+            except ConnectionClosed:
+                pass
+        with connect(ws_url, origin=origin, open_timeout=10) as ws:  # the session took all that and is still live
+            ws.send(json.dumps({"type": "command", "name": "start"}))
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline:
+                msg = ws.recv(timeout=10)
+                msg = json.loads(msg) if isinstance(msg, str) else None
+                if isinstance(msg, dict) and msg.get("type") == "state" and msg["recording"]:
+                    break
+            grown = rss_mb() - before
+            assert msg["recording"]
+        with connect(ws_url, origin=origin, open_timeout=10) as ws:  # a message over the size bound closes it
+            ws.send("x" * 100_000)
+            with pytest.raises(ConnectionClosed) as closed:
+                for _ in range(10_000):
+                    ws.recv(timeout=10)
+            assert closed.value.rcvd.code == 1009  # "message too big"
+        with connect(ws_url, origin=origin, open_timeout=10) as ws:
+            ws.send(json.dumps({"type": "command", "name": "quit"}))
+            code, err = rec.finish()
+    finally:
+        rec.kill()
+    assert code == 0, err
+    assert "Traceback" not in err and "RecursionError" not in err, err
+    assert grown < 15, f"RSS grew {grown:.0f} MB over 150k messages"
+    summary = [line for line in err.splitlines() if line.startswith("pad: ignored ")]
+    assert len(summary) == 1 and "nested too deep" in summary[0], err
+    assert "over 1000/s" in summary[0], err
+    assert len([line for line in err.splitlines() if line.startswith("pad: ")]) < 10, err  # said once per kind
+
+
+def test_the_websocket_librarys_error_reports_are_counted_not_printed(capfd, monkeypatch):
+    said = []
+    monkeypatch.setattr(WebPad, "_http", lambda self, connection, request: 1 / 0)  # a failure inside the library
+    server = WebPad(BOARD, say=said.append)
+    server.start()
+    try:
+        for _ in range(5):
+            assert _status(server.url)[0] == 500
+    finally:
+        server.close()
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "ZeroDivisionError" not in err, err
+    assert said[0].startswith("pad: broken connection (process_request failed)")
+    assert said[-1] == "pad: ignored 5 x broken connection (process_request failed)"

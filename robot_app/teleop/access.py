@@ -70,8 +70,11 @@ def _bracket(host: str) -> str:
 
 
 def token_ok(request_path: str, token: str) -> bool:
-    """Whether a request path's ``?token=`` is the session token (constant-time compare)."""
-    given = parse_qs(urlsplit(request_path).query).get("token", [""])[0]
+    """Whether a request path's ``?token=`` is the session token (constant-time compare); False for a broken path."""
+    try:
+        given = parse_qs(urlsplit(request_path).query).get("token", [""])[0]
+    except ValueError:  # e.g. "//[" (an unclosed IPv6 host)
+        return False
     return hmac.compare_digest(given.encode(), token.encode())
 
 

@@ -14,8 +14,10 @@ notice and a "Take control" button, which sends the token and takes over).
 
 Hostile or broken clients cannot hurt the recording: a message longer than
 `MAX_MESSAGE_BYTES` closes its connection, one nested deeper than `MAX_NESTING` or not
-understood is ignored, commands beyond `MAX_COMMANDS_PER_S` per page are dropped, the input
-queue holds at most `MAX_QUEUED_EVENTS`, and the WebSocket library's own reports (broken
+understood is ignored, messages beyond `MAX_MESSAGES_PER_S` and commands beyond
+`MAX_COMMANDS_PER_S` per page are dropped (a page flooding at `FLOOD_FACTOR` times the
+budget is disconnected, so that it cannot starve the physics), the input queue holds at most
+`MAX_QUEUED_EVENTS`, and the WebSocket library's own reports (broken
 handshakes and the like) are counted instead of printed. Each kind of problem is said once,
 when first seen, and counted in one summary line when the pad closes.
 
@@ -52,6 +54,8 @@ COMMANDS = ("start", "stop", "discard", "redo", "quit")
 MAX_MESSAGE_BYTES = 4096  # a longer WebSocket message closes its connection (a pointer message is ~100 B)
 MAX_NESTING = 4  # JSON nested deeper than this is not a pad message: ignored before it is parsed
 MAX_COMMANDS_PER_S = 20  # commands from one page beyond this rate are dropped (counted)
+MAX_MESSAGES_PER_S = 1000  # messages from one page beyond this rate are dropped unread (counted; a pen sends <= 500)
+FLOOD_FACTOR = 5  # a page sending this many times the message budget within one second is disconnected
 MAX_QUEUED_EVENTS = 20000  # input waiting for the physics loop beyond this is dropped (counted)
 MAX_TRACE_INPUTS = 200000  # inputs kept for --trace (the newest)
 
@@ -162,6 +166,31 @@ class _TallyHandler(logging.Handler):
         self.tally.add(f"broken connection ({record.getMessage().split(':')[0][:60]})")
 
 
+class _Budget:
+    """One page's message and command counts in the current one-second window."""
+
+    def __init__(self):
+        self.start, self.messages, self.commands = time.monotonic(), 0, 0
+
+    def _window(self) -> None:
+        now = time.monotonic()
+        if now - self.start >= 1.0:
+            self.start, self.messages, self.commands = now, 0, 0
+
+    def message(self) -> str:
+        """``"ok"``, ``"drop"`` (over the budget) or ``"flood"`` (far over it)."""
+        self._window()
+        self.messages += 1
+        if self.messages > FLOOD_FACTOR * MAX_MESSAGES_PER_S:
+            return "flood"
+        return "ok" if self.messages <= MAX_MESSAGES_PER_S else "drop"
+
+    def command(self) -> bool:
+        self._window()
+        self.commands += 1
+        return self.commands <= MAX_COMMANDS_PER_S
+
+
 class WebPad:
     """Front end: the drawing pad server (start with `start`, stop with `close`).
 
@@ -244,16 +273,25 @@ class WebPad:
             if self.controller is None:
                 self.controller = ws
         sent_ink, sent_frame, period = (None, 0, None), None, 1.0 / SEND_HZ
-        rate = [time.monotonic(), 0]  # this page's command budget: window start, commands in it
+        rate = _Budget()
         try:
             ws.send(json.dumps({"type": "hello", "board_size_m": self.board_size_m}))
             next_send = time.monotonic()
             while True:
                 try:
                     text = ws.recv(timeout=max(0.0, next_send - time.monotonic()))
-                    self._receive(ws, text, rate)
                 except TimeoutError:
-                    pass
+                    text = None
+                if text is not None:
+                    verdict = rate.message()
+                    if verdict == "flood":
+                        self.tally.add(f"page sending over {FLOOD_FACTOR * MAX_MESSAGES_PER_S}/s, disconnected")
+                        ws.close(1008, "message flood")
+                        return
+                    if verdict == "ok":
+                        self._receive(ws, text, rate)
+                    else:
+                        self.tally.add(f"message over {MAX_MESSAGES_PER_S}/s from one page")
                 if time.monotonic() >= next_send:
                     next_send += period
                     sent_ink = self._send_state(ws, sent_ink)
@@ -270,7 +308,7 @@ class WebPad:
                 if self.controller is ws:
                     self.controller = None
 
-    def _receive(self, ws, text, rate) -> None:
+    def _receive(self, ws, text, rate: _Budget) -> None:
         msg, why = decode_message(text)
         if msg is None:
             self.tally.add(f"malformed message ({why})")
@@ -290,7 +328,7 @@ class WebPad:
             in_control = self.controller is ws
         if not in_control:
             return  # a page that watches: its input does nothing (it says so)
-        if isinstance(event, core.Command) and not self._command_allowed(rate):
+        if isinstance(event, core.Command) and not rate.command():
             self.tally.add(f"command over {MAX_COMMANDS_PER_S}/s")
             return
         try:
@@ -300,14 +338,6 @@ class WebPad:
             return
         if self.keep_inputs:
             self.inputs.append((time.time(), event.t_s if isinstance(event, core.PointerEvent) else None, event))
-
-    @staticmethod
-    def _command_allowed(rate) -> bool:
-        now = time.monotonic()
-        if now - rate[0] >= 1.0:
-            rate[0], rate[1] = now, 0
-        rate[1] += 1
-        return rate[1] <= MAX_COMMANDS_PER_S
 
     def _send_state(self, ws, sent_ink):
         with self.lock:
