@@ -350,6 +350,44 @@ def _report(sub):
 
 
 @subcommand
+def _studio(sub):
+    p = sub.add_parser("studio", help="one browser page: draw takes, learn them, watch the robot run the field")
+    p.add_argument("--skill", default="studio", help="skill name: demos/<skill>/, models/<skill>.pt (default: %(default)s)")
+    p.add_argument("--host", default="127.0.0.1", help="interface to bind; 0.0.0.0 for a tablet on the LAN "
+                                                       "(default: %(default)s)")
+    p.add_argument("--port", type=int_between(0, 65535), default=0, help="port (default: 0 = any free port)")
+    p.add_argument("--calibration", default="calibration/board.json",
+                   help="board calibration, made if missing (default: %(default)s)")
+    p.add_argument("--demos-dir", default="demos", help="root of the skill folders (default: %(default)s)")
+    p.add_argument("--models-dir", default="models", help="where the skill's model goes (default: %(default)s)")
+    p.add_argument("--runs-dir", default="runs", help="where executions are saved (default: %(default)s)")
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of training (default: 0)")
+    p.add_argument("--trace", help="write the live loops' tick stamps and the learn/run events here (JSON) at exit")
+
+    def run(args):
+        from pathlib import Path
+
+        from robot_app.io.paths import check_output_dir, check_output_file
+
+        for folder, flag in ((args.demos_dir, "--demos-dir"), (args.models_dir, "--models-dir"),
+                             (args.runs_dir, "--runs-dir")):
+            check_output_dir(folder, flag)
+        if args.trace:
+            check_output_file(args.trace, (".json",), "--trace")
+        from robot_app.teleop.run import start_views
+
+        camera = start_views("browser", False)[0]  # the camera view's process comes up while the rest loads
+        from robot_app.modes.studio import StudioRequest, run_studio
+
+        run_studio(StudioRequest(skill=args.skill, host=args.host, port=args.port,
+                                 calibration_path=Path(args.calibration), demos_root=Path(args.demos_dir),
+                                 models_root=Path(args.models_dir), runs_root=Path(args.runs_dir), seed=args.seed,
+                                 trace=Path(args.trace) if args.trace else None), camera=camera)
+
+    p.set_defaults(run=run)
+
+
+@subcommand
 def _demo(sub):
     p = sub.add_parser("demo", help="the main job end to end: calibrate, record a LASA shape, learn, execute, video")
     p.add_argument("--shape", help="LASA shape to record and learn (default: GShape; e.g. Sshape)")

@@ -30,8 +30,12 @@ def check_method(name: str, overrides=()) -> None:
 
 
 def fit(name: str, trajectories, units: str, seed: int = 0, overrides=(), log_path=None,
-        progress: bool = True, provenance=None):
-    """Fit method `name` to demonstrations; returns a model with the shared interface."""
+        progress: bool = True, provenance=None, on_progress=None):
+    """Fit method `name` to demonstrations; returns a model with the shared interface.
+
+    `on_progress` receives the Lyapunov presets' training-log rows as they are made
+    (`robot_app.ds.train.train`); the baselines do not call it.
+    """
     name = canonical(name)
     check_method(name, overrides)
     if name == "seds":
@@ -44,6 +48,7 @@ def fit(name: str, trajectories, units: str, seed: int = 0, overrides=(), log_pa
         from robot_app.ds.train import train
         preset = cfgmod.get_preset(name, overrides)
         preset.train.seed = seed
-        return train(trajectories, preset, units, log_path=log_path, progress=progress, provenance=provenance)
+        return train(trajectories, preset, units, log_path=log_path, progress=progress, provenance=provenance,
+                     on_progress=on_progress)
     model.provenance = {**(model.provenance or {}), **(provenance or {})}
     return model

@@ -404,7 +404,7 @@ def _lbfgs(net, params, batch_loss, val_loss, iterations: int, tc: cfgmod.TrainC
 
 
 def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progress: bool = True,
-          provenance=None) -> LyapunovDS:
+          provenance=None, on_progress=None) -> LyapunovDS:
     """Fit the DS of `preset` to demonstrations.
 
     Parameters
@@ -419,6 +419,9 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
         Where to write the CSV training log (phase, iteration, losses, learning rate, seconds).
     progress : bool
         Show a progress bar with the phase and loss on stderr.
+    on_progress : callable, optional
+        Called with every row of the training log as it is made: ``(phase, iteration,
+        training loss, validation loss, learning rate, seconds)`` (a live view of training).
 
     Returns
     -------
@@ -438,7 +441,7 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
     frozen = tc.freeze_g and net.n is not None
     plan = [("energy", tc.warmup_iterations), ("dynamics" if frozen else "joint", tc.iterations),
             ("rollout", tc.rollout_iterations if frozen else 0), ("finetune", tc.finetune_iterations if frozen else 0)]
-    log, phases = [], {}
+    log, phases = ProgressLog(on_progress), {}
     start = time.perf_counter()
     with tqdm(total=sum(n for _, n in plan), unit="it", file=sys.stderr, disable=not progress,
               leave=False, dynamic_ncols=True) as bar:
@@ -499,6 +502,19 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
         "description": preset.description,
     }
     return LyapunovDS(net, norm.goal, norm.scale, units, training=summary, provenance=provenance)
+
+
+class ProgressLog(list):
+    """The training log's rows; each appended row is also handed to `on_progress` (if given)."""
+
+    def __init__(self, on_progress=None):
+        super().__init__()
+        self.on_progress = on_progress
+
+    def append(self, row) -> None:
+        super().append(row)
+        if self.on_progress is not None:
+            self.on_progress(row)
 
 
 def _concat(a: Samples, b: Samples) -> Samples:

@@ -272,17 +272,12 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
             sim_s = scene.time_s
         loop_wall = time.perf_counter() - wall0
         a = ex.log.arrays()
-        per_start = [{"index": i, "label": labels[i], "start_board_m": starts[i].tolist(),
-                      **start_metrics(a, i, outcomes[i], rollouts[i], field, kin, config)} for i in range(len(starts))]
-        for i, st in enumerate(per_start):
-            report_failures(st, a["p_board_m"][a["start"] == i], cal.board)
+        per_start = start_summaries(a, starts, labels, outcomes, rollouts, field, kin, config, cal.board)
         skipped_list = [{"index_requested": i, "start_board_m": requested[i].tolist(), "reason": why}
                         for i, why in skipped]
         summary = run_summary(req, model, cal, scene_config, field, config, pushes, skipped_list, per_start, a,
                               sim_s, loop_wall)
-        write_npz_compressed_atomic(folder / "log.npz", **a, starts_board_m=starts, goal_board_m=field.goal_board_m,
-                                    **{f"rollout_{i:02d}_board_m": r for i, r in enumerate(rollouts)})
-        write_json_atomic(folder / "summary.json", summary)
+        write_run_files(folder, a, starts, field.goal_board_m, rollouts, summary)
         if req.video:
             summary["video"] = build_video(folder, a, starts, labels, field, demos_board, cal.board, scene_config,
                                            Path(req.model_path).name, req.video_per_start, req.workers, req.progress)
@@ -294,6 +289,22 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
         if req.report:
             write_reports(run.final, model, print_fn)
     return summary
+
+
+def start_summaries(a, starts, labels, outcomes, rollouts, field, kin, config, board) -> list:
+    """The ``starts`` entries of a run's summary: per-start figures, failures marked (`report_failures`)."""
+    per_start = [{"index": i, "label": labels[i], "start_board_m": np.asarray(starts[i]).tolist(),
+                  **start_metrics(a, i, outcomes[i], rollouts[i], field, kin, config)} for i in range(len(starts))]
+    for i, st in enumerate(per_start):
+        report_failures(st, a["p_board_m"][a["start"] == i], board)
+    return per_start
+
+
+def write_run_files(folder: Path, a: dict, starts, goal_board_m, rollouts, summary: dict) -> None:
+    """A run's ``log.npz`` (the log's arrays, the starts, the goal, the field's own rollouts) and ``summary.json``."""
+    write_npz_compressed_atomic(folder / "log.npz", **a, starts_board_m=starts, goal_board_m=goal_board_m,
+                                **{f"rollout_{i:02d}_board_m": r for i, r in enumerate(rollouts)})
+    write_json_atomic(folder / "summary.json", summary)
 
 
 def write_reports(folder: Path, model, print_fn) -> None:
@@ -351,10 +362,7 @@ def run_grid(req: ExecuteRequest, print_fn=print) -> dict:
     kept_starts = starts[kept]
     with RunFolder(req.runs_root, req.name, Path(req.model_path).stem, req.force) as run:
         folder = run.path
-        write_npz_compressed_atomic(folder / "log.npz", **a, starts_board_m=kept_starts,
-                                    goal_board_m=field.goal_board_m,
-                                    **{f"rollout_{i:02d}_board_m": r for i, r in enumerate(rollouts)})
-        write_json_atomic(folder / "summary.json", summary)
+        write_run_files(folder, a, kept_starts, field.goal_board_m, rollouts, summary)
         if req.video:
             demos_board = [placement.to_board(d) for d in model_demos(model)]
             summary["video"] = build_video(folder, a, kept_starts, [f"grid {i}" for i in kept], field, demos_board,

@@ -102,13 +102,14 @@ def check_overrides_finite(overrides) -> None:
 
 
 def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tuned", seed=0,
-          iterations=None, overrides=(), force=False, figure=False, progress=True, print_fn=print):
+          iterations=None, overrides=(), force=False, figure=False, progress=True, print_fn=print, on_progress=None):
     """Train, certify and save a model; returns it.
 
     Every argument and output path is checked, and the data read and checked, before training.
     The model, its training log and its figure are written under temporary names and moved
     into place together at the end: an interrupted or failed run leaves the old files (and
     no sidecar of a model that does not exist); an existing model is kept unless `force`.
+    `on_progress` receives the training-log rows as training makes them (`methods.fit`).
     """
     out = Path(out)
     paths = check_request(out, force, seed, iterations, overrides)
@@ -132,7 +133,7 @@ def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tun
     startup_s = seconds_since_process_start()  # interpreter, imports (torch) and data
     with StagedFiles(paths) as staged:
         model = methods.fit(preset_name, trajectories, units, seed=seed, overrides=overrides, log_path=staged["log"],
-                            progress=progress, provenance=provenance)
+                            progress=progress, provenance=provenance, on_progress=on_progress)
         print_fn(training_line(model, units))
         model.certificate = certify(model, trajectories, seed=seed)
         print_fn(format_certificate(model.certificate))

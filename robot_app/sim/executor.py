@@ -336,11 +336,34 @@ class Executor:
         self._v_cmd = step.v_cmd_board_m_s
         self.log.add(self.scene.time_s, start, phase, q, dq, step=step, p_cmd=p_cmd, v_field=v_field)
         self.scene.set_joint_velocities(self.servo.command(step.dq_cmd_rad_s, q))
+        self._advance()
+
+    def _advance(self):
+        """Step the physics one control tick and read the joints."""
         self.scene.step(self.substeps)
         self._read()
 
     def _read(self):
         self._q, self._dq = self.scene.joint_state()
+
+    def _hand_tick(self, start, target_world):
+        """One tick of the pen held by a person's hand (the arm compliant), logged as a push."""
+        T = self.kin.tip_pose(self._q)
+        self.log.add(self.scene.time_s, start, PUSH, self._q, self._dq, tip_world=T[:3, 3],
+                     uvw=self.board.world_to_board_uvw(T[:3, 3]), p_cmd=self.board.world_to_board(target_world))
+        self.scene.move_hand(target_world)
+        self._advance()
+
+    def grab(self):
+        """A hand takes the pen: the arm goes compliant, the virtual hand holds the pen where it is."""
+        self.scene.set_compliant(True)
+        self.scene.grab_pen(self.config.push_force_n)
+
+    def let_go(self):
+        """The hand lets go of a pen at rest; the servo re-anchors at the measured joints."""
+        self.scene.release_pen()
+        self.servo.reset(self._q)
+        self._v_cmd = np.zeros(2)
 
     def _track(self, start, phase, path, duration_s):
         """Follow ``path(t) -> (p_world, v_world)`` for `duration_s`."""
@@ -370,23 +393,23 @@ class Executor:
 
     def push(self, i, push: Push):
         """A person's hand displaces the pen by (du, dv) on the board; the arm is compliant meanwhile."""
-        cfg, scene = self.config, self.scene
-        scene.set_compliant(True)
-        scene.grab_pen(cfg.push_force_n)
+        cfg = self.config
+        self.grab()
         p0 = self.kin.tip_position(self._q)
         delta = self.board.velocity_board_to_world([push.du_m, push.dv_m])
         n = int(round(cfg.push_duration_s / self.dt_s))
         for k in range(n):
             target, _ = min_jerk(p0, p0 + delta, cfg.push_duration_s, (k + 1) * self.dt_s)
-            T = self.kin.tip_pose(self._q)
-            self.log.add(scene.time_s, i, PUSH, self._q, self._dq, tip_world=T[:3, 3],
-                         uvw=self.board.world_to_board_uvw(T[:3, 3]), p_cmd=self.board.world_to_board(target))
-            scene.move_hand(target)
-            scene.step(self.substeps)
-            self._read()
-        scene.release_pen()
-        self.servo.reset(self._q)
-        self._v_cmd = np.zeros(2)  # the hand let go of a pen at rest
+            self._hand_tick(i, target)
+        self.let_go()
+
+    def live_push(self, i, t_s):
+        """A push a person is making now (interactive front ends override this), run to its end.
+
+        Returns the `Push` it was (``t_s`` into the field phase, the hand's displacement), or
+        None when nobody holds the pen.
+        """
+        return None
 
     def run_field(self, i, pushes):
         """The field phase of start `i`; returns its outcome."""
@@ -399,6 +422,12 @@ class Executor:
             if pending and t >= pending[0].t_s - 1e-9:
                 pushed_at.append((len(self.log), pending[0]))
                 self.push(i, pending.pop(0))
+                t_rest = scene.time_s - t0
+                continue
+            k = len(self.log)
+            live = self.live_push(i, t)
+            if live is not None:
+                pushed_at.append((k, live))
                 t_rest = scene.time_s - t0
                 continue
             step = self.ctrl.field_step(self._q, self.field, smoothstep((t - t_rest) / cfg.ramp_s) if cfg.ramp_s else 1.0,
@@ -417,14 +446,18 @@ class Executor:
         p = self.kin.tip_position(self._q)
         self._track(i, REST, lambda t: (p, np.zeros(3)), self.config.rest_s)
 
-    def run(self, starts, q_hover, pushes=()) -> list:
-        """Execute every start; returns one outcome dict per start (the log is `self.log`)."""
-        self.scene.restart(q_hover[0])
+    def begin(self):
+        """Take over the arm where it is: the servo anchored at its joints, the pen's orientation held."""
         self.scene.set_pen_board_collision(False)
         self._read()
         self.servo.reset(self._q)
         self._v_cmd = np.zeros(2)  # last commanded in-plane velocity, m/s (the field looks half a tick ahead)
         self.ctrl.hold_orientation(self.kin.tip_pose(self._q)[:3, :3])
+
+    def run(self, starts, q_hover, pushes=()) -> list:
+        """Execute every start; returns one outcome dict per start (the log is `self.log`)."""
+        self.scene.restart(q_hover[0])
+        self.begin()
         for i, s in enumerate(starts):
             self.approach(i, np.asarray(s, dtype=float))
             self.results.append(self.run_field(i, pushes))

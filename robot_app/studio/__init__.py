@@ -1,0 +1,1 @@
+"""The studio: teach, learn and watch the robot draw, live, in one browser page."""

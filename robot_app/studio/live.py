@@ -1,0 +1,158 @@
+"""A learned field executed live on the simulated arm: the executor's controller, paced to the wall clock.
+
+`LiveExecutor` is `robot_app.sim.executor.Executor` (the controller, servo, phases and log of
+``execute``) with three additions: every control tick waits for the wall clock (`Pacer`), the
+front end gets a `LiveView` at the display rate, and a person may grab the pen during the
+field phase (`Hand`): the arm goes compliant and the virtual hand pulls the pen towards the
+pointer at up to `HAND_SPEED_M_S`, every tick logged as a push; on release the field takes
+over from where the pen was let go.
+"""
+
+import threading
+import time
+
+import numpy as np
+
+from robot_app.sim.executor import FIELD, PUSH, Executor, Push
+from robot_app.sim.review import INK_CONTACT_M
+from robot_app.teleop.core import BOARD_MARGIN_M, DRAW_SPEED_M_S
+from robot_app.teleop.realtime import LiveView
+
+HAND_SPEED_M_S = DRAW_SPEED_M_S  # a pushing hand follows the pointer at up to this speed, m/s
+MAX_LAG_S = 0.2  # further behind the wall clock than this, a loop drops the backlog (counted), s
+
+
+class Pacer:
+    """Keeps a loop of fixed ticks on the wall clock and stamps every tick.
+
+    Parameters
+    ----------
+    tick_s : float
+        Simulated time per tick, s.
+    clock, sleep : callables
+        Wall clock (s) and sleep (s).
+    """
+
+    def __init__(self, tick_s: float, max_lag_s: float = MAX_LAG_S, clock=time.perf_counter, sleep=time.sleep):
+        self.tick_s, self.max_lag_s, self.clock, self.sleep = float(tick_s), float(max_lag_s), clock, sleep
+        self.ticks, self.overruns = 0, 0
+        self.wall0 = self.last = None
+        self.epoch_s, self.work_s = [], []  # per tick: epoch time when its work ended, its work time (s)
+
+    def wait(self) -> None:
+        """End of one tick's work: stamp it, then sleep until the wall clock reaches its end."""
+        now = self.clock()
+        if self.wall0 is None:
+            self.wall0 = self.last = now
+        self.epoch_s.append(time.time())
+        self.work_s.append(now - self.last)
+        self.ticks += 1
+        target = self.wall0 + self.ticks * self.tick_s
+        if now - target > self.max_lag_s:
+            self.wall0 += now - target  # the machine could not keep up: drop the backlog
+            self.overruns += 1
+        elif target > now:
+            self.sleep(target - now)
+        self.last = self.clock()
+
+
+class Hand:
+    """Where a person's pointer holds the pen, shared between the page's thread and the loop."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._target = None
+
+    def set(self, p_board_m) -> None:
+        """The pointer is down at board point (2,) m, or None: released."""
+        with self._lock:
+            self._target = None if p_board_m is None else np.asarray(p_board_m, dtype=float)
+
+    def target(self):
+        with self._lock:
+            return self._target
+
+
+class StopExecution(Exception):
+    """The person stopped the execution (a new click, a mode switch, quitting)."""
+
+
+def step_towards(p, target, max_step: float) -> np.ndarray:
+    """`p` (2,) moved towards `target` (2,) by at most `max_step`."""
+    delta = np.asarray(target, dtype=float) - p
+    dist = float(np.linalg.norm(delta))
+    return p + (delta * (max_step / dist) if dist > max_step else delta)
+
+
+class LiveExecutor(Executor):
+    """`Executor` paced to the wall clock, showing itself, pushed by a person's hand.
+
+    Parameters
+    ----------
+    scene, kin, board, field, config
+        As for `Executor`.
+    hand : Hand
+        The pointer while a person holds the pen (field phase only).
+    show : callable (LiveView)
+        Receives the live view at `display_hz`.
+    run_id : int
+        The views' ``episode_id`` (the page starts a new ink layer when it changes).
+    stop : threading.Event
+        Set to stop the execution at the next tick (`StopExecution`).
+    """
+
+    def __init__(self, scene, kin, board, field, config, hand: Hand, show, run_id: int, stop: threading.Event,
+                 display_hz: float = 30.0):
+        super().__init__(scene, kin, board, field, config)
+        self.hand, self.show, self.run_id, self.stop = hand, show, run_id, stop
+        self.pacer = Pacer(self.dt_s)
+        self.every = max(1, int(round(1.0 / (display_hz * self.dt_s))))
+        self.ink, self.status = [], "approach"  # status: approach, running, pushed, resting
+        self._logged = 0  # log rows already looked at for ink
+
+    def _advance(self):
+        super()._advance()
+        self.pacer.wait()
+        if self.stop.is_set():
+            raise StopExecution()
+        if self.pacer.ticks % self.every == 0:
+            self.show(self.view())
+
+    def view(self) -> LiveView:
+        rows = self.log.rows
+        for k in range(self._logged, len(rows["w_board_m"])):
+            if abs(rows["w_board_m"][k]) <= INK_CONTACT_M and rows["phase"][k] in (FIELD, PUSH):
+                self.ink.append(rows["p_board_m"][k])
+        self._logged = len(rows["w_board_m"])
+        pen = self.board.world_to_board(self.kin.tip_position(self._q))
+        target = self.hand.target()
+        return LiveView(t_s=self.scene.time_s, q_rad=self._q, pen_board_m=pen,
+                        hand_board_m=pen if target is None else target, recording=False, episode_s=0.0,
+                        episode_id=self.run_id, ink_board_m=np.array(self.ink).reshape(-1, 2), saved=0,
+                        status=self.status)
+
+    def live_push(self, i, t_s):
+        if self.hand.target() is None:
+            return None
+        self.status = "pushed"
+        self.grab()
+        p0 = self.board.world_to_board(self.kin.tip_position(self._q))
+        half = self.board.size_m / 2 - BOARD_MARGIN_M
+        hand = p0.copy()
+        while (target := self.hand.target()) is not None:
+            hand = np.clip(step_towards(hand, target, HAND_SPEED_M_S * self.dt_s), -half, half)
+            self._hand_tick(i, self.board.board_to_world(hand))
+        self.let_go()
+        self.status = "running"
+        return Push(t_s, float(hand[0] - p0[0]), float(hand[1] - p0[1]), i)
+
+    def execute_from(self, start_board_m) -> dict:
+        """Approach `start_board_m` from where the pen is, run the field to the goal, rest; the outcome."""
+        self.begin()
+        self.status = "approach"
+        self.approach(0, np.asarray(start_board_m, dtype=float))
+        self.status = "running"
+        outcome = self.run_field(0, [])
+        self.status = "resting"
+        self.rest(0)
+        return outcome
