@@ -214,7 +214,7 @@ def _show(sub):
 BENCHMARK_SUITES = {"lasa": "robot_app.benchmarks.lasa", "record": "robot_app.benchmarks.record",
                     "execute": "robot_app.benchmarks.execute", "teleop": "robot_app.benchmarks.teleop",
                     "grid": "robot_app.benchmarks.grid", "learn": "robot_app.benchmarks.learn",
-                    "reference": "robot_app.benchmarks.reference"}
+                    "reference": "robot_app.benchmarks.reference", "studio": "robot_app.benchmarks.studio"}
 
 
 @subcommand

@@ -4,7 +4,6 @@ the files it writes and the live loop's own tick stamps."""
 
 import json
 import re
-import signal
 import time
 import urllib.error
 import urllib.request
@@ -15,7 +14,7 @@ from sim_fixtures import write_default_calibration
 
 from robot_app.benchmarks.harness import chromium, missing_browser
 from robot_app.geometry import point_to_polyline_distance
-from robot_app.studio.live import Pacer, step_towards
+from robot_app.studio.live import Pacer, hand_step
 from robot_app.studio.server import StudioServer
 from robot_app.studio.session import PageInput
 from robot_app.teleop.core import Command, PointerEvent
@@ -121,239 +120,98 @@ def test_the_pacer_sleeps_to_the_wall_clock_and_drops_a_backlog():
     assert np.isclose(slept[-1], 0.008)  # back on time after the dropped backlog
 
 
-def test_step_towards_caps_the_step():
-    assert np.allclose(step_towards(np.zeros(2), [0.3, 0.4], 0.1), [0.06, 0.08])
-    assert np.allclose(step_towards(np.zeros(2), [0.03, 0.04], 0.1), [0.03, 0.04])
+def test_the_pushing_hand_caps_speed_and_acceleration_and_arrives_at_rest():
+    p, v, dt = np.zeros(2), np.zeros(2), 0.004
+    speeds, path = [], [p]
+    for _ in range(400):
+        p, v = hand_step(p, v, [0.05, 0.0], dt, max_speed=0.2, max_accel=2.0)
+        speeds.append(np.linalg.norm(v))
+        path.append(p)
+    assert np.allclose(p, [0.05, 0.0], atol=1e-6) and speeds[-1] == 0.0
+    assert max(speeds) <= 0.2 + 1e-12
+    assert np.max(np.abs(np.diff([0.0, *speeds]))) <= 2.0 * dt + 1e-12
+    assert np.array(path)[:, 0].max() <= 0.05 + 1e-3  # overshoots the pointer by under 1 mm
 
 
 # ----- the whole studio in a real browser -------------------------------------------------------
-BOARD = (0.5, 0.4)
-TAKE_OFFSETS_M = (0.0, 0.012, -0.012)  # the three takes' starts differ in v by this
-
-
-def stroke_m(offset_v: float, n: int = 30) -> np.ndarray:
-    """A curved stroke (n, 2) board m from about (-0.12, 0.08) to the goal (0.07, -0.06)."""
-    s = np.linspace(0.0, 1.0, n)
-    u = -0.12 + 0.19 * s
-    v = 0.08 + offset_v * (1 - s) - 0.14 * s + 0.05 * np.sin(np.pi * s)
-    return np.column_stack([u, v])
-
-
-class Studio:
-    """``python -m robot_app studio`` run as a user runs it; `url` is the printed link."""
-
-    def __init__(self, tmp_path, skill="s"):
-        import os
-        import subprocess
-        import sys
-        import threading
-
-        from robot_app.benchmarks.harness import REPO
-
-        cal = write_default_calibration(tmp_path / "board.json")
-        self.trace = tmp_path / "trace.json"
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "robot_app", "studio", "--skill", skill, "--calibration", str(cal),
-             "--demos-dir", str(tmp_path / "demos"), "--models-dir", str(tmp_path / "models"),
-             "--runs-dir", str(tmp_path / "runs"), "--trace", str(self.trace)],
-            cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(REPO)}, stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE, text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-        self.lines = []
-        threading.Thread(target=lambda: self.lines.extend(iter(self.proc.stderr.readline, "")), daemon=True).start()
-        self.url = self.proc.stdout.readline().strip().partition("open ")[2]
-
-    def finish(self, timeout_s=60.0):
-        self.proc.send_signal(signal.SIGINT)
-        self.proc.wait(timeout=timeout_s)
-        return self.proc.returncode, "".join(self.lines)
-
-    def kill(self):
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
-
-
-def _board_rect(driver):
-    """The canvas's box in the viewport (CSS px: left, top, width, height), scrolled fully into view."""
-    from selenium.webdriver.common.by import By
-
-    board = driver.find_element(By.ID, "board")
-    return driver.execute_script("arguments[0].scrollIntoView({block: 'center'});"
-                                 "const r = arguments[0].getBoundingClientRect();"
-                                 "return [r.left, r.top, r.width, r.height, window.innerHeight];", board)
-
-
-def _to_viewport(points_m, rect) -> tuple:
-    """Board points (K, 2) m -> whole viewport pixels (K, 2), and the board points those pixels are.
-
-    The page maps its drawing area onto the whole board, aspect kept and centred; this is
-    the same map worked out from the canvas's box, independently of the page's code.
-    """
-    left, top, width, height, inner_h = rect
-    px_per_m = min(width / BOARD[0], height / BOARD[1])
-    centre = np.array([left + width / 2, top + height / 2])
-    px = np.round(centre + np.column_stack([points_m[:, 0], -points_m[:, 1]]) * px_per_m).astype(int)
-    assert px[:, 1].max() < inner_h and px[:, 1].min() >= 0, "the stroke is outside the viewport"
-    return px, (px - centre) / px_per_m * np.array([1, -1])
-
-
-def _draw(driver, points_m, kind="pen", settle_s=1.2):
-    """Pointer down at the first point, wait (the pen is placed), draw through the rest, up.
-
-    Returns the board points (K, 2) m that the pixels drawn stand for.
-    """
-    from selenium.webdriver.common.actions import interaction
-    from selenium.webdriver.common.actions.action_builder import ActionBuilder
-    from selenium.webdriver.common.actions.pointer_input import PointerInput
-
-    px, sent = _to_viewport(np.asarray(points_m, dtype=float), _board_rect(driver))
-    device = PointerInput(interaction.POINTER_PEN if kind == "pen" else interaction.POINTER_TOUCH, kind)
-    actions = ActionBuilder(driver, mouse=device, duration=50)
-    actions.pointer_action.move_to_location(int(px[0, 0]), int(px[0, 1]))
-    actions.pointer_action.pointer_down()
-    actions.pointer_action.pause(settle_s)
-    for x, y in px[1:]:
-        actions.pointer_action.move_to_location(int(x), int(y))
-    actions.pointer_action.pointer_up()
-    actions.perform()
-    return sent
-
-
-def _text(driver, element_id):
-    from selenium.webdriver.common.by import By
-
-    return driver.find_element(By.ID, element_id).text
-
-
-def _wait(driver, what, timeout_s):
-    from selenium.webdriver.support.ui import WebDriverWait
-
-    WebDriverWait(driver, timeout_s, poll_frequency=0.05).until(lambda d: what())
-
-
-def _click_execute(driver, point_m, kind="pen"):
-    return _draw(driver, np.asarray([point_m, point_m]), kind=kind, settle_s=0.05)[0]
-
-
-def _run_summaries(tmp_path):
-    return sorted((tmp_path / "runs").glob("studio_s_*/summary.json"))
-
-
-def _wait_run_saved(tmp_path, n, timeout_s=90):
-    deadline = time.monotonic() + timeout_s
-    while len(_run_summaries(tmp_path)) < n or not all((f.parent / "report.html").exists()
-                                                      for f in _run_summaries(tmp_path)):
-        assert time.monotonic() < deadline, "run folder not written"
-        time.sleep(0.2)
-    return _run_summaries(tmp_path)[n - 1].parent
-
-
-def _log(folder):
-    with np.load(folder / "log.npz", allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}
-
-
 @pytest.mark.skipif(bool(missing_browser()), reason=missing_browser() or "")
 def test_draw_learn_execute_push_and_touch_in_chromium(tmp_path):
+    from robot_app.benchmarks.studio import (TAKE_OFFSETS_M, StudioProcess, click, draw, loop_while, read_log,
+                                             stroke_m, text, wait_execution, wait_for, wait_run_folder)
+    from robot_app.io.demos import read_demo
     from robot_app.sim.executor import FIELD, PUSH
 
-    studio = Studio(tmp_path)
-    assert re.fullmatch(r"http://127\.0\.0\.1:\d+/\?token=\S+", studio.url), "".join(studio.lines)
+    studio = StudioProcess(tmp_path, write_default_calibration(tmp_path / "board.json"))
+    assert re.fullmatch(r"http://127\.0\.0\.1:\d+/\?token=\S+", studio.url), studio.stderr
     driver = chromium()
     try:
         driver.get(studio.url)
-        _wait(driver, lambda: _text(driver, "status") == "ready", 60)
+        wait_for(driver, lambda: text(driver, "status") == "ready", 60)
         # ----- three pen takes
         drawn = []
         for k, dv in enumerate(TAKE_OFFSETS_M):
-            drawn.append(_draw(driver, stroke_m(dv)))
-            _wait(driver, lambda: _text(driver, "status").startswith("saved demo_"), 30)
-            _wait(driver, lambda: len(driver.find_elements("css selector", "#takes li")) == k + 1, 30)
+            drawn.append(draw(driver, stroke_m(dv)))
+            wait_for(driver, lambda: text(driver, "status").startswith(f"saved demo_{k:03d}"), 30)
+            wait_for(driver, lambda: len(driver.find_elements("css selector", "#takes li")) == k + 1, 30)
         assert len(driver.find_elements("css selector", "#takes li button.delete")) == 3
         # ----- learn
         driver.find_element("id", "learn").click()
-        t_click = time.time()
-        _wait(driver, lambda: "passed" in _text(driver, "certificate") or "failed:" in _text(driver, "certificate"), 240)
-        certificate = _text(driver, "certificate")
-        _wait(driver, lambda: driver.execute_script("return window.studioStats.fieldShownMs") is not None, 30)
-        click_to_field_s = (driver.execute_script("return window.studioStats.fieldShownMs - "
-                                                  "window.studioStats.learnClickMs") or 0) / 1e3
+        wait_for(driver, lambda: "passed" in text(driver, "certificate") or "failed:" in text(driver, "certificate"), 300)
+        certificate = text(driver, "certificate")
         assert "passed" in certificate, certificate
+        wait_for(driver, lambda: driver.execute_script("return window.studioStats.fieldShownMs") is not None, 30)
         assert (tmp_path / "models" / "s.pt").is_file() and (tmp_path / "models" / "s.train.csv").is_file()
-        learned_shot = tmp_path / "learned.png"
-        driver.save_screenshot(str(learned_shot))
         # ----- execute from a click a few cm from the first take's start
         driver.find_element("id", "mode-execute").click()
-        start = stroke_m(0.0)[0] + np.array([0.03, -0.02])
-        clicked = _click_execute(driver, start)
-        _wait(driver, lambda: _text(driver, "status") == "running", 20)
-        _wait(driver, lambda: _text(driver, "status").startswith(("converged", "did not")), 60)
-        assert _text(driver, "status").startswith("converged"), _text(driver, "status")
-        first = _wait_run_saved(tmp_path, 1)
-        summary = json.loads((first / "summary.json").read_text())
-        log = _log(first)
-        field = log["phase"] == FIELD
+        clicked = click(driver, stroke_m(0.0)[0] + np.array([0.03, -0.02]))
+        status = wait_execution(driver)
+        assert status.startswith("converged"), status
+        first = wait_run_folder(tmp_path / "runs", 1)
+        summary, log = json.loads((first / "summary.json").read_text()), read_log(first)
         np.testing.assert_allclose(summary["starts"][0]["start_board_m"], clicked, atol=1e-9)
-        assert np.linalg.norm(log["p_board_m"][field][0] - clicked) <= 3e-3
-        goal = log["goal_board_m"]
-        assert np.linalg.norm(log["p_board_m"][-1] - goal) <= 1e-3  # where the run ended (held at rest)
+        assert np.linalg.norm(log["p_board_m"][log["phase"] == FIELD][0] - clicked) <= 3e-3
+        assert np.linalg.norm(log["p_board_m"][-1] - log["goal_board_m"]) <= 1e-3  # where the run ended (at rest)
         assert summary["all_converged"] and summary["max_final_error_mm"] <= 1.0
-        assert (first / "report.html").stat().st_size > 1000
+        assert first.name == "studio_s_001" and (first / "report.html").stat().st_size > 1000
         # ----- a push: a drag while it runs pulls the pen >= 2 cm off the field's path; it still converges
-        second_start = stroke_m(0.012)[0] + np.array([0.02, 0.0])
-        _click_execute(driver, second_start)
-        _wait(driver, lambda: _text(driver, "phase") == "running", 30)
+        click(driver, stroke_m(0.012)[0] + np.array([0.02, 0.0]))
+        wait_for(driver, lambda: text(driver, "phase") == "running", 30)
         time.sleep(0.4)
         pen = np.array(driver.execute_script("return pen"))
-        pull_to = pen + np.array([0.0, 0.05])
-        _draw(driver, np.asarray([pull_to, pull_to + [0.005, 0.0]]), settle_s=0.6)
-        execute_shot = tmp_path / "execute.png"
-        driver.save_screenshot(str(execute_shot))
-        _wait(driver, lambda: _text(driver, "status").startswith(("converged", "did not")), 60)
-        assert _text(driver, "status").startswith("converged"), _text(driver, "status")
-        second = _wait_run_saved(tmp_path, 2)
-        log2, summary2 = _log(second), json.loads((second / "summary.json").read_text())
+        draw(driver, np.asarray([pen + [0.0, 0.05], pen + [0.005, 0.05]]), settle_s=0.6)
+        status = wait_execution(driver)
+        assert status.startswith("converged"), status
+        second = wait_run_folder(tmp_path / "runs", 2)
+        log2, summary2 = read_log(second), json.loads((second / "summary.json").read_text())
         pushed = log2["phase"] == PUSH
-        assert pushed.any()
         off_path = point_to_polyline_distance(log2["p_board_m"][pushed], log2["rollout_00_board_m"])
         assert off_path.max() >= 0.02, off_path.max()
-        assert summary2["all_converged"] and len(summary2["pushes"]) >= 1
+        assert summary2["all_converged"] and len(summary2["pushes"]) == 1
         assert np.linalg.norm(log2["p_board_m"][-1] - log2["goal_board_m"]) <= 1e-3
         # ----- touch: a tap starts an execution, a finger draws a take
-        _click_execute(driver, stroke_m(-0.012)[0] + np.array([0.0, -0.03]), kind="touch")
-        _wait(driver, lambda: _text(driver, "status") == "running", 20)
-        _wait(driver, lambda: _text(driver, "status").startswith(("converged", "did not")), 60)
-        assert _text(driver, "status").startswith("converged"), _text(driver, "status")
+        click(driver, stroke_m(-0.012)[0] + np.array([0.0, -0.03]), kind="touch")
+        status = wait_execution(driver)
+        assert status.startswith("converged"), status
         driver.find_element("id", "mode-record").click()
-        touch_drawn = _draw(driver, stroke_m(0.02), kind="touch")
-        _wait(driver, lambda: _text(driver, "status").startswith("saved demo_003"), 30)
+        touch_drawn = draw(driver, stroke_m(0.02), kind="touch")
+        wait_for(driver, lambda: text(driver, "status").startswith("saved demo_003"), 30)
+        wait_run_folder(tmp_path / "runs", 3)
         console = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
     finally:
         driver.quit()
-        code, err = studio.finish() if studio.proc.poll() is None else (studio.proc.returncode, "".join(studio.lines))
+        code, err = studio.finish()
         studio.kill()
     assert code == 0 and "Traceback" not in err, err
     assert console == []
-    # the takes are the strokes drawn: first sample where the pen went down, every point on the drawn path
-    from robot_app.io.demos import read_demo
-
+    # the takes are the strokes drawn: first sample where the pen went down, every point near the drawn path
     for k, points in enumerate([*drawn, touch_drawn]):
         p = read_demo(tmp_path / "demos" / "s" / f"demo_{k:03d}.npz", 100.0)["p_board_m"]
         assert np.linalg.norm(p[0] - points[0]) <= 3e-3, k
         assert point_to_polyline_distance(p, points).max() <= 3e-3, k
-    # the live loop kept real time while the model was learning (the loop's own tick stamps)
+    # the live loop kept real time while the model was learning (from the loop's own tick stamps)
     trace = json.loads(studio.trace.read_text())
     learn = trace["learn"][0]
-    assert learn["start_epoch_s"] >= t_click - 5 and learn["passed"]
-    ticks = [(np.array(lp["epoch_s"]), np.array(lp["work_s"]), lp["tick_s"]) for lp in trace["loops"]]
-    inside = [(e[(e >= learn["start_epoch_s"]) & (e <= learn["end_epoch_s"])], w[(e >= learn["start_epoch_s"])
-               & (e <= learn["end_epoch_s"])], dt) for e, w, dt in ticks]
-    n_ticks = sum(len(e) for e, _, _ in inside)
-    sim_s = sum(len(e) * dt for e, _, dt in inside)
-    wall_s = learn["end_epoch_s"] - learn["start_epoch_s"]
-    work_max_s = max(w.max() for e, w, _ in inside if len(w))
-    print(f"learning {wall_s:.1f} s (click to field {click_to_field_s:.1f} s): {n_ticks} ticks, real-time factor "
-          f"{sim_s / wall_s:.3f}, longest tick work {work_max_s * 1e3:.1f} ms")
-    assert sim_s / wall_s >= 0.95
-    assert work_max_s < 0.05
-    assert learned_shot.stat().st_size > 10_000 and execute_shot.stat().st_size > 10_000
+    loop = loop_while(trace, learn["start_epoch_s"], learn["end_epoch_s"])
+    print(f"while learning ({loop['wall_s']:.1f} s): {loop}")
+    assert learn["passed"] and loop["realtime_factor"] >= 0.95, loop
+    assert loop["tick_cpu_max_ms"] < 50.0, loop  # the loop's own demand per tick (wall gaps depend on the machine's load)

@@ -9,7 +9,9 @@
 
 Each `Worker` is one spawned process (a fresh interpreter, no physics client or threads
 inherited) started with the studio and kept warm (torch and the simulator imported before the
-first job), at a lower scheduling priority than the live loop.
+first job), at a lower scheduling priority than the live loop: the loop's thread runs at
+`LOOP_NICE` where that is allowed, the workers at 0 (as other programs); else the workers step
+back to `WORKER_NICE_BEHIND`.
 """
 
 import contextlib
@@ -23,18 +25,28 @@ import numpy as np
 
 from robot_app.errors import UserError
 
-WORKER_NICE = 10  # worker processes yield the CPU to the live loop
+LOOP_NICE = -5  # the live loop's thread asks for this priority (needs the privilege; else the workers step back)
+WORKER_NICE_BEHIND = 5  # ... workers then run at this nice value instead of 0, behind the loop
 _progress = None  # the worker's end of the progress queue (set by `_init_worker`)
 
 
-def _init_worker(progress_queue, warm: str) -> None:
+def raise_loop_priority() -> bool:
+    """Give the calling thread (the live loop; Linux nice values are per thread) `LOOP_NICE`; False if not allowed."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, LOOP_NICE)
+    except (OSError, AttributeError):
+        return False
+    return True
+
+
+def _init_worker(progress_queue, warm: str, nice: int) -> None:
     from robot_app.signals import leave_interrupts_to_parent
 
     global _progress
     _progress = progress_queue
     leave_interrupts_to_parent()
-    try:
-        os.nice(WORKER_NICE)
+    try:  # a raised (negative) nice inherited from the loop's thread goes back; raising a nice value is always allowed
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
     except OSError:
         pass
     import torch
@@ -57,12 +69,12 @@ def _ready() -> bool:
 class Worker:
     """One warm worker process; `submit` a job function, read its streamed messages with `messages`."""
 
-    def __init__(self, name: str, warm: str = "torch"):
+    def __init__(self, name: str, warm: str = "torch", nice: int = 0):
         ctx = mp.get_context("spawn")
         self.name = name
         self.queue = ctx.Queue()
         self.pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_init_worker,
-                                        initargs=(self.queue, warm))
+                                        initargs=(self.queue, warm, nice))
         self.warm = self.pool.submit(_ready)
 
     def submit(self, fn, *args, **kwargs):

@@ -15,10 +15,11 @@ import numpy as np
 
 from robot_app.sim.executor import FIELD, PUSH, Executor, Push
 from robot_app.sim.review import INK_CONTACT_M
-from robot_app.teleop.core import BOARD_MARGIN_M, DRAW_SPEED_M_S
+from robot_app.teleop.core import BOARD_MARGIN_M
 from robot_app.teleop.realtime import LiveView
 
-HAND_SPEED_M_S = DRAW_SPEED_M_S  # a pushing hand follows the pointer at up to this speed, m/s
+HAND_SPEED_M_S = 0.2  # a pushing hand follows the pointer at up to this speed, m/s ...
+HAND_ACCEL_M_S2 = 2.0  # ... speeding up and slowing down at up to this (0.3 m/s from a standstill ran a joint 3 % over its limit), m/s^2
 MAX_LAG_S = 0.2  # further behind the wall clock than this, a loop drops the backlog (counted), s
 
 
@@ -37,15 +38,18 @@ class Pacer:
         self.tick_s, self.max_lag_s, self.clock, self.sleep = float(tick_s), float(max_lag_s), clock, sleep
         self.ticks, self.overruns = 0, 0
         self.wall0 = self.last = None
-        self.epoch_s, self.work_s = [], []  # per tick: epoch time when its work ended, its work time (s)
+        self.epoch_s, self.work_s, self.cpu_s = [], [], []  # per tick: epoch time its work ended, its wall and CPU time (s)
+        self._cpu = time.thread_time()
 
     def wait(self) -> None:
         """End of one tick's work: stamp it, then sleep until the wall clock reaches its end."""
-        now = self.clock()
+        now, cpu = self.clock(), time.thread_time()
         if self.wall0 is None:
             self.wall0 = self.last = now
         self.epoch_s.append(time.time())
         self.work_s.append(now - self.last)
+        self.cpu_s.append(cpu - self._cpu)
+        self._cpu = cpu
         self.ticks += 1
         target = self.wall0 + self.ticks * self.tick_s
         if now - target > self.max_lag_s:
@@ -77,11 +81,31 @@ class StopExecution(Exception):
     """The person stopped the execution (a new click, a mode switch, quitting)."""
 
 
-def step_towards(p, target, max_step: float) -> np.ndarray:
-    """`p` (2,) moved towards `target` (2,) by at most `max_step`."""
+def hand_step(p, v, target, dt_s: float, max_speed: float, max_accel: float) -> tuple:
+    """One tick of a hand moving towards `target`: speed and acceleration capped, arriving at rest.
+
+    Parameters
+    ----------
+    p, v : array (2,)
+        Hand position (m) and velocity (m/s) now.
+    target : array (2,)
+        Where the pointer is, m.
+
+    Returns
+    -------
+    p, v : array (2,)
+        After `dt_s`: the velocity turns towards the speed that still stops at the target
+        (``sqrt(2 a d)``, at most `max_speed`) by at most ``max_accel dt_s``.
+    """
     delta = np.asarray(target, dtype=float) - p
     dist = float(np.linalg.norm(delta))
-    return p + (delta * (max_step / dist) if dist > max_step else delta)
+    if dist < 1e-9:
+        return np.asarray(target, dtype=float), np.zeros(2)
+    want = delta / dist * min(max_speed, np.sqrt(2.0 * max_accel * dist), dist / dt_s)
+    dv = want - v
+    n = float(np.linalg.norm(dv))
+    v = v + (dv * (max_accel * dt_s / n) if n > max_accel * dt_s else dv)
+    return p + v * dt_s, v
 
 
 class LiveExecutor(Executor):
@@ -138,9 +162,13 @@ class LiveExecutor(Executor):
         self.grab()
         p0 = self.board.world_to_board(self.kin.tip_position(self._q))
         half = self.board.size_m / 2 - BOARD_MARGIN_M
-        hand = p0.copy()
+        hand, v = p0.copy(), np.zeros(2)
         while (target := self.hand.target()) is not None:
-            hand = np.clip(step_towards(hand, target, HAND_SPEED_M_S * self.dt_s), -half, half)
+            hand, v = hand_step(hand, v, np.clip(target, -half, half), self.dt_s, HAND_SPEED_M_S, HAND_ACCEL_M_S2)
+            self._hand_tick(i, self.board.board_to_world(hand))
+        while (speed := float(np.linalg.norm(v))) > 0:  # the pointer is up: the hand slows down, then lets go
+            v = v * (max(0.0, speed - HAND_ACCEL_M_S2 * self.dt_s) / speed)
+            hand = np.clip(hand + v * self.dt_s, -half, half)
             self._hand_tick(i, self.board.board_to_world(hand))
         self.let_go()
         self.status = "running"

@@ -96,6 +96,8 @@ class PageInput:
         self.placing, self.pending, self.recording = None, [], False
         self.view = None
         self.leave = threading.Event()
+        self.epoch_s, self.cpu_s = [], []  # per poll (one per tick): epoch time, the loop thread's CPU time since the last
+        self._cpu = None
 
     def push(self, event) -> None:
         with self.lock:
@@ -107,6 +109,11 @@ class PageInput:
         return self.placing is not None or self.recording
 
     def poll(self) -> list:
+        cpu = time.thread_time()
+        if self._cpu is not None:
+            self.epoch_s.append(time.time())
+            self.cpu_s.append(cpu - self._cpu)
+        self._cpu = cpu
         with self.lock:
             incoming, self.incoming = self.incoming, []
         out = []
@@ -214,9 +221,12 @@ class Studio:
 
     # ----- start and end ---------------------------------------------------------------------
     def start_workers(self) -> None:
-        from robot_app.studio.jobs import Worker
+        """The worker processes, behind the live loop (call from the loop's thread, before `run`)."""
+        from robot_app.studio.jobs import WORKER_NICE_BEHIND, Worker, raise_loop_priority
 
-        self.learner, self.jobs = Worker("learn"), Worker("runs", warm="sim")
+        self.trace["loop_priority_raised"] = raised = raise_loop_priority()
+        nice = 0 if raised else WORKER_NICE_BEHIND
+        self.learner, self.jobs = Worker("learn", nice=nice), Worker("runs", warm="sim", nice=nice)
         self.relay = threading.Thread(target=self._relay_progress, name="robot_app-studio-learn", daemon=True)
         self.relay.start()
 
@@ -258,12 +268,14 @@ class Studio:
                 session = TeleopSession(scene, self.kin, self.board, self.record_config, self.rt, writer,
                                         self.episode_info, [self.input], log=self._session_line)
                 self.saved_seen = 0
+                self.input.epoch_s, self.input.cpu_s, self.input._cpu = [], [], None
                 try:
                     session.run()
-                finally:
+                finally:  # the ticks as the session stamped them (end of work), their CPU time as the input saw it
                     tr = session.result.trace
                     self.trace["loops"].append({"kind": "teleop", "tick_s": 1.0 / self.record_config.rate_hz,
                                                 "epoch_s": tr["epoch_s"], "work_s": tr["work_s"],
+                                                "cpu_epoch_s": self.input.epoch_s, "cpu_s": self.input.cpu_s,
                                                 "overruns": session.result.overruns})
                 job, self.next_execution = self.next_execution, None
                 self.input.leave.clear()
@@ -313,7 +325,8 @@ class Studio:
             wall_s = time.perf_counter() - wall0
             pacer = ex.pacer
             self.trace["loops"].append({"kind": "execute", "tick_s": ex.dt_s, "epoch_s": pacer.epoch_s,
-                                        "work_s": pacer.work_s, "overruns": pacer.overruns})
+                                        "work_s": pacer.work_s, "cpu_epoch_s": pacer.epoch_s, "cpu_s": pacer.cpu_s,
+                                        "overruns": pacer.overruns})
         if outcome is None:
             return
         if outcome["converged"]:
@@ -327,6 +340,7 @@ class Studio:
         sim_s = pacer.ticks * ex.dt_s
         timing = {"simulated_s": sim_s, "wall_s": wall_s, "realtime_factor": sim_s / wall_s if wall_s > 0 else None,
                   "overruns": pacer.overruns, "max_work_ms": 1e3 * max(pacer.work_s, default=0.0),
+                  "max_cpu_ms": 1e3 * max(pacer.cpu_s, default=0.0),
                   "pushes_live": len(outcome["pushes"])}
         goal = job.field.goal_board_m
         req = ExecuteRequest(model_path=self.req.model_path, starts=(tuple(job.start_board_m.tolist()),),
