@@ -153,6 +153,32 @@ def test_indices_are_never_reused_and_learn_selects_by_file_index(tmp_path):
         load_demonstrations(folder, demos=[1])
 
 
+def test_show_and_execute_starts_follow_file_indices_after_a_gap(tmp_path):
+    from types import SimpleNamespace
+
+    from robot_app.board_model import model_demos
+    from robot_app.modes.show import summarize
+
+    folder = _skill(tmp_path / "s", n=3)
+    demoio.delete_demos(folder, [1])
+    rows, _ = summarize(folder)
+    assert [(r["file"], r["source"]) for r in rows] == [("demo_000.npz", SOURCES[0]), ("demo_002.npz", SOURCES[2])]
+    model = SimpleNamespace(provenance={"source": str(folder), "demos": [2, 1, 0]})  # trained before 1 went
+    starts = model_demos(model)
+    assert len(starts) == 2  # the deleted demo is skipped; the others keep their order and their stroke
+    np.testing.assert_array_equal(starts[0], _line(2, 22)["p_board_m"])
+    np.testing.assert_array_equal(starts[1], _line(0, 20)["p_board_m"])
+
+
+def test_record_force_starts_the_numbering_again(tmp_path):
+    folder = _skill(tmp_path / "s", n=3)
+    demoio.delete_demos(folder, [2])
+    with DemoWriter(folder, _meta(), force=True) as writer:  # record --force replaces the skill
+        assert writer.write_episode(_line(0, 20), {"source": "mouse"}).name == "demo_000.npz"
+    meta = _check_consistent(folder)
+    assert "deleted_episodes" not in meta and [e["file"] for e in meta["episodes"]] == ["demo_000.npz"]
+
+
 def test_delete_all_leaves_a_valid_empty_skill(tmp_path, capsys):
     folder = _skill(tmp_path / "demos" / "s")
     code, out, err = _run(capsys, ["demos", folder, "--delete", "3,0,2,1"])
@@ -194,7 +220,7 @@ def test_bad_index_deletes_nothing_and_is_one_line(tmp_path, capsys, text, probl
     assert _snapshot(folder) == before
 
 
-@pytest.mark.parametrize("indices", [[-1], [True], [1.0], ["1"], [], [0, 7], [2, 2]])
+@pytest.mark.parametrize("indices", [[-1], [True], [1.0], ["1"], [], [0, 7], [2, 2], 1, "1", None])
 def test_library_refuses_bad_indices_whole(tmp_path, indices):
     folder = _skill(tmp_path / "s")
     before = _snapshot(folder)
@@ -365,15 +391,33 @@ def test_delete_killed_between_steps_recovers_on_the_next_command(tmp_path, caps
         assert _snapshot(folder) == before
 
 
+def test_a_recording_completes_a_killed_delete_before_its_episode(tmp_path):
+    folder = _skill(tmp_path / "demos" / "s")
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    child = subprocess.run([sys.executable, "-c", KILLED_DELETE, "first-file", str(folder)], env=env,
+                           capture_output=True, text=True, timeout=120)
+    assert child.returncode == -signal.SIGKILL and (folder / demoio.DELETE_JOURNAL_NAME).exists()
+    with DemoWriter(folder, _meta()) as writer:
+        assert writer.write_episode(_line(1, 20), {"source": "mouse"}).name == "demo_004.npz"
+    meta = _check_consistent(folder)
+    assert [e["file"] for e in meta["episodes"]] == ["demo_001.npz", "demo_003_partial.npz", "demo_004.npz"]
+    assert [e["file"] for e in meta["deleted_episodes"]] == ["demo_000.npz", "demo_002.npz"]
+
+
 DEFERRED_DELETE = """
-import pathlib, sys, time
+import pathlib, signal, sys, time
 from robot_app.cli import main
 real_unlink = pathlib.Path.unlink
 
 def slow_unlink(self, missing_ok=False):
-    if self.name.startswith("demo_"):
+    if self.name == "demo_000.npz":
         print("unlinking", self.name, flush=True)
-        time.sleep(0.3)
+        deadline = time.monotonic() + 60
+        while not signal.sigpending() and time.monotonic() < deadline:
+            time.sleep(0.01)  # until the parent's signal has arrived, held back (not yet delivered)
+        print("pending", sorted(map(int, signal.sigpending())), flush=True)
+    elif self.name.startswith("demo_"):
+        print("unlinking", self.name, flush=True)
     real_unlink(self, missing_ok=missing_ok)
 
 pathlib.Path.unlink = slow_unlink
@@ -393,6 +437,6 @@ def test_ctrl_c_or_sigterm_during_a_delete_finishes_it_first(tmp_path, sig):
     proc.send_signal(sig)
     err = watch.finish(timeout_s=60)
     assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
-    assert "unlinking demo_002.npz" in watch.out  # the signal waited for the delete's end
+    assert f"pending [{int(sig)}]" in watch.out and "unlinking demo_002.npz" in watch.out  # held to the end
     assert [p.name for p in demoio.demo_files(folder, True)] == ["demo_003_partial.npz"]
     _check_consistent(folder)

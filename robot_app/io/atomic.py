@@ -66,6 +66,15 @@ def write_bytes_exclusive(path, data: bytes) -> None:
         os.unlink(tmp)
 
 
+def sync_folder(folder) -> None:
+    """Flush a folder's entries (the renames and removals done in it) to disk."""
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def write_json_atomic(path, obj) -> None:
     """Write `obj` as indented JSON, atomically."""
     write_bytes_atomic(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())

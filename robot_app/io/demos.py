@@ -34,7 +34,7 @@ import numpy as np
 
 from robot_app.ds.data import Trajectory
 from robot_app.errors import UserError, describe, file_error, reading
-from robot_app.io.atomic import npz_bytes, write_bytes_exclusive, write_json_atomic
+from robot_app.io.atomic import npz_bytes, sync_folder, write_bytes_exclusive, write_json_atomic
 from robot_app.io.calibration import utc_now
 from robot_app.io.lock import folder_lock
 from robot_app.signals import interrupts_deferred
@@ -396,7 +396,7 @@ def list_demos(folder) -> list:
     """One plain (JSON-ready) row per demo file of a skill folder, partial ones included, by index.
 
     A file that does not load is listed with its `problem` (and None figures), so that it can
-    be seen and deleted.
+    be seen and deleted. No lock is taken (a recording's loop is never held up by a listing).
 
     Returns
     -------
@@ -418,6 +418,8 @@ def list_demos(folder) -> list:
         try:
             a = read_demo(f, meta["sample_rate_hz"])
         except UserError as e:
+            if not f.exists():  # deleted since the folder was listed (a reader takes no lock)
+                continue
             row["problem"] = str(e)
         else:
             row.update(samples=int(len(a["t_s"])), duration_s=float(a["t_s"][-1] - a["t_s"][0]),
@@ -455,6 +457,8 @@ def delete_demos(folder, indices, wait: bool = True, on_wait=None) -> list:
         The files deleted, by index.
     """
     folder = Path(folder)
+    if isinstance(indices, (str, bytes, int, np.integer)) or not hasattr(indices, "__iter__"):
+        raise file_error(folder, f"demo indices {indices!r}: expected a list of whole numbers; nothing deleted")
     indices = list(indices)
     if not folder.is_dir():
         raise file_error(folder, "demo folder not found; nothing deleted")
@@ -465,6 +469,7 @@ def delete_demos(folder, indices, wait: bool = True, on_wait=None) -> list:
         doomed = _files_of(folder, indices)
         write_json_atomic(folder / DELETE_JOURNAL_NAME, {"schema": DELETE_SCHEMA, "deleted_utc": utc_now(),
                                                          "files": [f.name for f in doomed]})
+        sync_folder(folder)  # the decision is on disk before the first file goes
         finish_interrupted_delete(folder)
     return doomed
 
@@ -520,6 +525,7 @@ def finish_interrupted_delete(folder) -> None:
     for name in names:
         (folder / name).unlink(missing_ok=True)
     write_json_atomic(folder / META_NAME, meta_without(read_meta(folder), names, str(when)))
+    sync_folder(folder)  # the files are gone and meta.json rewritten before the journal goes
     journal.unlink()
 
 
