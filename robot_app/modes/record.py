@@ -13,8 +13,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
+from robot_app.progress import progress_bar
 from robot_app.errors import UserError
 from robot_app.io import calibration as calio
 from robot_app.io import demos as demoio
@@ -52,6 +52,8 @@ class RecordRequest:
     gui: bool = False
     progress: bool = True
     teleop_speed_m_s: float = 0.08  # teleop: hand speed of held keys, m/s
+    draw_speed_m_s: float = 0.3  # teleop: speed cap of the hand following a drawn path, m/s
+    stroke_per_episode: bool = True  # teleop: pointer down starts an episode, pointer up ends and saves it
     host: str = "127.0.0.1"  # browser pad: interface to bind
     port: int = 0  # browser pad: port (0: a free one)
     trace: Path = None  # teleop: write a timing trace (JSON) here, for benchmark teleop
@@ -188,7 +190,7 @@ def run_record(req: RecordRequest, views=None) -> dict:
     writer = demoio.DemoWriter(folder, session_meta(req, skill, cal, config, kin), force=req.force)
     try:
         with writer, Scene(scene_config) as scene, \
-                tqdm(total=total, desc=f"record {skill}", unit="sample", disable=not req.progress, file=sys.stderr) as bar:
+                progress_bar(total, f"record {skill}", "sample", disable=not req.progress) as bar:
             for g, q0 in zip(all_guides, q_starts):
                 buffer = EpisodeBuffer()
                 try:
