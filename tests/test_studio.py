@@ -73,35 +73,24 @@ def test_websocket_origin_must_match_the_host_the_page_came_from(server):
 
 
 class _View:
-    def __init__(self, pen):
-        self.pen_board_m = np.asarray(pen, dtype=float)
+    def __init__(self, recording):
+        self.recording = recording
 
 
-def test_pen_down_places_the_pen_before_the_take_starts_and_keeps_the_moves_in_order():
+def test_page_events_reach_the_core_in_order_and_leaving_waits_for_the_take():
     page = PageInput(lambda view: None)
-    page.show(_View([0.0, 0.0]))
-    down, moves = PointerEvent("down", (0.1, 0.05)), [PointerEvent("move", (0.1 + k * 0.01, 0.05)) for k in (1, 2)]
-    for ev in (down, *moves, PointerEvent("up", (0.12, 0.05))):
+    page.show(_View(False))
+    stroke = [PointerEvent("down", (0.1, 0.05), t_s=1.0), PointerEvent("move", (0.11, 0.05), t_s=1.02)]
+    for ev in stroke:
         page.push(ev)
-    assert page.poll() == [down]  # the hand drives there, no take yet
-    assert page.busy and page.poll() == []
-    page.show(_View([0.1, 0.0505]))  # the pen arrived (within PLACED_M)
-    assert page.poll() == [Command("start"), *moves, PointerEvent("up", (0.12, 0.05)), Command("stop")]
-    assert not page.busy
     page.leave.set()
+    assert page.poll() == stroke  # pen down: no quit
+    page.show(_View(True))
+    page.push(PointerEvent("up", (0.11, 0.05), t_s=1.05))
+    assert page.poll() == [PointerEvent("up", (0.11, 0.05), t_s=1.05)]  # the take is being finished
+    page.show(_View(False))  # saved
     assert page.poll() == [Command("quit")]
-
-
-def test_leaving_waits_for_the_take_in_progress():
-    page = PageInput(lambda view: None)
-    page.show(_View([0.1, 0.05]))
-    page.push(PointerEvent("down", (0.1, 0.05)))
-    page.leave.set()
-    assert page.poll() == [PointerEvent("down", (0.1, 0.05)), Command("start")]
-    page.push(PointerEvent("move", (0.11, 0.05)))
-    assert page.poll() == [PointerEvent("move", (0.11, 0.05))]  # recording: no quit yet
-    page.push(PointerEvent("up", (0.11, 0.05)))
-    assert page.poll() == [PointerEvent("up", (0.11, 0.05)), Command("stop"), Command("quit")]
+    assert len(page.epoch_s) == len(page.cpu_s) == 2  # every poll after the first is a stamped tick
 
 
 def test_the_pacer_sleeps_to_the_wall_clock_and_drops_a_backlog():
@@ -153,7 +142,13 @@ def test_draw_learn_execute_push_and_touch_in_chromium(tmp_path):
             drawn.append(draw(driver, stroke_m(dv)))
             wait_for(driver, lambda: text(driver, "status").startswith(f"saved demo_{k:03d}"), 30)
             wait_for(driver, lambda: len(driver.find_elements("css selector", "#takes li")) == k + 1, 30)
-        assert len(driver.find_elements("css selector", "#takes li button.delete")) == 3
+        # a fourth, unwanted take goes with its delete button (the others keep their names)
+        draw(driver, np.array([[0.1, 0.1], [0.12, 0.1], [0.14, 0.11]]))
+        wait_for(driver, lambda: len(driver.find_elements("css selector", "#takes li")) == 4, 30)
+        driver.find_elements("css selector", "#takes li button.delete")[3].click()
+        wait_for(driver, lambda: len(driver.find_elements("css selector", "#takes li")) == 3, 30)
+        assert sorted(f.name for f in (tmp_path / "demos" / "s").glob("demo_*.npz")) == \
+            ["demo_000.npz", "demo_001.npz", "demo_002.npz"]
         # ----- learn
         driver.find_element("id", "learn").click()
         wait_for(driver, lambda: "passed" in text(driver, "certificate") or "failed:" in text(driver, "certificate"), 300)
@@ -188,14 +183,22 @@ def test_draw_learn_execute_push_and_touch_in_chromium(tmp_path):
         assert off_path.max() >= 0.02, off_path.max()
         assert summary2["all_converged"] and len(summary2["pushes"]) == 1
         assert np.linalg.norm(log2["p_board_m"][-1] - log2["goal_board_m"]) <= 1e-3
-        # ----- touch: a tap starts an execution, a finger draws a take
+        # ----- the goal dragged 3 cm left; then a tap (touch) starts an execution, which ends there
+        goal = log2["goal_board_m"]
+        new_goal = draw(driver, np.asarray([goal, goal + [-0.01, 0.0], goal + [-0.02, 0.0], goal + [-0.03, 0.0]]),
+                        settle_s=0.2)[-1]
+        wait_for(driver, lambda: text(driver, "status").startswith("goal moved"), 30)
         click(driver, stroke_m(-0.012)[0] + np.array([0.0, -0.03]), kind="touch")
         status = wait_execution(driver)
         assert status.startswith("converged"), status
+        third = wait_run_folder(tmp_path / "runs", 3)
+        log3 = read_log(third)
+        np.testing.assert_allclose(log3["goal_board_m"], new_goal, atol=1e-9)
+        assert np.linalg.norm(log3["p_board_m"][-1] - new_goal) <= 1e-3
+        # ----- a finger draws a take
         driver.find_element("id", "mode-record").click()
         touch_drawn = draw(driver, stroke_m(0.02), kind="touch")
-        wait_for(driver, lambda: text(driver, "status").startswith("saved demo_003"), 30)
-        wait_run_folder(tmp_path / "runs", 3)
+        wait_for(driver, lambda: text(driver, "status").startswith("saved demo_004"), 30)
         console = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
     finally:
         driver.quit()
@@ -204,7 +207,7 @@ def test_draw_learn_execute_push_and_touch_in_chromium(tmp_path):
     assert code == 0 and "Traceback" not in err, err
     assert console == []
     # the takes are the strokes drawn: first sample where the pen went down, every point near the drawn path
-    for k, points in enumerate([*drawn, touch_drawn]):
+    for k, points in zip((0, 1, 2, 4), [*drawn, touch_drawn]):
         p = read_demo(tmp_path / "demos" / "s" / f"demo_{k:03d}.npz", 100.0)["p_board_m"]
         assert np.linalg.norm(p[0] - points[0]) <= 3e-3, k
         assert point_to_polyline_distance(p, points).max() <= 3e-3, k
@@ -212,6 +215,7 @@ def test_draw_learn_execute_push_and_touch_in_chromium(tmp_path):
     trace = json.loads(studio.trace.read_text())
     learn = trace["learn"][0]
     loop = loop_while(trace, learn["start_epoch_s"], learn["end_epoch_s"])
-    print(f"while learning ({loop['wall_s']:.1f} s): {loop}")
-    assert learn["passed"] and loop["realtime_factor"] >= 0.95, loop
-    assert loop["tick_cpu_max_ms"] < 50.0, loop  # the loop's own demand per tick (wall gaps depend on the machine's load)
+    print(f"while learning ({loop['wall_s']:.1f} s, loop priority raised: {trace['loop_priority_raised']}): {loop}")
+    assert learn["passed"]
+    assert loop["tick_cpu_max_ms"] < 50.0, loop  # the loop's own demand per tick, whatever else runs
+    assert loop["realtime_factor"] >= 0.95, loop

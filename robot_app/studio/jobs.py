@@ -49,9 +49,16 @@ def _init_worker(progress_queue, warm: str, nice: int) -> None:
         os.setpriority(os.PRIO_PROCESS, 0, nice)
     except OSError:
         pass
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot  # noqa: F401  (the field's image and the reports draw with it)
     import torch
 
     torch.set_num_threads(1)
+    if warm == "learn":
+        import robot_app.modes.learn  # noqa: F401
+        import robot_app.ds.train  # noqa: F401
     if warm == "sim":
         import robot_app.sim.scene  # noqa: F401  (pybullet, pinocchio)
         import robot_app.modes.execute  # noqa: F401
@@ -69,7 +76,7 @@ def _ready() -> bool:
 class Worker:
     """One warm worker process; `submit` a job function, read its streamed messages with `messages`."""
 
-    def __init__(self, name: str, warm: str = "torch", nice: int = 0):
+    def __init__(self, name: str, warm: str, nice: int = 0):
         ctx = mp.get_context("spawn")
         self.name = name
         self.queue = ctx.Queue()

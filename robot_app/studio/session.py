@@ -33,7 +33,6 @@ from robot_app.teleop import core
 from robot_app.teleop.web import parse_message
 
 RUN_ID_BASE = 1_000_000  # live views of executions carry episode ids from here (takes count from 0)
-PLACED_M = 1.5e-3  # a take starts once the placed pen is this close to where the pointer went down, m
 TAP_MAX_M = 0.01  # in execute mode, a pointer down and up within this distance is a click, m
 GHOST_SPACING_M = 0.002  # takes are sent to the page as polylines with vertices this far apart, m
 ROLLOUT_SPACING_M = 0.002  # ... and the field's own rollout too, m
@@ -81,22 +80,24 @@ class Execution:
 
 
 class PageInput:
-    """The physics loop's front end while no execution runs: page pointer events -> core events.
+    """The physics loop's front end while no execution runs: the page's pointer events, in order.
 
-    In record mode a pointer down places the pen without recording (the hand drives there);
-    once the pen is there the take starts, and the moves and the pointer up that arrived
-    meanwhile follow in order; pointer up ends and saves the take. `leave` makes the session
-    end (``quit``) as soon as no take is in progress.
+    The teleop core does the rest, as for the drawing pad: pointer down places the pen without
+    recording, the take follows the pointer's path, pointer up ends and saves it. `leave`
+    makes the session end (``quit``) as soon as no take is in progress. Every poll (one per
+    tick) is stamped with the epoch time and the loop thread's CPU time since the last one.
     """
+
+    pointer_source = "browser"  # the source recorded for the takes
 
     def __init__(self, on_view):
         self.on_view = on_view
         self.lock = threading.Lock()
         self.incoming = []
-        self.placing, self.pending, self.recording = None, [], False
+        self.down = False  # the pointer is down on the board
         self.view = None
         self.leave = threading.Event()
-        self.epoch_s, self.cpu_s = [], []  # per poll (one per tick): epoch time, the loop thread's CPU time since the last
+        self.epoch_s, self.cpu_s = [], []
         self._cpu = None
 
     def push(self, event) -> None:
@@ -105,8 +106,12 @@ class PageInput:
 
     @property
     def busy(self) -> bool:
-        """A take is being placed or recorded."""
-        return self.placing is not None or self.recording
+        """A take is being placed, drawn or finished."""
+        return self.down or (self.view is not None and self.view.recording)
+
+    def restamp(self) -> None:
+        """Start new tick stamps (a new session)."""
+        self.epoch_s, self.cpu_s, self._cpu = [], [], None
 
     def poll(self) -> list:
         cpu = time.thread_time()
@@ -115,32 +120,13 @@ class PageInput:
             self.cpu_s.append(cpu - self._cpu)
         self._cpu = cpu
         with self.lock:
-            incoming, self.incoming = self.incoming, []
-        out = []
-        for ev in incoming:
-            self._translate(ev, out)
-        if self.placing is not None and self.view is not None and \
-                np.linalg.norm(self.view.pen_board_m - self.placing) <= PLACED_M:
-            out += [core.Command("start"), *self.pending]
-            self.recording = not any(isinstance(e, core.Command) and e.name == "stop" for e in self.pending)
-            self.placing, self.pending = None, []
+            out, self.incoming = self.incoming, []
+        for ev in out:
+            if ev.kind in ("down", "up"):
+                self.down = ev.kind == "down"
         if self.leave.is_set() and not self.busy:
             out.append(core.Command("quit"))
         return out
-
-    def _translate(self, ev, out) -> None:
-        if ev.kind == "down":
-            if ev.p_board_m is None or self.busy:
-                return
-            self.placing, self.pending = np.asarray(ev.p_board_m, dtype=float), []
-            out.append(ev)  # the hand drives the pen there; nothing is recorded yet
-        elif self.placing is not None:
-            self.pending += [ev, core.Command("stop")] if ev.kind == "up" else [ev]
-        elif self.recording:
-            out.append(ev)
-            if ev.kind == "up":
-                out.append(core.Command("stop"))
-                self.recording = False
 
     def show(self, view) -> None:
         self.view = view
@@ -226,7 +212,7 @@ class Studio:
 
         self.trace["loop_priority_raised"] = raised = raise_loop_priority()
         nice = 0 if raised else WORKER_NICE_BEHIND
-        self.learner, self.jobs = Worker("learn", nice=nice), Worker("runs", warm="sim", nice=nice)
+        self.learner, self.jobs = Worker("learn", warm="learn", nice=nice), Worker("runs", warm="sim", nice=nice)
         self.relay = threading.Thread(target=self._relay_progress, name="robot_app-studio-learn", daemon=True)
         self.relay.start()
 
@@ -268,7 +254,7 @@ class Studio:
                 session = TeleopSession(scene, self.kin, self.board, self.record_config, self.rt, writer,
                                         self.episode_info, [self.input], log=self._session_line)
                 self.saved_seen = 0
-                self.input.epoch_s, self.input.cpu_s, self.input._cpu = [], [], None
+                self.input.restamp()
                 try:
                     session.run()
                 finally:  # the ticks as the session stamped them (end of work), their CPU time as the input saw it
@@ -422,26 +408,38 @@ class Studio:
 
     # ----- takes ------------------------------------------------------------------------------------
     def _publish_takes(self) -> None:
-        from robot_app.io.demos import demo_files, read_meta, read_demo
+        """The skill's takes (`list_demos`) and their pen paths (the ghosts) -> every page."""
+        from robot_app.io.demos import list_demos, read_demo, read_meta
 
         takes = []
-        folder = self.req.folder
-        if folder.is_dir() and demo_files(folder, include_partial=True):
-            rate = read_meta(folder)["sample_rate_hz"]
-            for f in demo_files(folder, include_partial=True):
-                try:
-                    a = read_demo(f, rate)
-                except UserError as e:
-                    takes.append({"file": f.name, "problem": str(e), "points": []})
-                    continue
-                p = a["p_board_m"]
-                takes.append({"file": f.name, "index": int(f.stem.split("_")[1]), "duration_s": float(a["t_s"][-1]),
-                              "path_length_mm": float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() * 1e3),
-                              "partial": f.stem.endswith("_partial"), "points": decimated(p, GHOST_SPACING_M)})
+        if self.req.folder.is_dir():
+            rows = list_demos(self.req.folder)
+            rate = read_meta(self.req.folder)["sample_rate_hz"] if rows else None
+            for row in rows:
+                points = []
+                if row["problem"] is None:
+                    try:
+                        points = decimated(read_demo(row["path"], rate)["p_board_m"], GHOST_SPACING_M)
+                    except UserError as e:  # deleted or spoilt since it was listed
+                        row["problem"] = str(e)
+                takes.append({k: row[k] for k in ("index", "file", "partial", "duration_s", "path_length_m",
+                                                  "problem")} | {"points": points})
         self.server.publish("takes", {"takes": takes})
 
     def _delete_take(self, index: int) -> None:
-        self.say("deleting takes needs robot_app.io.demos.delete_demos", "err")
+        """The delete button: `delete_demos` (all or nothing, under the skill's lock), then the new list."""
+        from robot_app.io.demos import delete_demos
+
+        if self.input.busy:
+            self.say("lift the pen first: a take is in progress", "err")
+            return
+        try:
+            deleted = delete_demos(self.req.folder, [index], wait=False)
+        except UserError as e:
+            self.say(f"not deleted: {' '.join(str(e).split())}", "err")
+            return
+        self.say(f"deleted {', '.join(p.name for p in deleted)}")
+        self._publish_takes()
 
     # ----- learning ---------------------------------------------------------------------------------
     def _model_is_newer(self, path: Path) -> bool:

@@ -92,8 +92,8 @@ function showTakes(list) {
   ol.replaceChildren(...list.map(t => {
     const li = document.createElement("li");
     li.textContent = t.problem ? `${t.file}: ${t.problem}` :
-      `${t.file}  ${t.duration_s.toFixed(1)} s  ${t.path_length_mm.toFixed(0)} mm${t.partial ? " (partial)" : ""}`;
-    if (t.index !== undefined) {
+      `${t.file}  ${t.duration_s.toFixed(1)} s  ${(1e3 * t.path_length_m).toFixed(0)} mm${t.partial ? " (partial)" : ""}`;
+    {
       const b = document.createElement("button");
       b.textContent = "delete"; b.className = "delete"; b.dataset.index = t.index;
       b.addEventListener("click", () => send({ type: "delete", index: t.index }));
