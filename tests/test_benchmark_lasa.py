@@ -140,3 +140,47 @@ def test_report_only_keeps_every_method_of_the_file(tmp_path, capsys):
     assert _run_report_only(tmp_path, "--preset", "tuned") == 2
     assert "would drop 8 of its rows (['accurate', 'seds'])" in capsys.readouterr().err
     assert len(json.loads((tmp_path / "results.json").read_text())["per_shape"]) == len(rows)
+
+
+def test_against_names_the_shapes_worse_by_more_than_their_seed_spread():
+    from robot_app.benchmarks.lasa import compare_to_baseline
+
+    def rows(seas_by_shape):
+        return [_full_row(shape, k, sea) for shape, seas in seas_by_shape.items() for k, sea in enumerate(seas)]
+
+    # A: +1 with a spread of 2 (kept); B: +3 with a spread of 1 (worse); C: lower (better); D: baseline only.
+    baseline = rows({"A": (8.0, 12.0), "B": (19.0, 21.0), "C": (30.0, 30.0), "D": (1.0, 1.0)})
+    new = rows({"A": (9.0, 13.0), "B": (22.0, 24.0), "C": (20.0, 20.0)})
+    c = compare_to_baseline(new, baseline, "tuned")
+    assert c["shapes"] == ["A", "B", "C"]
+    assert c["mean_new"] == pytest.approx((11.0 + 23.0 + 20.0) / 3)
+    assert c["mean_baseline"] == pytest.approx((10.0 + 20.0 + 30.0) / 3)
+    assert c["better"] == 1
+    # B's spread: both runs have std 1 over their two seeds.
+    assert c["worse"] == [("B", 23.0, 20.0, pytest.approx(1.0))]
+    # A one-seed baseline has no spread of its own: the new run's spread stands for the shape.
+    one_seed = [r for r in baseline if r["seed"] == 0]
+    assert [w[0] for w in compare_to_baseline(new, one_seed, "tuned")["worse"]] == ["A", "B"]
+    assert compare_to_baseline(new, [{**r, "method": "seds"} for r in baseline], "tuned") is None
+
+
+def test_report_only_against_a_baseline_prints_and_writes_the_list(tmp_path, capsys):
+    import json
+
+    def rows(sea_b):
+        out = [{**_full_row(shape, seed, sea), "method": "tuned"}
+               for shape, sea in (("Angle", 10.0), ("GShape", sea_b)) for seed in (0, 1)]
+        for r in out:
+            r["certificate"]["vdot_over_v_max"] = -0.1
+        return out
+
+    (tmp_path / "base").mkdir()
+    (tmp_path / "base" / "results.json").write_text(json.dumps({"means": {}, "per_shape": rows(20.0)}))
+    (tmp_path / "results.json").write_text(json.dumps({"means": {}, "per_shape": rows(25.0)}))
+    assert _run_report_only(tmp_path, "--against", str(tmp_path / "base")) == 0
+    printed = capsys.readouterr().out
+    assert "tuned: 17.5 against 15.0 on 2 shapes (+16.7 %)" in printed
+    assert "| GShape | 25.0 | 20.0 | +5.0 | 0.0 |" in printed
+    assert "| GShape | 25.0 | 20.0 | +5.0 | 0.0 |" in (tmp_path / "README.md").read_text()
+    assert _run_report_only(tmp_path, "--against", str(tmp_path / "missing.json")) == 2
+    assert "missing.json" in capsys.readouterr().err

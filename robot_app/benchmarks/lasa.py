@@ -57,6 +57,9 @@ def add_parser(suites):
                    help="override a setting of the Lyapunov presets, e.g. --set model.beta=0.2 (repeatable)")
     p.add_argument("--update", action="store_true",
                    help="keep --out's earlier results of other methods and shapes, replacing only the rows run now")
+    p.add_argument("--against", metavar="RESULTS_JSON",
+                   help="an earlier run's results.json (or its folder): print and report, per method, the 30-shape "
+                        "SEA mean against it and the shapes whose mean SEA got worse by more than their seed-to-seed spread")
     p.add_argument("--report-only", action="store_true",
                    help="no training: rebuild the table, latencies and figures from --out's results.json and models "
                         "(every row it holds; a selection that would drop some is refused)")
@@ -117,6 +120,7 @@ def main(args):
 
     check_output_dir(args.out, "--out")
     out = Path(args.out)
+    args.baseline = read_baseline(args.against) if args.against else None
     if args.report_only:
         return _report_only(out, args)
     shapes = chosen_shapes(args.shapes)
@@ -137,7 +141,7 @@ def main(args):
         earlier = _read_run(out)
         earlier_means = earlier.get("means", {})  # latencies of rows whose model files are elsewhere
         results, methods, shapes = _merge(earlier["per_shape"], results)
-    _write_outputs(out, results, methods, shapes, earlier_means)
+    _write_outputs(out, results, methods, shapes, earlier_means, args.baseline)
     return 0
 
 
@@ -159,7 +163,7 @@ def _report_only(out: Path, args) -> int:
         left_out = sorted({r["method"] for r in earlier["per_shape"]} - set(chosen[0])) or "some shapes or seeds"
         raise file_error(out / "results.json", f"--report-only would drop {len(earlier['per_shape']) - len(results)} "
                                                f"of its rows ({left_out}); leave out --preset/--shapes/--seeds to report them all")
-    _write_outputs(out, results, chosen[0], chosen[1], earlier.get("means", {}))
+    _write_outputs(out, results, chosen[0], chosen[1], earlier.get("means", {}), args.baseline)
     return 0
 
 
@@ -215,9 +219,12 @@ def _merge(earlier, new):
 
 def _read_run(out: Path) -> dict:
     """An earlier run's ``results.json`` in `out`: its ``per_shape`` results and per-method ``means``."""
+    return _read_results(out / "results.json")
+
+
+def _read_results(path: Path) -> dict:
     from robot_app.errors import file_error
 
-    path = out / "results.json"
     try:
         run = json.loads(path.read_text())
         run["per_shape"]
@@ -366,7 +373,7 @@ def _latencies(results, methods, out: Path, earlier_means=None) -> dict:
     return lat
 
 
-def _write_outputs(out: Path, results, methods, shapes, earlier_means=None):
+def _write_outputs(out: Path, results, methods, shapes, earlier_means=None, baseline=None):
     from robot_app.io.atomic import write_bytes_atomic, write_json_atomic
 
     results.sort(key=lambda r: (methods.index(r["method"]), shapes.index(r["shape"]), r.get("seed", 0)))
@@ -374,10 +381,15 @@ def _write_outputs(out: Path, results, methods, shapes, earlier_means=None):
     for m, us in _latencies(results, methods, out, earlier_means).items():
         means[m]["velocity_us"] = us
     write_json_atomic(out / "results.json", {"means": means, "per_shape": results})
+    comparison = None if baseline is None else against_report(results, baseline, methods)
     table = markdown_report(results, means, methods)
+    if comparison is not None:
+        table += "\n" + comparison
     write_bytes_atomic(out / "README.md", table.encode())
     print(summary_table(means, methods))
     print(time_table(means, methods))
+    if comparison is not None:
+        print(comparison)
     for m in methods:
         path = out / f"grid_{m}.png"
         first_seed = means[m]["seeds"][0]
@@ -388,6 +400,75 @@ def _write_outputs(out: Path, results, methods, shapes, earlier_means=None):
         _grid_figure(path, rows, out)
         print(f"wrote {path}")
     print(f"wrote {out / 'README.md'} and {out / 'results.json'}")
+
+
+def read_baseline(path_text: str) -> dict:
+    """The rows of an earlier run to compare against: ``{"path": ..., "per_shape": [...]}``.
+
+    `path_text` names a run's ``results.json`` or the folder holding it; a missing or unreadable
+    file is one error naming it.
+    """
+    path = Path(path_text)
+    path = path / "results.json" if path.is_dir() else path
+    return {"path": str(path), "per_shape": _read_results(path)["per_shape"]}
+
+
+def shape_sea(rows, method) -> dict:
+    """{shape: (mean SEA over seeds, std over seeds, seeds)} of one method's rows."""
+    by_shape = {}
+    for r in rows:
+        if r["method"] == method:
+            by_shape.setdefault(r["shape"], []).append(float(r["sea"]))
+    return {s: (float(np.mean(v)), float(np.std(v)), len(v)) for s, v in by_shape.items()}
+
+
+def seed_spread(std_a: float, n_a: int, std_b: float, n_b: int) -> float:
+    """A shape's seed-to-seed spread from two runs: the root mean square of their stds over seeds,
+    leaving out a run of one seed (whose std says nothing); 0 if both have one seed."""
+    parts = [std for std, n in ((std_a, n_a), (std_b, n_b)) if n > 1]
+    return float(np.sqrt(np.mean(np.square(parts)))) if parts else 0.0
+
+
+def compare_to_baseline(results, baseline_rows, method) -> dict | None:
+    """One method's per-shape SEA against the same method in `baseline_rows` (None if it has none).
+
+    Returns the shapes both runs have, the SEA mean over them in each run (mean over shapes of
+    each shape's mean over seeds), and ``worse``: rows (shape, new mean, baseline mean, spread)
+    of the shapes whose mean SEA rose by more than their seed-to-seed spread (`seed_spread`).
+    """
+    new, old = shape_sea(results, method), shape_sea(baseline_rows, method)
+    shapes = [s for s in new if s in old]
+    if not shapes:
+        return None
+    worse = []
+    for s in shapes:
+        spread = seed_spread(new[s][1], new[s][2], old[s][1], old[s][2])
+        if new[s][0] - old[s][0] > spread:
+            worse.append((s, new[s][0], old[s][0], spread))
+    return {"shapes": shapes, "mean_new": float(np.mean([new[s][0] for s in shapes])),
+            "mean_baseline": float(np.mean([old[s][0] for s in shapes])),
+            "better": sum(new[s][0] < old[s][0] for s in shapes), "worse": worse}
+
+
+def against_report(results, baseline: dict, methods) -> str:
+    """Markdown: per method, the SEA mean against the baseline run and the shapes that got worse."""
+    parts = [f"## Against {baseline['path']}", "",
+             "Per method: the mean over the shapes both runs have of each shape's SEA/demo mean over seeds "
+             "(mm²), and the shapes whose mean got worse by more than their seed-to-seed spread (the root "
+             "mean square of the two runs' standard deviations over seeds).", ""]
+    for m in methods:
+        c = compare_to_baseline(results, baseline["per_shape"], m)
+        if c is None:
+            parts += [f"- {m}: not in the baseline", ""]
+            continue
+        parts.append(f"- {m}: {c['mean_new']:.1f} against {c['mean_baseline']:.1f} on {len(c['shapes'])} shapes "
+                     f"({100 * (c['mean_new'] / c['mean_baseline'] - 1):+.1f} %), lower on {c['better']}; "
+                     f"worse by more than the spread: {len(c['worse'])}")
+        if c["worse"]:
+            parts += ["", "| shape | SEA now | SEA baseline | change | spread |", "|---|---|---|---|---|"]
+            parts += [f"| {s} | {a:.1f} | {b:.1f} | {a - b:+.1f} | {sp:.1f} |" for s, a, b, sp in c["worse"]]
+        parts.append("")
+    return "\n".join(parts)
 
 
 def _pm(a: dict, key: str, fmt: str) -> str:
