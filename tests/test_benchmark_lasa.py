@@ -184,3 +184,26 @@ def test_report_only_against_a_baseline_prints_and_writes_the_list(tmp_path, cap
     assert "| GShape | 25.0 | 20.0 | +5.0 | 0.0 |" in (tmp_path / "README.md").read_text()
     assert _run_report_only(tmp_path, "--against", str(tmp_path / "missing.json")) == 2
     assert "missing.json" in capsys.readouterr().err
+
+
+def test_report_only_computes_a_metric_missing_from_older_rows_from_their_model_files(tmp_path, capsys):
+    import json
+
+    from robot_app.cli import main
+
+    args = ["benchmark", "lasa", "--shapes", "Line", "--preset", "tuned", "--seeds", "0", "--jobs", "1",
+            "--out", str(tmp_path)] + [a for q in QUICK for a in ("--set", q)]
+    assert main(args) == 0
+    path = tmp_path / "results.json"
+    run = json.loads(path.read_text())
+    row = run["per_shape"][0]
+    measured = row["frechet"], [d["frechet"] for d in row["per_demo"]]
+    assert 0 < measured[0] < 100  # mm: the reproductions of a quick fit run near their demos
+    for r in [row, *row["per_demo"]]:
+        del r["frechet"]
+    path.write_text(json.dumps(run))
+    assert _run_report_only(tmp_path) == 0
+    assert "computed frechet for rows written before the metric existed" in capsys.readouterr().out
+    again = json.loads(path.read_text())["per_shape"][0]
+    assert (again["frechet"], [d["frechet"] for d in again["per_demo"]]) == measured
+    assert again["sea"] == row["sea"]

@@ -5,7 +5,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from robot_app.ds.data import Trajectory
-from robot_app.ds.metrics import demo_metrics, dtw_distance, rms_norm, swept_error_area
+from robot_app.ds.metrics import demo_metrics, dtw_distance, frechet_distance, rms_norm, swept_error_area
 from robot_app.ds.rollout import reproduce, rollout
 
 
@@ -53,6 +53,30 @@ def test_dtw_matches_a_plain_double_loop():
     assert dtw_distance(a, b) == pytest.approx(acc[13, 9])
 
 
+def test_frechet_of_retimed_copies_is_zero_and_of_offset_paths_the_offset():
+    s = np.linspace(0, 1, 30)
+    a = np.stack([s, 0 * s], axis=1)
+    assert frechet_distance(a, np.concatenate([a[:1], a[:1], a])) == pytest.approx(0.0)
+    assert frechet_distance(a, a + [0.0, 0.1]) == pytest.approx(0.1)
+    # A detour of height 0.5 midway: the leash must reach its top from the straight path.
+    bump = a.copy()
+    bump[15, 1] = 0.5
+    assert frechet_distance(a, bump) == pytest.approx(0.5)
+
+
+def test_frechet_matches_a_plain_double_loop():
+    rng = np.random.default_rng(4)
+    a, b = rng.normal(size=(13, 2)), rng.normal(size=(9, 2))
+    acc = np.full((14, 10), np.inf)
+    acc[0, 0] = 0
+    for i in range(1, 14):
+        for j in range(1, 10):
+            c = np.linalg.norm(a[i - 1] - b[j - 1])
+            acc[i, j] = max(c, min(acc[i - 1, j - 1], acc[i - 1, j], acc[i, j - 1]))
+    assert frechet_distance(a, b) == pytest.approx(acc[13, 9])
+    assert frechet_distance(a, b) == pytest.approx(frechet_distance(b, a))
+
+
 def test_rms_norm():
     assert rms_norm([[3.0, 4.0], [0.0, 0.0]]) == pytest.approx(np.sqrt(12.5))
 
@@ -89,4 +113,5 @@ def test_demo_metrics_of_an_exact_model_are_zero():
     assert m["vrmse_demo"] == pytest.approx(0.0, abs=1e-12)
     assert m["vrmse_repro"] < 1e-6
     assert m["dtw"] < 1e-5
+    assert m["frechet"] < 1e-6
     assert m["final_dist"] == pytest.approx(np.linalg.norm(x[-1]), rel=1e-6)

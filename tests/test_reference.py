@@ -41,7 +41,7 @@ def test_pull_brings_an_offset_start_back_onto_the_demo_at_the_gain():
 
 
 def test_means_are_ordered_best_sea_first():
-    rows = [{"shape": s, "bandwidth_mm": h, "gain_per_s": g, "sea": sea, "vrmse_demo": 1.0, "dtw": 2.0,
+    rows = [{"shape": s, "bandwidth_mm": h, "gain_per_s": g, "sea": sea, "vrmse_demo": 1.0, "dtw": 2.0, "frechet": 1.5,
              "final_dist": 0.5} for s, h, g, sea in [("A", 1, 0, 10.0), ("B", 1, 0, 30.0), ("A", 2, 3, 5.0),
                                                      ("B", 2, 3, 15.0)]]
     means = means_by_setting(rows)
@@ -55,5 +55,5 @@ def test_benchmark_reference_scores_every_setting_on_a_shape(tmp_path):
     assert proc.returncode == 0, proc.stderr
     r = json.loads((out / "results.json").read_text())
     assert sorted((m["bandwidth_mm"], m["gain_per_s"]) for m in r["means"]) == sorted(SETTINGS)
-    assert all(np.isfinite(m[k]) and m[k] >= 0 for m in r["means"] for k in ("sea", "vrmse_demo", "dtw"))
+    assert all(np.isfinite(m[k]) and m[k] >= 0 for m in r["means"] for k in ("sea", "vrmse_demo", "dtw", "frechet"))
     assert "| Line |" in (out / "table.md").read_text()

@@ -27,7 +27,7 @@ PAPER_LENGTH_SCALE = 10.0  # the paper's figures fit lengths x10 with SEA summed
 PAPER_ROW = {"seds": "SEDS", "clfdm": "CLF-DM", "tuned": "proposed (paper)", "faithful": "proposed (paper)",
              "paper": "proposed (paper)"}  # which Table I row each of our methods corresponds to
 
-METRIC_KEYS = ("sea", "vrmse_demo", "vrmse_repro", "dtw", "final_dist")
+METRIC_KEYS = ("sea", "vrmse_demo", "vrmse_repro", "dtw", "frechet", "final_dist")
 MEAN_KEYS = METRIC_KEYS + ("sea_sum", "train_s")  # averaged over shapes per seed, then mean +- std over seeds
 DEFAULT_SEEDS = (0, 1, 2)
 EXECUTORS = ("process", "ray")
@@ -163,8 +163,37 @@ def _report_only(out: Path, args) -> int:
         left_out = sorted({r["method"] for r in earlier["per_shape"]} - set(chosen[0])) or "some shapes or seeds"
         raise file_error(out / "results.json", f"--report-only would drop {len(earlier['per_shape']) - len(results)} "
                                                f"of its rows ({left_out}); leave out --preset/--shapes/--seeds to report them all")
+    filled = fill_missing_metrics(results, out)
+    if filled:
+        print(f"computed {', '.join(sorted(filled))} for rows written before the metric existed, from their model files")
     _write_outputs(out, results, chosen[0], chosen[1], earlier.get("means", {}), args.baseline)
     return 0
+
+
+def fill_missing_metrics(results, out: Path) -> set:
+    """Give rows that lack a metric of `METRIC_KEYS` (written before it existed) that metric.
+
+    Each such row whose model file is in `out` is reproduced and evaluated again with the
+    benchmark's own code (`reproduce`, `evaluate`); only the missing keys are set, per demo
+    and as the row's mean. Rows without a model file keep the gap (their tables show NaN).
+    Returns the names of the metrics filled in.
+    """
+    from robot_app.ds import load_model
+    from robot_app.ds.lasa import load_shape
+    from robot_app.ds.metrics import evaluate
+    from robot_app.ds.rollout import reproduce
+
+    filled = set()
+    for r in results:
+        missing = [k for k in METRIC_KEYS if k not in r]
+        if not missing or not model_file(out, r).exists():
+            continue
+        model, trajectories = load_model(model_file(out, r)), load_shape(r["shape"])
+        for demo, new in zip(r["per_demo"], evaluate(model, trajectories, reproduce(model, trajectories))):
+            demo.update({k: new[k] for k in missing})
+        r.update({k: float(np.mean([d[k] for d in r["per_demo"]])) for k in missing})
+        filled.update(missing)
+    return filled
 
 
 def parse_seeds(text: str) -> list:
@@ -315,7 +344,8 @@ def method_means(results, method) -> dict:
     per_seed = []
     for k in seeds:
         mine = [r for r in rows if r.get("seed", 0) == k]
-        m = {key: float(np.mean([r[key] for r in mine])) for key in MEAN_KEYS}
+        # a metric added after some rows were written is NaN for a seed that has such rows
+        m = {key: float(np.mean([r.get(key, math.nan) for r in mine])) for key in MEAN_KEYS}
         m["paper_sea"] = PAPER_LENGTH_SCALE**2 * m["sea_sum"]
         m["paper_vrmse"] = PAPER_LENGTH_SCALE * m["vrmse_demo"]
         per_seed.append(m)
@@ -477,14 +507,15 @@ def _pm(a: dict, key: str, fmt: str) -> str:
 
 
 def summary_table(means, methods) -> str:
-    head = ("| method | seeds | SEA/demo mm² | SEA sum mm² | Vrmse demo mm/s | Vrmse repro mm/s | DTW mm | final mm | "
-            "train s | cert ok | min conv % | velocity µs | paper conv. SEA | paper conv. Vrmse | paper's Table I |")
-    sep = "|" + "---|" * 15
+    head = ("| method | seeds | SEA/demo mm² | SEA sum mm² | Vrmse demo mm/s | Vrmse repro mm/s | DTW mm | Fréchet mm | "
+            "final mm | train s | cert ok | min conv % | velocity µs | paper conv. SEA | paper conv. Vrmse | paper's Table I |")
+    sep = "|" + "---|" * 16
     rows = [head, sep]
     for m in methods:
         a = means[m]
         rows.append(f"| {m} | {len(a['seeds'])} | {_pm(a, 'sea', '.1f')} | {_pm(a, 'sea_sum', '.0f')} | "
                     f"{_pm(a, 'vrmse_demo', '.2f')} | {_pm(a, 'vrmse_repro', '.2f')} | {_pm(a, 'dtw', '.0f')} | "
+                    f"{_pm(a, 'frechet', '.2f')} | "
                     f"{_pm(a, 'final_dist', '.3f')} | {a['train_s']:.1f} | {a['cert_passed']}/{a['models']} | "
                     f"{100 * a['converged_min']:.1f} | {a.get('velocity_us', math.nan):.0f} | {a['paper_sea']:.3g} | "
                     f"{a['paper_vrmse']:.1f} | {_paper_cell(m)} |")
@@ -550,21 +581,21 @@ def markdown_report(results, means, methods) -> str:
     for m in methods:
         parts += [f"## {m}", "", f"Mean over seeds {means[m]['seeds']} and the worst seed (highest value).", "",
                   "| shape | SEA/demo mean | SEA worst | Vrmse demo mean | Vrmse worst | Vrmse repro | DTW mean | DTW worst | "
-                  "final mean | train s | cert | min conv % | V_dot>=0 | det sign chg | det min | max V_dot/V |",
-                  "|" + "---|" * 16]
+                  "Fréchet mean | final mean | train s | cert | min conv % | V_dot>=0 | det sign chg | det min | max V_dot/V |",
+                  "|" + "---|" * 17]
         for shape in dict.fromkeys(r["shape"] for r in results if r["method"] == m):
             rows = [r for r in results if r["method"] == m and r["shape"] == shape]
             certs = [r["certificate"] for r in rows]
 
             def mean(k):
-                return float(np.mean([r[k] for r in rows]))
+                return float(np.mean([r.get(k, math.nan) for r in rows]))
 
             def worst(k):
                 return float(np.max([r[k] for r in rows]))
 
             parts.append(
                 f"| {shape} | {mean('sea'):.1f} | {worst('sea'):.1f} | {mean('vrmse_demo'):.2f} | {worst('vrmse_demo'):.2f} | "
-                f"{mean('vrmse_repro'):.2f} | {mean('dtw'):.0f} | {worst('dtw'):.0f} | {mean('final_dist'):.2f} | "
+                f"{mean('vrmse_repro'):.2f} | {mean('dtw'):.0f} | {worst('dtw'):.0f} | {mean('frechet'):.2f} | {mean('final_dist'):.2f} | "
                 f"{mean('train_s'):.1f} | {sum(bool(c['passed']) for c in certs)}/{len(certs)} | "
                 f"{100 * min(c['converged_fraction'] for c in certs):.1f} | {sum(c['vdot_nonnegative'] for c in certs)} | "
                 f"{sum(c.get('det_sign_changes', 0) for c in certs) if 'det_min' in certs[0] else '-'} | "

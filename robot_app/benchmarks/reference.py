@@ -37,7 +37,7 @@ OUT_DIR = Path("results/reference")
 NEIGHBOURS = 32                      # demo samples each evaluation weighs
 # (kernel width h in mm, pull onto the demo samples in 1/s): gains about h = 0.5 mm, widths about 3/s
 SETTINGS = ((0.5, 0.0), (0.5, 1.0), (0.5, 3.0), (0.5, 10.0), (0.25, 3.0), (1.0, 3.0), (2.0, 3.0))
-METRICS = ("sea", "vrmse_demo", "dtw", "final_dist")
+METRICS = ("sea", "vrmse_demo", "dtw", "frechet", "final_dist")
 
 
 def kernel_field(x_demo, v_demo, bandwidth: float, gain: float):
@@ -79,7 +79,7 @@ class ReferenceField:
 
 
 def score(trajectories, field) -> dict:
-    """Means over the demos of `benchmark lasa`'s SEA, Vrmse at the demo points, DTW and final distance."""
+    """Means over the demos of `benchmark lasa`'s SEA, Vrmse at the demo points, DTW, Fréchet and final distance."""
     model = ReferenceField(field, common_goal(trajectories))
     means = summarise(evaluate(model, trajectories, reproduce(model, trajectories)))
     return {k: means[k] for k in METRICS}
@@ -116,10 +116,10 @@ def means_by_setting(rows) -> list:
 def format_table(means, rows) -> str:
     best = means[0]
     lines = ["## Reference: kernel regression of the demos with a pull onto them (no stability constraint)", "",
-             "| bandwidth mm | gain 1/s | SEA mm² | Vrmse mm/s | DTW | final mm |",
-             "|---:|---:|---:|---:|---:|---:|"]
+             "| bandwidth mm | gain 1/s | SEA mm² | Vrmse mm/s | DTW | Fréchet mm | final mm |",
+             "|---:|---:|---:|---:|---:|---:|---:|"]
     lines += [f"| {m['bandwidth_mm']:g} | {m['gain_per_s']:g} | {m['sea']:.1f} | {m['vrmse_demo']:.2f} | "
-              f"{m['dtw']:.0f} | {m['final_dist']:.2f} |" for m in means]
+              f"{m['dtw']:.0f} | {m['frechet']:.2f} | {m['final_dist']:.2f} |" for m in means]
     lines += ["", f"### Per shape, the best setting (h {best['bandwidth_mm']:g} mm, gain {best['gain_per_s']:g}/s)", "",
               "| shape | SEA mm² | Vrmse mm/s | DTW | best SEA of any setting |", "|---|---:|---:|---:|---:|"]
     best_sea = []

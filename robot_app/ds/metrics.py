@@ -7,6 +7,9 @@
 - Vrmse along the reproduction: RMS over k of ``|f(x_repro(k)) - x_dot_demo(k)|``.
 - DTW distance: the cumulative Euclidean cost of the optimal dynamic-time-warping alignment of
   reproduction and demo (classic symmetric step pattern), in length units.
+- Fréchet distance: the discrete Fréchet distance of reproduction and demo (Eiter & Mannila
+  1994): the least, over monotone alignments of their samples, of the largest distance between
+  aligned samples, in length units (the leash a walker on each path needs).
 - Final distance: ``|repro(K) - goal|`` at the demo's horizon.
 """
 
@@ -33,10 +36,12 @@ def rms_norm(diff) -> float:
     return float(np.sqrt(np.mean(np.sum(np.asarray(diff) ** 2, axis=1))))
 
 
-def dtw_distance(a, b) -> float:
-    """Cumulative Euclidean cost of the optimal DTW alignment of paths a (n, d) and b (m, d).
+def _alignment_cost(a, b, combine) -> float:
+    """The optimal monotone alignment of paths a (n, d) and b (m, d) under one recursion.
 
-    Vectorised over anti-diagonals: O(n m) memory for the cost matrix, O(n + m) Python steps.
+    ``acc[i, j] = combine(cost[i, j], min(acc[i-1, j-1], acc[i-1, j], acc[i, j-1]))`` with the
+    Euclidean distance of samples i and j as cost; returns ``acc[n, m]``. Vectorised over
+    anti-diagonals: O(n m) memory, O(n + m) Python steps.
     """
     a, b = np.asarray(a, float), np.asarray(b, float)
     n, m = len(a), len(b)
@@ -47,8 +52,18 @@ def dtw_distance(a, b) -> float:
         i = np.arange(max(1, s - m), min(n, s - 1) + 1)
         j = s - i
         best = np.minimum(np.minimum(acc[i - 1, j - 1], acc[i - 1, j]), acc[i, j - 1])
-        acc[i, j] = cost[i - 1, j - 1] + best
+        acc[i, j] = combine(cost[i - 1, j - 1], best)
     return float(acc[n, m])
+
+
+def dtw_distance(a, b) -> float:
+    """Cumulative Euclidean cost of the optimal DTW alignment of paths a (n, d) and b (m, d)."""
+    return _alignment_cost(a, b, np.add)
+
+
+def frechet_distance(a, b) -> float:
+    """Discrete Fréchet distance of paths a (n, d) and b (m, d): the alignment's largest step, minimised."""
+    return _alignment_cost(a, b, np.maximum)
 
 
 def demo_metrics(model, demo, repro) -> dict:
@@ -60,6 +75,7 @@ def demo_metrics(model, demo, repro) -> dict:
         "vrmse_demo": rms_norm(v_demo_pts - demo.x_dot),
         "vrmse_repro": rms_norm(v_repro - demo.x_dot),
         "dtw": dtw_distance(repro, demo.x),
+        "frechet": frechet_distance(repro, demo.x),
         "final_dist": float(np.linalg.norm(repro[-1] - model.goal)),
     }
 
