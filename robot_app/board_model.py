@@ -21,21 +21,35 @@ from robot_app.sim_defaults import LASA_SCALE_M_PER_MM
 
 
 def load_board_model(path, allow_uncertified: bool):
-    """Open a model file and check it can run on the board (2-D, units, certificate)."""
+    """Open a model file and check it can run on the board (2-D, units, certificate tied to its weights)."""
     from robot_app.ds import load_model
 
-    return check_model(load_model(path), path, allow_uncertified)
+    return check_model(load_model(path), path, allow_uncertified, from_file=True)
 
 
-def check_model(model, path, allow_uncertified: bool):
-    """Refuse a model that cannot run on the board, or whose certificate is missing or failed (unless allowed)."""
+def check_model(model, path, allow_uncertified: bool, from_file: bool = False):
+    """Refuse a model that cannot run on the board, or whose certificate is missing or failed (unless allowed).
+
+    A model read from a file (`from_file`) needs a certificate sealed to its weights (its
+    digest, checked on load by `robot_app.io.models.load_model_dict`); one written before
+    certificates carried a digest counts as uncertified until ``certify`` recomputes it.
+    """
+    from robot_app.io.models import DIGEST_KEY
     from robot_app.robot.field import check_board_model
 
     check_board_model(model, path)
+    if allow_uncertified:
+        return model
     cert = getattr(model, "certificate", None)
-    if not allow_uncertified and (not isinstance(cert, dict) or not cert.get("passed", False)):
-        state = "has no stability certificate" if not isinstance(cert, dict) else "failed its stability certificate"
-        raise UserError(f"{path}: model {state}; retrain it or pass --allow-uncertified to run it anyway")
+    certify = f"run `python -m robot_app certify {path}`, or pass --allow-uncertified to run it anyway"
+    if not isinstance(cert, dict):
+        raise UserError(f"{path}: model has no stability certificate; {certify}")
+    if from_file and DIGEST_KEY not in cert:
+        raise UserError(f"{path}: model's certificate is not tied to its weights (no digest: written by an older "
+                        f"version); {certify}")
+    if cert.get("passed") is not True:
+        raise UserError(f"{path}: model failed its stability certificate; retrain it or pass --allow-uncertified "
+                        "to run it anyway")
     return model
 
 

@@ -84,6 +84,19 @@ def _learn(sub):
     p.set_defaults(run=run)
 
 
+@subcommand
+def _certify(sub):
+    p = sub.add_parser("certify", help="recompute a model's stability certificate and store it, tied to its weights")
+    p.add_argument("model", help="a model file, e.g. models/lasa_GShape.pt")
+    p.add_argument("--seed", type=int_at_least(0), help="seed of the random starts (default: the model's training seed)")
+
+    def run(args):
+        from robot_app.modes.certify import main_certify
+        return main_certify(args)
+
+    p.set_defaults(run=run)
+
+
 # --- scene, calibration and recording (issue 3) ----------------------------------------------
 
 @subcommand
@@ -150,7 +163,8 @@ def _record(sub):
                    help="LASA guides: board metres per LASA millimetre (default: 0.004, a 50 mm shape -> 0.2 m)")
     p.add_argument("--center", type=floats(2), default=(0.0, 0.0), metavar="U,V",
                    help="LASA guides: board point of the shape's bounding-box centre, m (default: 0,0)")
-    p.add_argument("--speed", type=positive_float, default=0.1, help="untimed CSV strokes: peak speed, m/s (default: 0.1)")
+    p.add_argument("--speed", type=float_between(1e-3, 1.0), default=0.1,
+                   help="untimed CSV strokes: peak speed, 0.001-1 m/s (default: 0.1)")
     p.add_argument("--noise", type=finite_float, default=0.0,
                    help="hand tremor and speed variation, 0 = none, 1 = 0.3 mm tremor and +-15%% speed")
     p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the noise (default: 0)")
@@ -261,7 +275,8 @@ def _execute(sub):
                         "start or on start I only (0-based; repeatable)")
     p.add_argument("--speed-scale", type=positive_float, default=1.0, help="multiply the field's speed (default: 1)")
     p.add_argument("--max-speed", type=positive_float, metavar="M_S", help="cap the commanded pen speed, m/s")
-    p.add_argument("--time-limit", type=positive_float, default=60.0, help="longest field phase per start, s (default: 60)")
+    p.add_argument("--time-limit", type=float_between(1e-3, 3600.0), default=60.0,
+                   help="longest field phase per start, s, at most 3600 (default: 60)")
     p.add_argument("--control-hz", type=int_between(1, 1000), default=250, choices=CONTROL_RATES_HZ, metavar="HZ",
                    help="control loop and log rate; divides the 1 kHz physics "
                         f"({', '.join(map(str, CONTROL_RATES_HZ))}; default: %(default)s)")

@@ -36,6 +36,22 @@ def describe(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
+def require_regular_file(path, what: str) -> None:
+    """Refuse a path that is not a regular file (a FIFO or a device would block or never end) before opening it."""
+    import os
+    import stat
+
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise file_error(path, "not found") from None
+    except OSError as e:
+        raise file_error(path, f"cannot read ({e.strerror or type(e).__name__})") from None
+    if not stat.S_ISREG(mode):
+        kind = "a folder" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode) else "not a regular file"
+        raise file_error(path, f"is {kind}; expected a {what} file")
+
+
 @contextlib.contextmanager
 def reading(path, what: str):
     """Turn any exception that damaged input raises inside the block into one `UserError` line.

@@ -88,7 +88,7 @@ CASES = [
     (None, ["execute", "m.pt", E, "--start", "0,0", "--workers", "0"], "--workers: must be >= 1"),
     (None, ["execute", "m.pt", E, "--start", "0,0", "--workers", "-1"], "--workers: must be >= 1"),
     (None, ["execute", "m.pt", E, "--random", "-1"], "--random: must be >= 0"),
-    (None, ["execute", "m.pt", E, "--start", "0,0", "--time-limit", "0"], "--time-limit: must be > 0"),
+    (None, ["execute", "m.pt", E, "--start", "0,0", "--time-limit", "0"], "--time-limit: must be between 0.001 and 3600"),
     (None, ["execute", "m.pt", E, "--start", "0,0", "--control-hz", "300"], "--control-hz: invalid choice: 300"),
     (None, ["execute", "m.pt", E, "--start", "0,0", "--executor", "ray"], "--executor and --address apply to --grid runs only"),
     (None, ["execute", "m.pt", E, "--start", "0,0", "--push", "1,nan,0"], "expected T_S,DU_M,DV_M"),
@@ -97,7 +97,7 @@ CASES = [
     (None, ["execute", "m.pt", E, "--start", "0,0", "--video-per-start"], "--video-per-start and --no-video contradict"),
     (None, ["execute", "m.pt", E, "--start", "0.03,0.02", "--push", "1,10,10"], "is outside the 0.50 x 0.40 m board"),
     (None, ["execute", "m.pt", E, "--start", "0.03,0.02", "--push", "0.2,0,0.17"], "its speed limit; push at most"),
-    (None, ["execute", "m.pt", "--start", "0,0"], "no stability certificate; retrain it or pass --allow-uncertified"),
+    (None, ["execute", "m.pt", "--start", "0,0"], "no stability certificate; run `python -m robot_app certify m.pt`, or pass --allow-uncertified"),
     (None, ["execute", "empty.pt", E, "--start", "0,0"], "empty.pt: not a readable model file"),
     # calibrate
     (PATH, ["calibrate", "-o", "/proc/board.json"], "cannot create files in /proc"),
@@ -122,6 +122,18 @@ CASES = [
     (None, ["benchmark", "execute", "--workers", "0"], "--workers: must be >= 1"),
     (None, ["benchmark", "learn", "--shapes", "Nope", "--out", "res"], "--shapes: unknown LASA shape(s) ['Nope']"),
     (None, ["benchmark", "reference", "--shapes", "Line,Nope", "--out", "ref"], "--shapes: unknown LASA shape(s) ['Nope']"),
+    # names too long for the file system, refused before any work
+    (PATH, ["learn", "--lasa", "GShape", "-o", "xxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxx.pt"], "bytes long, at most 200"),
+    (PATH, ["calibrate", "-o", "calibration/xxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxx.json"], "bytes long, at most 200"),
+    (PATH, ["execute", "m.pt", E, "--start", "0,0", "--runs-dir", "xxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxx"], "bytes long, at most 200"),
+    (None, ["execute", "m.pt", E, "--start", "0,0", "--name", "xxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxx"], "--name"),
+    (None, ["record", "--source", "lasa:Angle:0", "--skill", "xxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxx"], "--skill"),
+    # sizes and rates bounded
+    (None, ["execute", "m.pt", E, "--start", "0,0", "--time-limit", "1e308"], "--time-limit: must be between 0.001 and 3600"),
+    (None, ["record", "--source", "s.csv", "--speed", "1e-300"], "--speed: must be between 0.001 and 1"),
+    (None, ["learn", "--lasa", "GShape", "-o", "n.pt", "--set", "model.blocks=100000"], "blocks <= 16"),
+    (None, ["benchmark", "teleop", "--holds=-1"], "--holds: must be >= 1, got -1"),
+    (None, ["benchmark", "teleop", "--taps", "0"], "--taps: must be >= 1, got 0"),
     # demo
     (None, ["demo", "--workers", "0"], "--workers: must be >= 1"),
     (None, ["demo", "--seed", "-1"], "--seed: must be >= 0"),

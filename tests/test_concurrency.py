@@ -17,7 +17,7 @@ RATE_HZ = 100.0
 
 def _arrays(tag: float, K: int = 12) -> dict:
     t = np.arange(K) / RATE_HZ
-    p = np.column_stack([t, np.full(K, tag)])
+    p = np.column_stack([t, np.full(K, tag * 1e-3)])  # within the board's physical range (the tag is in q_rad too)
     return {"t_s": t, "q_rad": np.full((K, 7), tag), "dq_rad_s": np.zeros((K, 7)), "tip_world_m": np.zeros((K, 3)),
             "p_board_m": p, "v_board_m_s": np.ones((K, 2))}
 

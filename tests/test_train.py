@@ -83,7 +83,7 @@ def test_save_load_round_trip(trained, tmp_path):
     for loaded in (LyapunovDS.load(path), load_model(path)):
         x = demos[0].x[::10]
         np.testing.assert_array_equal(loaded.velocity(x), model.velocity(x))
-        assert loaded.certificate == {"passed": True}
+        assert loaded.certificate["passed"] is True and len(loaded.certificate["digest"]) == 64  # sealed on save
         assert loaded.training["phases"] == model.training["phases"]
 
 

@@ -42,8 +42,11 @@ TARGETS = {"rtf": 0.05, "hold_rel": 0.10, "ready_s": 5.0}
 def add_parser(suites):
     p = suites.add_parser("teleop", help="both teleop front ends driven as a person would: timing, holds, taps, lag")
     p.add_argument("--out", default=str(OUT_DIR), help="results folder (default: results/teleop)")
-    p.add_argument("--holds", type=int, default=5, help="1 s key holds in the window (default: 5)")
-    p.add_argument("--taps", type=int, default=20, help="taps / clicks per front end (default: 20)")
+    from robot_app.argtypes import int_between
+
+    p.add_argument("--holds", type=int_between(1, 100), default=5, help="1 s key holds in the window, 1-100 (default: 5)")
+    p.add_argument("--taps", type=int_between(1, 1000), default=20,
+                   help="taps / clicks per front end, 1-1000 (default: 20)")
     p.set_defaults(run=main)
 
 

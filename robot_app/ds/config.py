@@ -11,6 +11,19 @@ SCHEDULES = ("cosine", "exponential", "constant")
 SELECTIONS = ("velocity", "reproduction")
 OPTIMIZERS = ("lbfgs", "adamw")  # of the frozen-g dynamics phase (every other phase uses AdamW)
 
+# Bounds on every size a model file or --set can give, checked before anything is built or trained
+# (a 200 KB file saying width=8000 once took 13.9 s and 2.6 GB before its weights were refused).
+MAX_DIM = 8                # state dimension (the board is 2-D)
+MAX_WIDTH = 1024           # hidden width of m1, m2 and n (the presets: 64 and 128)
+MAX_DEPTH = 8              # layers of m1, m2 and n (the presets: 3)
+MAX_BLOCKS = 16            # residual blocks of stage 1 (the presets: 1 to 3)
+MAX_PARAMETERS = 500_000   # weights of g and n together (the accurate preset: about 35,000)
+MAX_ITERATIONS = 200_000   # each training phase's iterations (the accurate preset: 6000)
+MAX_SAMPLES = 100_000      # batch_size, open_samples (the presets: 0 and 300)
+MAX_COPIES = 16            # tube_copies, tube_focus_copies (the presets: 1)
+MAX_OPEN_EXTENT = 100.0    # open_extent, open_clearance, normalised units (the demos span [-1, 1])
+MAX_STRIDE = 10_000        # stride, rollout_steps, rollout_step_samples, eval_every
+
 
 @dataclass
 class ModelConfig:
@@ -33,8 +46,16 @@ class ModelConfig:
     center_n: bool = True             # use n(y) - n(0) so y_dot(0) = 0 (removes the limit cycle at the goal)
 
     def __post_init__(self):
-        if self.dim < 2:
-            raise UserError(f"model dim must be >= 2, got {self.dim}")
+        for name in ("dim", "width", "depth", "n_width", "n_depth", "blocks"):
+            _check_int(self, name)
+        for name in ("lipschitz", "beta", "smooth_projection", "n_sine_scale"):
+            _check_real(self, name)
+        if not 2 <= self.dim <= MAX_DIM:
+            raise UserError(f"model dim must be in 2..{MAX_DIM}, got {self.dim}")
+        if max(self.width, self.n_width) > MAX_WIDTH or max(self.depth, self.n_depth) > MAX_DEPTH \
+                or self.blocks > MAX_BLOCKS:
+            raise UserError(f"need widths <= {MAX_WIDTH}, depths <= {MAX_DEPTH} and blocks <= {MAX_BLOCKS}; got "
+                            f"{self.width}, {self.n_width}, {self.depth}, {self.n_depth}, {self.blocks}")
         if self.architecture not in ARCHITECTURES:
             raise UserError(f"architecture must be one of {ARCHITECTURES}, got '{self.architecture}'")
         if self.dynamics not in DYNAMICS:
@@ -50,8 +71,36 @@ class ModelConfig:
             raise UserError(f"smooth_projection must be >= 0, got {self.smooth_projection}")
         if not math.isfinite(self.n_sine_scale) or self.n_sine_scale < 0.0:
             raise UserError(f"n_sine_scale must be >= 0, got {self.n_sine_scale}")
-        if self.beta <= 0.0:
+        if not 0.0 < self.beta < math.inf:
             raise UserError(f"beta must be > 0, got {self.beta}")
+        if parameter_count(self) > MAX_PARAMETERS:
+            raise UserError(f"model of {parameter_count(self):,} weights (width {self.width}, depth {self.depth}, "
+                            f"blocks {self.blocks}, n_width {self.n_width}, n_depth {self.n_depth}): at most "
+                            f"{MAX_PARAMETERS:,}")
+
+
+def _mlp_weights(sizes) -> int:
+    """Weights and biases of an MLP with these layer sizes (an upper bound: every layer with a bias)."""
+    return sum(a * b + b for a, b in zip(sizes, sizes[1:]))
+
+
+def parameter_count(cfg: "ModelConfig") -> int:
+    """About how many weights the networks of `cfg` have (m1's blocks, m2, n), computed before building them."""
+    g = [cfg.dim] + [cfg.width] * (cfg.depth - 1) + [cfg.dim]
+    n = [cfg.dim] + [cfg.n_width] * (cfg.n_depth - 1) + [cfg.dim]
+    return (cfg.blocks + 1) * _mlp_weights(g) + _mlp_weights(n)
+
+
+def _check_int(cfg, name: str) -> None:
+    value = getattr(cfg, name)
+    if not isinstance(value, int) or isinstance(value, bool):
+        raise UserError(f"{name} must be a whole number, got {str(value)[:20]!r}")
+
+
+def _check_real(cfg, name: str) -> None:
+    value = getattr(cfg, name)
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+        raise UserError(f"{name} must be a finite number, got {str(value)[:20]!r}")
 
 
 @dataclass
@@ -94,6 +143,27 @@ class TrainConfig:
     dtype: str = "float32"            # torch dtype of training (the saved model is float64)
 
     def __post_init__(self):
+        counts = ("iterations", "warmup_iterations", "rollout_iterations", "finetune_iterations", "batch_size",
+                  "open_samples", "tube_copies", "tube_focus_copies", "stride", "rollout_steps", "rollout_step_samples",
+                  "eval_every", "decay_every", "patience", "min_iterations", "seed")
+        for name in counts:
+            _check_int(self, name)
+        for name in ("lr", "weight_decay", "grad_clip", "lr_decay", "energy_lr", "rollout_weight", "finetune_lr",
+                     "tube_width", "tube_gain", "open_extent", "open_clearance", "open_rate"):
+            _check_real(self, name)
+        longest = max(self.iterations, self.warmup_iterations, self.rollout_iterations, self.finetune_iterations)
+        if longest > MAX_ITERATIONS:
+            raise UserError(f"a training phase of {longest} iterations: at most {MAX_ITERATIONS}")
+        if max(self.batch_size, self.open_samples) > MAX_SAMPLES:
+            raise UserError(f"batch_size {self.batch_size}, open_samples {self.open_samples}: at most {MAX_SAMPLES}")
+        if max(self.tube_copies, self.tube_focus_copies) > MAX_COPIES:
+            raise UserError(f"tube_copies {self.tube_copies}, tube_focus_copies {self.tube_focus_copies}: "
+                            f"at most {MAX_COPIES}")
+        if max(self.open_extent, self.open_clearance, self.tube_width) > MAX_OPEN_EXTENT:
+            raise UserError(f"open_extent {self.open_extent}, open_clearance {self.open_clearance}, tube_width "
+                            f"{self.tube_width}: at most {MAX_OPEN_EXTENT:g} (normalised units; the demos span [-1, 1])")
+        if max(self.stride, self.rollout_steps, self.rollout_step_samples, self.eval_every) > MAX_STRIDE:
+            raise UserError(f"stride, rollout_steps, rollout_step_samples and eval_every: at most {MAX_STRIDE}")
         if min(self.lr, self.energy_lr, self.finetune_lr) <= 0 or self.iterations < 1 or min(self.warmup_iterations, self.finetune_iterations) < 0:
             raise UserError(f"need lr > 0 and iterations >= 1, got {self.lr}, {self.iterations}")
         if self.schedule not in SCHEDULES:

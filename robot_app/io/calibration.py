@@ -22,7 +22,7 @@ import numpy as np
 
 from robot_app.errors import UserError, describe, file_error, reading
 from robot_app.geometry import BoardFrame
-from robot_app.io.atomic import write_json_atomic
+from robot_app.io.atomic import write_bytes_exclusive, write_json_atomic
 
 SCHEMA = "robot_app.calibration"
 SCHEMA_VERSION = 1
@@ -81,8 +81,8 @@ def _board_dict(board: BoardFrame) -> dict:
     }
 
 
-def save_calibration(path, cal: Calibration) -> None:
-    """Write `cal` to `path` atomically."""
+def save_calibration(path, cal: Calibration, replace: bool = True) -> None:
+    """Write `cal` to `path` atomically; without `replace`, only if `path` does not exist (never replaced)."""
     doc = {
         "schema": SCHEMA,
         "schema_version": SCHEMA_VERSION,
@@ -98,7 +98,14 @@ def save_calibration(path, cal: Calibration) -> None:
         doc["simulation"] = {"note": "true board of the simulated cell; not used for mapping",
                              "T_world_board": cal.sim_board.T_world_board.tolist(),
                              "size_m": cal.sim_board.size_m.tolist()}
-    write_json_atomic(path, doc)
+    if replace:
+        write_json_atomic(path, doc)
+        return
+    try:
+        write_bytes_exclusive(path, (json.dumps(doc, indent=2) + "\n").encode())
+    except FileExistsError:
+        raise file_error(path, "appeared while calibrating (another calibrate?); kept it, pass --force to "
+                               "replace it") from None
 
 
 def _get(doc, path, keys):

@@ -19,6 +19,7 @@ An episode interrupted before its end is kept as ``demo_NNN_partial.npz`` (and f
 ``meta.json``); `load_trajectories` reads only complete ``demo_NNN.npz`` files.
 """
 
+import glob
 import json
 import os
 import re
@@ -28,9 +29,10 @@ from pathlib import Path
 import numpy as np
 
 from robot_app.ds.data import Trajectory
-from robot_app.errors import UserError, describe, file_error, reading
+from robot_app.errors import UserError, describe, file_error, reading, require_regular_file
 from robot_app.io.atomic import npz_bytes, write_bytes_exclusive, write_json_atomic
 from robot_app.io.lock import folder_lock
+from robot_app.io.recovery import leftover_pid, note, pid_running
 from robot_app.signals import interrupts_deferred
 
 SCHEMA = "robot_app.demos"
@@ -51,6 +53,11 @@ REQUIRED_ARRAYS = {
     "v_board_m_s": (2,),
 }
 OPTIONAL_ARRAYS = {"w_board_m": (), "guide_board_m": (2,)}
+# The physical range of the arrays that learning and the figures use, |value| <= bound: a whiteboard cell
+# is a few metres, the arm's pen moves well under 2 m/s (values x 1e300, finite, once made learn's
+# certificate integrate for minutes). The joint arrays are kept as recorded.
+ARRAY_BOUNDS = {"t_s": 1e6, "tip_world_m": 10.0, "p_board_m": 10.0, "v_board_m_s": 10.0, "w_board_m": 10.0,
+                "guide_board_m": 10.0}
 ARRAY_UNITS = {
     "t_s": "s", "q_rad": "rad", "dq_rad_s": "rad/s", "tip_world_m": "m (base frame)",
     "p_board_m": "m (board u, v)", "v_board_m_s": "m/s (board u, v)", "w_board_m": "m (height above board)",
@@ -91,6 +98,7 @@ def read_demo(path, sample_rate_hz: float = None) -> dict:
         If given, the sample times must be exactly ``k / sample_rate_hz``.
     """
     path = Path(path)
+    require_regular_file(path, "demo .npz")
     with reading(path, ".npz file"):
         with open(path, "rb") as f:
             magic = f.read(len(ZIP_MAGIC))
@@ -113,6 +121,9 @@ def read_demo(path, sample_rate_hz: float = None) -> dict:
             raise file_error(path, f"array '{name}' has dtype {a.dtype}, expected floating point")
         if not np.all(np.isfinite(a)):
             raise file_error(path, f"array '{name}' contains NaN or infinite values")
+        if name in ARRAY_BOUNDS and np.abs(a).max(initial=0.0) > ARRAY_BOUNDS[name]:
+            raise file_error(path, f"array '{name}' reaches {np.abs(a).max():.3g} {ARRAY_UNITS[name].split()[0]}, "
+                                   f"beyond the physical range +-{ARRAY_BOUNDS[name]:g}")
     t = arrays["t_s"]
     if K < 2:
         raise file_error(path, f"has {K} samples, need at least 2")
@@ -135,9 +146,74 @@ def demo_files(folder, include_partial: bool = False) -> list:
 def open_demo_folder(folder, include_partial: bool = False):
     """A skill folder's ``meta.json`` and its demo files (sorted); one-line error if no folder."""
     folder = Path(folder)
+    note(recover_skill(folder))
     if not folder.is_dir():
         raise file_error(folder, "demo folder not found")
     return read_meta(folder), demo_files(folder, include_partial)
+
+
+def _aside_folders(folder: Path) -> list:
+    """The ``.<skill>.replaced-PID/`` folders beside `folder`, with their pids: ``[(path, pid)]``."""
+    if not folder.parent.is_dir():
+        return []
+    found = [(p, leftover_pid(p.name, "-")) for p in folder.parent.glob(f".{glob.escape(folder.name)}.replaced-*")]
+    return sorted((p, pid) for p, pid in found if pid is not None and p.is_dir())
+
+
+def recover_skill(folder) -> list:
+    """Undo what a killed ``record --force`` of `folder` left (its writer no longer runs); one line each.
+
+    Such a session had moved the old demos aside and was recording new ones: as on Ctrl-C, the
+    old demos go back and the session's episodes move to ``<skill>.interrupted/``. Temporary
+    files of a killed episode write are deleted (under the lock no writer is mid-write).
+    """
+    folder = Path(folder)
+    lines = []
+    for aside, pid in _aside_folders(folder):
+        if pid_running(pid):
+            continue
+        with folder_lock(folder), interrupts_deferred():
+            if not aside.is_dir():  # another command recovered it meanwhile
+                continue
+            kept = _put_back(folder, aside)
+        where = f"; its episodes are in {kept}" if kept else ""
+        lines.append(f"{folder}: undid an interrupted record --force (pid {pid}): the old demos are back{where}")
+    if folder.is_dir() and any(folder.glob(".*.tmp")):
+        with folder_lock(folder):
+            for tmp in folder.glob(".*.tmp"):
+                tmp.unlink()
+                lines.append(f"{folder}: deleted {tmp.name}, left by a killed writer")
+    return lines
+
+
+def _refuse_another_force(folder: Path) -> None:
+    """One ``record --force`` replaces a skill at a time: refuse while another living one has its old demos aside."""
+    others = [pid for _, pid in _aside_folders(folder) if pid != os.getpid() and pid_running(pid)]
+    if others:
+        raise file_error(folder, f"another record --force (pid {others[0]}) is replacing it now; "
+                                 "wait for it to finish or choose another --skill")
+
+
+def _content(folder) -> list:
+    """The demos, meta.json and the figure drawn from them: what a --force session replaces."""
+    return [*demo_files(folder, include_partial=True),
+            *(folder / name for name in (META_NAME, FIGURE_NAME) if (folder / name).exists())]
+
+
+def _put_back(folder: Path, aside: Path):
+    """Move `folder`'s content to ``<skill>.interrupted/`` (returned; None if empty) and `aside`'s back."""
+    new = _content(folder) if folder.is_dir() else []
+    kept_in = None
+    if new:
+        kept_in = _free_folder(folder.parent, f"{folder.name}.interrupted")
+        kept_in.mkdir()
+        for f in new:
+            os.rename(f, kept_in / f.name)
+    folder.mkdir(exist_ok=True)
+    for f in _content(aside):
+        os.rename(f, folder / f.name)
+    shutil.rmtree(aside)
+    return kept_in
 
 
 def load_trajectories(folder):
@@ -208,7 +284,10 @@ class DemoWriter:
         self._aside = None  # where the old content waits during a --force session
         if self.folder.exists() and not self.folder.is_dir():
             raise file_error(self.folder, "exists and is not a folder")
-        if not force:
+        note(recover_skill(self.folder))
+        if force:
+            _refuse_another_force(self.folder)
+        else:
             self._existing_meta()  # a folder that cannot be extended is refused before recording
 
     def __enter__(self) -> "DemoWriter":
@@ -235,30 +314,30 @@ class DemoWriter:
             raise file_error(self.meta_path, f"skill recorded at {old['sample_rate_hz']:g} Hz, this session at "
                                              f"{self.session_meta['sample_rate_hz']:g} Hz: use another --skill or "
                                              f"--force")
+        old_cal, new_cal = (m.get("calibration") for m in (old, self.session_meta))
+        if isinstance(old_cal, dict) and isinstance(new_cal, dict) and old_cal.get("sha256") != new_cal.get("sha256"):
+            raise file_error(self.meta_path, f"skill recorded with another calibration ({old_cal.get('path')}, "
+                                             f"sha256 {str(old_cal.get('sha256'))[:12]}), this session uses "
+                                             f"{new_cal.get('path')} (sha256 {str(new_cal.get('sha256'))[:12]}): "
+                                             "its demos would mix two boards; use another --skill or --force")
         return old
 
-    def _content(self, folder) -> list:
-        """The demos, meta.json and the figure drawn from them: what a --force session replaces."""
-        return [*demo_files(folder, include_partial=True),
-                *(folder / name for name in (META_NAME, FIGURE_NAME) if (folder / name).exists())]
-
     def _move_old_aside(self) -> None:
-        old = self._content(self.folder) if self.folder.is_dir() else []
+        _refuse_another_force(self.folder)
+        old = _content(self.folder) if self.folder.is_dir() else []
         self._aside = self.folder.parent / f".{self.folder.name}.replaced-{os.getpid()}"
-        self._aside.mkdir(parents=True)
-        for f in old:
-            os.rename(f, self._aside / f.name)
+        try:
+            self._aside.mkdir(parents=True)
+            for f in old:
+                os.rename(f, self._aside / f.name)
+        except OSError as e:
+            _put_back(self.folder, self._aside)  # the moved ones back (nothing was recorded into it yet)
+            self._aside = None
+            raise file_error(self.folder, f"cannot move the old demos aside for --force ({describe(e)}); "
+                                          "nothing was changed") from None
 
     def _restore_old(self) -> None:
-        new = self._content(self.folder)
-        if new:
-            self.kept_in = _free_folder(self.folder.parent, f"{self.folder.name}.interrupted")
-            self.kept_in.mkdir()
-            for f in new:
-                os.rename(f, self.kept_in / f.name)
-        for f in self._content(self._aside):
-            os.rename(f, self.folder / f.name)
-        shutil.rmtree(self._aside)
+        self.kept_in = _put_back(self.folder, self._aside)
 
     def _next_index(self, meta: dict) -> int:
         used = [int(ANY_DEMO_RE.match(p.name).group(1)) for p in demo_files(self.folder, True)]

@@ -12,6 +12,29 @@ from pathlib import Path
 
 from robot_app.errors import UserError
 
+# Longest name of one path component that a command creates, bytes: the file system allows 255 and the
+# temporary names beside it add up to about 30 (``.NAME.XXXXXXXX.PID.replaced``, ``.NAME.new-PID``).
+MAX_NAME_BYTES = 200
+MAX_PATH_BYTES = 4000  # longest whole path (PATH_MAX is 4096)
+
+
+def check_name_length(name, label: str, target=None) -> None:
+    """Refuse a file or folder name too long to create with its temporaries (ENAMETOOLONG), before any work."""
+    size = len(os.fsencode(str(name)))
+    if size > MAX_NAME_BYTES:
+        shown = str(target if target is not None else name)
+        raise UserError(f"{label} {shown[:60]}...: the name {str(name)[:20]}... is {size} bytes long, at most "
+                        f"{MAX_NAME_BYTES}")
+
+
+def _check_lengths(path: Path, label: str, target) -> None:
+    full = os.path.abspath(path)
+    if len(os.fsencode(full)) > MAX_PATH_BYTES:
+        raise UserError(f"{label} {str(target)[:60]}...: the path is {len(os.fsencode(full))} bytes long, at most "
+                        f"{MAX_PATH_BYTES}")
+    for part in Path(full).parts:
+        check_name_length(part, label, target)
+
 
 def _nearest_existing(path: Path) -> Path:
     p = path
@@ -37,6 +60,7 @@ def check_output_dir(path, label: str, target=None) -> Path:
     """
     path = Path(path)
     target = path if target is None else target
+    _check_lengths(path, label, target)
     base = _nearest_existing(path)
     if not base.is_dir():
         what = "is a file" if base == Path(target) else f"goes through {base}, which is a file, not a folder"
@@ -48,6 +72,7 @@ def check_output_dir(path, label: str, target=None) -> Path:
 def check_output_file(path, suffixes, label: str) -> Path:
     """A file name with one of `suffixes` (e.g. ``(".pt",)``) whose folder is writable (or creatable)."""
     path = Path(path)
+    _check_lengths(path, label, path)
     if path.is_dir():
         raise UserError(f"{label} {path}: is a folder, expected a file name")
     if suffixes and path.suffix.lower() not in suffixes:
@@ -64,3 +89,19 @@ def check_distinct(paths: dict) -> None:
         if key in seen:
             raise UserError(f"{p}: would be written as both the {seen[key]} and the {role}")
         seen[key] = role
+
+
+def _real(p) -> str:
+    return os.path.normcase(os.path.realpath(p))
+
+
+def check_apart(path, label: str, folders=(), files=()) -> None:
+    """Refuse an output `path` inside a folder the command writes (`folders`) or equal to a file it reads
+    (`files`; None entries ignored): ``record --trace demos/SKILL/meta.json`` must not replace the skill's meta."""
+    real = _real(path)
+    for folder in folders:
+        if os.path.commonpath([real, _real(folder)]) == _real(folder):
+            raise UserError(f"{label} {path}: is inside {folder}, which this command writes; choose a path outside it")
+    for f in files:
+        if f is not None and real == _real(f):
+            raise UserError(f"{label} {path}: is {f}, which this command reads; choose another file")

@@ -11,15 +11,20 @@
   ``--force`` run never replaces a folder another execute is still writing, and vice versa.
   `commit` puts a complete run in place early and keeps the lock, so that what is written
   after it (the report) still lands in this run's folder, not in one a later run swapped in.
+- What a killed (kill -9) execute leaves is sorted out by the next command that takes the
+  name's lock (`recover_run`): a staged run never committed is deleted, a swap stopped half
+  way is finished, a video or file written half is deleted.
 """
 
 import contextlib
+import glob
 import os
 import shutil
 from pathlib import Path
 
 from robot_app.errors import UserError
 from robot_app.io.lock import folder_lock
+from robot_app.io.recovery import leftover_pid, note, pid_running
 from robot_app.signals import interrupts_deferred
 
 
@@ -76,6 +81,9 @@ class RunFolder:
                 k += 1
             return self
         folder = self.root / self.name
+        if self._try_lock(folder):
+            note(recover_run(folder))
+            self._release()
         if not self.force:
             if not self._claim_new(folder):
                 raise UserError(f"{folder}: exists; pass --force to replace it or choose another --name")
@@ -115,9 +123,57 @@ class RunFolder:
         shutil.rmtree(aside, ignore_errors=True)
 
 
+HALF_WRITTEN = (".*.tmp", ".*.mp4", ".*.staged")  # hidden temporaries of atomic writes (`robot_app.io.atomic`, video)
+
+
+def _leftovers(folder: Path, kind: str) -> list:
+    """``.<name>.<kind>-PID`` folders beside `folder` whose writer no longer runs: ``[(path, pid)]``."""
+    if not folder.parent.is_dir():
+        return []
+    found = [(p, leftover_pid(p.name, "-")) for p in folder.parent.glob(f".{glob.escape(folder.name)}.{kind}-*")]
+    return sorted((p, pid) for p, pid in found if pid is not None and p.is_dir() and not pid_running(pid))
+
+
+def recover_run(folder) -> list:
+    """Finish or undo what a killed execute left of run `folder` (call it holding the folder's lock).
+
+    A swap stopped between its two renames (``.NAME.old-PID/`` kept, `folder` gone) is finished:
+    the complete new run moves in. A staging folder ``.NAME.new-PID/`` never committed is deleted:
+    the old run stays. Half-written hidden files in the run (a video's temporary ``.video.mp4.*.mp4``)
+    are deleted. Returns one line per thing done.
+    """
+    folder = Path(folder)
+    lines = []
+    with interrupts_deferred():
+        for old, pid in _leftovers(folder, "old"):
+            new = folder.parent / f".{folder.name}.new-{pid}"
+            if not folder.exists() and new.is_dir():
+                os.rename(new, folder)
+                lines.append(f"{folder}: finished an interrupted execute --force (pid {pid}): its complete run is "
+                             "in place")
+            shutil.rmtree(old)
+        for new, pid in _leftovers(folder, "new"):
+            shutil.rmtree(new)
+            lines.append(f"{folder}: deleted the unfinished run of an interrupted execute --force (pid {pid}); "
+                         "the old run is kept")
+        if folder.is_dir():
+            for pattern in HALF_WRITTEN:
+                for tmp in folder.rglob(pattern):
+                    if tmp.is_file():
+                        tmp.unlink()
+                        lines.append(f"{folder}: deleted {tmp.relative_to(folder)}, half written by a killed execute")
+    return lines
+
+
+@contextlib.contextmanager
 def run_folder_lock(folder):
     """The lock an execute holds on its run folder, taken at once or refused (`report` rebuilding a
-    page must not race an ``execute --force`` replacing the folder); nothing for a missing folder,
-    which the reader then reports."""
+    page must not race an ``execute --force`` replacing the folder); what a killed execute left is
+    recovered first (`recover_run`). Nothing for a missing folder, which the reader then reports."""
     folder = Path(folder)
-    return folder_lock(folder, wait=False, what="an execute") if folder.is_dir() else contextlib.nullcontext()
+    if not folder.is_dir() and not _leftovers(folder, "old"):
+        yield
+        return
+    with folder_lock(folder, wait=False, what="an execute"):
+        note(recover_run(folder))
+        yield

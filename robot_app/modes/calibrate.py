@@ -8,6 +8,7 @@ from tqdm import tqdm
 from robot_app.errors import UserError
 from robot_app.geometry import BoardFrame
 from robot_app.io import calibration as calio
+from robot_app.io.lock import folder_lock
 from robot_app.io.paths import check_output_file
 from robot_app.robot.kinematics import PandaKinematics
 from robot_app.sim.calibrate import calibrate_board
@@ -37,10 +38,10 @@ def run_calibrate(out_path, sim_board: BoardFrame, guess_board: BoardFrame, n_po
     check_board_size(sim_board.size_m)
     check_board_size(guess_board.size_m)
     kin = PandaKinematics()
-    with Scene(SceneConfig(board=sim_board, gui=gui)) as scene, \
+    with folder_lock(out_path, wait=False, what="another calibrate"), Scene(SceneConfig(board=sim_board, gui=gui)) as scene, \
             tqdm(total=n_points, desc="calibrate", unit="touch", disable=not progress, file=sys.stderr) as bar:
         cal = calibrate_board(scene, kin, guess_board, n_points, on_point=bar.update)
-    calio.save_calibration(out_path, cal)
+        calio.save_calibration(out_path, cal, replace=force)
     return cal
 
 

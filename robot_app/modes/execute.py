@@ -17,7 +17,7 @@ import numpy as np
 from robot_app.board_model import check_model, default_placement, load_board_model, model_demos
 from robot_app.errors import UserError
 from robot_app.io.atomic import write_json_atomic, write_npz_compressed_atomic
-from robot_app.io.paths import check_output_dir
+from robot_app.io.paths import check_name_length, check_output_dir
 from robot_app.io.runs import RunFolder
 from robot_app.sim.run_metrics import control_step_timing, start_metrics
 
@@ -120,6 +120,7 @@ def check_outputs(runs_root, name, force: bool) -> None:
     if name is not None:
         if not name or "/" in name or name.startswith("."):
             raise UserError(f"--name {name!r}: expected a plain folder name")
+        check_name_length(name, "--name")
         folder = Path(runs_root) / name
         if folder.exists() and not force:
             raise UserError(f"{folder}: exists; pass --force to replace it or choose another --name")
@@ -383,7 +384,7 @@ def model_info(model, path) -> dict:
     cert = getattr(model, "certificate", None)
     return {"path": str(path), "method": getattr(model, "method", None), "preset": prov.get("preset"),
             "units": model.units, "goal_model": np.asarray(model.goal).tolist(), "provenance_source": prov.get("source"),
-            "certificate_passed": bool((cert or {}).get("passed", False)),
+            "certificate_passed": (cert or {}).get("passed") is True,
             "certificate": {k: cert[k] for k in CERTIFICATE_KEYS if k in cert} if isinstance(cert, dict) else None}
 
 

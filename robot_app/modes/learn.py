@@ -13,7 +13,9 @@ from robot_app.ds import methods
 from robot_app.ds.rollout import reproduce
 from robot_app.ds.stability import certify, format_certificate
 from robot_app.errors import UserError, file_error
-from robot_app.io.atomic import StagedFiles
+from robot_app.io.atomic import StagedFiles, recover_staged
+from robot_app.io.lock import folder_lock
+from robot_app.io.recovery import note
 from robot_app.io.paths import check_distinct, check_output_file
 
 MIN_DEMO_SAMPLES = 10  # a demonstration needs at least this many samples ...
@@ -79,14 +81,26 @@ def check_request(out, force: bool, seed: int, iterations, overrides) -> dict:
     out = check_output_file(out, (".pt",), "-o")
     paths = output_paths(out)
     check_distinct(paths)
-    if out.exists() and not force:
-        raise file_error(out, "exists; pass --force to overwrite it")
+    check_free(paths, force)
     if seed < 0:
         raise UserError(f"--seed {seed}: must be >= 0")
     if iterations is not None and iterations < 1:
         raise UserError(f"--iterations {iterations}: must be >= 1")
     check_overrides_finite(overrides)
     return paths
+
+
+def check_free(paths: dict, force: bool) -> None:
+    """Each file `learn` writes is a plain file or absent; without `force`, absent (the model's
+    sidecars, ``<model>.png`` and ``<model>.train.csv``, count as the model: never replaced unasked)."""
+    model = paths["model"]
+    for role, p in paths.items():
+        if p.is_dir() or (p.exists() and not p.is_file()):
+            raise file_error(p, f"is {'a folder' if p.is_dir() else 'not a regular file'}; the {role} of "
+                                f"{model} cannot be written there")
+        if p.exists() and not force:
+            whose = "" if p == model else f" (the {role} beside {model})"
+            raise file_error(p, f"exists{whose}; pass --force to overwrite it")
 
 
 def check_overrides_finite(overrides) -> None:
@@ -99,6 +113,15 @@ def check_overrides_finite(overrides) -> None:
             continue  # not a number: the preset's own parser reports it
         if not finite:
             raise UserError(f"--set {text}: must be a finite number")
+
+
+def check_dim_override(overrides, dim: int, trajectories) -> None:
+    """Refuse ``--set model.dim=D`` that differs from the demonstrations' dimension (the model takes the data's)."""
+    if any(text.partition("=")[0].strip() == "model.dim" for text in overrides):
+        data_dim = trajectories[0].x.shape[1]
+        if dim != data_dim:
+            raise UserError(f"--set model.dim={dim}: the demonstrations are {data_dim}-D, and the model's dimension "
+                            "is the data's; leave model.dim out")
 
 
 def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tuned", seed=0,
@@ -119,7 +142,9 @@ def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tun
     stride = 1
     if methods.canonical(preset_name) not in methods.BASELINES:
         from robot_app.ds.config import get_preset
-        stride = get_preset(methods.canonical(preset_name), overrides).train.stride
+        preset = get_preset(methods.canonical(preset_name), overrides)
+        stride = preset.train.stride
+        check_dim_override(overrides, preset.model.dim, trajectories)
     check_demos_move(trajectories, units, names, max(MIN_DEMO_SAMPLES, stride + 1))
     import torch  # here, not at the top: argument and path errors come before this slow import
 
@@ -130,7 +155,9 @@ def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tun
     if iterations is not None:
         overrides = [*overrides, f"train.iterations={iterations}"]
     startup_s = seconds_since_process_start()  # interpreter, imports (torch) and data
-    with StagedFiles(paths) as staged:
+    with folder_lock(out, wait=False, what="another learn or certify"), StagedFiles(paths, replace=force) as staged:
+        note([line for p in paths.values() for line in recover_staged(p)])
+        check_free(paths, force)  # again under the lock: another learn may have finished meanwhile
         model = methods.fit(preset_name, trajectories, units, seed=seed, overrides=overrides, log_path=staged["log"],
                             progress=progress, provenance=provenance)
         print_fn(training_line(model, units))

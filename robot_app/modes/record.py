@@ -19,7 +19,7 @@ from robot_app.errors import UserError
 from robot_app.io import calibration as calio
 from robot_app.io import demos as demoio
 from robot_app.io.calibration import utc_now
-from robot_app.io.paths import check_output_dir
+from robot_app.io.paths import check_apart, check_name_length, check_output_dir
 from robot_app.robot.kinematics import ARM_JOINTS, TIP_FRAME, URDF_RELATIVE, PandaKinematics, urdf_sha256
 from robot_app.sim import guide as guides
 from robot_app.sim.recorder import EpisodeBuffer, RecordConfig, check_guide, record_episode
@@ -152,10 +152,14 @@ def skill_folder(req: RecordRequest) -> Path:
     skill = req.skill or default_skill_name(req.source)
     if not skill or "/" in skill or skill.startswith("."):
         raise UserError(f"--skill {skill!r}: expected a plain folder name")
+    check_name_length(skill, "--skill")
     check_output_dir(req.demos_root, "--demos-dir")
     folder = Path(req.demos_root) / skill
     if folder.exists() and not folder.is_dir():
         raise UserError(f"--demos-dir {folder}: exists and is not a folder")
+    if req.trace is not None:
+        kind, arg = guides.parse_source(req.source)
+        check_apart(req.trace, "--trace", folders=[folder], files=[req.calibration_path, arg if kind == "path" else None])
     return folder
 
 

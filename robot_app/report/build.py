@@ -121,7 +121,7 @@ def meta_items(summary: dict) -> list:
     if "certificate" in m and m["certificate"] is None:
         cert_html = "none (the model has no stability certificate; run with --allow-uncertified)"
     elif "passed" in cert or "certificate_passed" in m:
-        passed = bool(cert.get("passed", m.get("certificate_passed")))
+        passed = cert.get("passed", m.get("certificate_passed")) is True  # "no" or 1 is not a pass
         parts = [page.badge(passed)]
         if "det_min" in cert:
             parts.append(f"det(∂y/∂x) in [{cert['det_min']:.3g}, {cert['det_max']:.3g}]")

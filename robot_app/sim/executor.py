@@ -33,6 +33,9 @@ ROLLOUT_DT_S = 0.005  # RK4 step of the field's own rollout, s
 MIN_JERK_PEAK = 1.875  # peak / mean speed of a minimum-jerk move
 
 
+MAX_TIME_LIMIT_S = 3600.0  # longest field phase per start that execute accepts (1e308 once overflowed the log), s
+
+
 @dataclass(frozen=True)
 class ExecuteConfig:
     """How starts are approached and when a start is done."""
@@ -52,6 +55,8 @@ class ExecuteConfig:
     control: ControlConfig = field(default_factory=ControlConfig)
 
     def __post_init__(self):
+        if not self.time_limit_s <= MAX_TIME_LIMIT_S:
+            raise UserError(f"time-limit {self.time_limit_s:g} s: at most {MAX_TIME_LIMIT_S:g} s per start")
         for name in ("time_limit_s", "goal_tol_m", "speed_tol_m_s", "hover_m", "approach_speed_m_s",
                      "push_duration_s", "push_force_n"):
             if not getattr(self, name) > 0:

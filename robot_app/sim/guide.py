@@ -11,11 +11,14 @@ from pathlib import Path
 import numpy as np
 
 from robot_app.ds import lasa
-from robot_app.errors import UserError, file_error
+from robot_app.errors import UserError, file_error, require_regular_file
 from robot_app.sim_defaults import LASA_SCALE_M_PER_MM
 from robot_app.teleop.core import INTERACTIVE_SOURCES
 
 DEFAULT_SPEED_M_S = 0.1  # peak speed of an untimed CSV stroke, m/s
+MIN_SPEED_M_S = 1e-3  # slowest --speed: 1 mm/s (1e-300 once asked for a stroke of 1e300 s)
+MAX_GUIDE_SPEED_M_S = 1.0  # fastest a guide may move the pen: faster, the compliant arm lags (100 m/s: 139 mm behind)
+MAX_GUIDE_S = 600.0  # longest guide stroke, s
 UNTIMED_SAMPLE_S = 0.005  # resampling period of untimed strokes, s
 TREMOR_MM = 0.3  # tremor amplitude at --noise 1, mm on the board
 TREMOR_HZ = (5.0, 9.0)  # physiological tremor band, Hz
@@ -50,6 +53,12 @@ class Guide:
             raise UserError(f"guide {self.source}: contains NaN or infinite values")
         if np.any(np.diff(t) <= 0):
             raise UserError(f"guide {self.source}: times are not strictly increasing")
+        if t[-1] - t[0] > MAX_GUIDE_S:
+            raise UserError(f"guide {self.source}: lasts {t[-1] - t[0]:.3g} s, at most {MAX_GUIDE_S:g} s")
+        peak_m_s = float(np.max(np.linalg.norm(np.diff(x, axis=0), axis=1) / np.diff(t)))
+        if peak_m_s > MAX_GUIDE_SPEED_M_S:
+            raise UserError(f"guide {self.source}: moves at up to {peak_m_s:.3g} m/s, faster than the arm's pen "
+                            f"follows ({MAX_GUIDE_SPEED_M_S:g} m/s); slow its t_s down")
         t = t - t[0]
         object.__setattr__(self, "t_s", t)
         object.__setattr__(self, "p_board_m", x)
@@ -108,6 +117,7 @@ def lasa_guides(spec: str, scale_m_per_mm=LASA_SCALE_M_PER_MM, center_board_m=(0
 
 
 def _read_csv_rows(path: Path):
+    require_regular_file(path, "CSV")
     try:
         with open(path, newline="") as f:
             rows = [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
@@ -168,8 +178,8 @@ def min_jerk_guide(source: str, p_board_m, speed_m_s=DEFAULT_SPEED_M_S) -> Guide
     p, seg = p_board_m[keep], seg[seg > 0]
     if len(p) < 2:
         raise UserError(f"{source}: all points coincide, the stroke has zero length")
-    if not speed_m_s > 0:
-        raise UserError(f"--speed must be positive, got {speed_m_s}")
+    if not MIN_SPEED_M_S <= speed_m_s <= MAX_GUIDE_SPEED_M_S:
+        raise UserError(f"--speed {speed_m_s:g}: must be between {MIN_SPEED_M_S:g} and {MAX_GUIDE_SPEED_M_S:g} m/s")
     s_knots = np.concatenate([[0.0], np.cumsum(seg)])
     length = s_knots[-1]
     duration = 1.875 * length / speed_m_s  # min-jerk peak speed is 1.875 L / T
