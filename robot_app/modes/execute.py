@@ -18,7 +18,7 @@ from robot_app.progress import progress_bar
 from robot_app.board_model import check_model, default_placement, load_board_model, model_demos
 from robot_app.errors import UserError
 from robot_app.io.atomic import write_json_atomic, write_npz_compressed_atomic
-from robot_app.io.paths import check_output_dir
+from robot_app.io.paths import check_name_length, check_output_dir
 from robot_app.io.runs import RunFolder
 from robot_app.sim.run_metrics import control_step_timing, start_metrics
 
@@ -121,6 +121,7 @@ def check_outputs(runs_root, name, force: bool) -> None:
     if name is not None:
         if not name or "/" in name or name.startswith("."):
             raise UserError(f"--name {name!r}: expected a plain folder name")
+        check_name_length(name, "--name")
         folder = Path(runs_root) / name
         if folder.exists() and not force:
             raise UserError(f"{folder}: exists; pass --force to replace it or choose another --name")
@@ -271,17 +272,12 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
             sim_s = scene.time_s
         loop_wall = time.perf_counter() - wall0
         a = ex.log.arrays()
-        per_start = [{"index": i, "label": labels[i], "start_board_m": starts[i].tolist(),
-                      **start_metrics(a, i, outcomes[i], rollouts[i], field, kin, config)} for i in range(len(starts))]
-        for i, st in enumerate(per_start):
-            report_failures(st, a["p_board_m"][a["start"] == i], cal.board)
+        per_start = start_summaries(a, starts, labels, outcomes, rollouts, field, kin, config, cal.board)
         skipped_list = [{"index_requested": i, "start_board_m": requested[i].tolist(), "reason": why}
                         for i, why in skipped]
         summary = run_summary(req, model, cal, scene_config, field, config, pushes, skipped_list, per_start, a,
                               sim_s, loop_wall)
-        write_npz_compressed_atomic(folder / "log.npz", **a, starts_board_m=starts, goal_board_m=field.goal_board_m,
-                                    **{f"rollout_{i:02d}_board_m": r for i, r in enumerate(rollouts)})
-        write_json_atomic(folder / "summary.json", summary)
+        write_run_files(folder, a, starts, field.goal_board_m, rollouts, summary)
         if req.video:
             summary["video"] = build_video(folder, a, starts, labels, field, demos_board, cal.board, scene_config,
                                            Path(req.model_path).name, req.video_per_start, req.workers, req.progress)
@@ -293,6 +289,22 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
         if req.report:
             write_reports(run.final, model, print_fn)
     return summary
+
+
+def start_summaries(a, starts, labels, outcomes, rollouts, field, kin, config, board) -> list:
+    """The ``starts`` entries of a run's summary: per-start figures, failures marked (`report_failures`)."""
+    per_start = [{"index": i, "label": labels[i], "start_board_m": np.asarray(starts[i]).tolist(),
+                  **start_metrics(a, i, outcomes[i], rollouts[i], field, kin, config)} for i in range(len(starts))]
+    for i, st in enumerate(per_start):
+        report_failures(st, a["p_board_m"][a["start"] == i], board)
+    return per_start
+
+
+def write_run_files(folder: Path, a: dict, starts, goal_board_m, rollouts, summary: dict) -> None:
+    """A run's ``log.npz`` (the log's arrays, the starts, the goal, the field's own rollouts) and ``summary.json``."""
+    write_npz_compressed_atomic(folder / "log.npz", **a, starts_board_m=starts, goal_board_m=goal_board_m,
+                                **{f"rollout_{i:02d}_board_m": r for i, r in enumerate(rollouts)})
+    write_json_atomic(folder / "summary.json", summary)
 
 
 def write_reports(folder: Path, model, print_fn) -> None:
@@ -350,10 +362,7 @@ def run_grid(req: ExecuteRequest, print_fn=print) -> dict:
     kept_starts = starts[kept]
     with RunFolder(req.runs_root, req.name, Path(req.model_path).stem, req.force) as run:
         folder = run.path
-        write_npz_compressed_atomic(folder / "log.npz", **a, starts_board_m=kept_starts,
-                                    goal_board_m=field.goal_board_m,
-                                    **{f"rollout_{i:02d}_board_m": r for i, r in enumerate(rollouts)})
-        write_json_atomic(folder / "summary.json", summary)
+        write_run_files(folder, a, kept_starts, field.goal_board_m, rollouts, summary)
         if req.video:
             demos_board = [placement.to_board(d) for d in model_demos(model)]
             summary["video"] = build_video(folder, a, kept_starts, [f"grid {i}" for i in kept], field, demos_board,
@@ -382,7 +391,7 @@ def model_info(model, path) -> dict:
     cert = getattr(model, "certificate", None)
     return {"path": str(path), "method": getattr(model, "method", None), "preset": prov.get("preset"),
             "units": model.units, "goal_model": np.asarray(model.goal).tolist(), "provenance_source": prov.get("source"),
-            "certificate_passed": bool((cert or {}).get("passed", False)),
+            "certificate_passed": (cert or {}).get("passed") is True,
             "certificate": {k: cert[k] for k in CERTIFICATE_KEYS if k in cert} if isinstance(cert, dict) else None}
 
 
