@@ -343,6 +343,13 @@ def test_hostile_clients_do_not_disturb_the_recording_terminal(tmp_path):
         with connect(ws_url, origin=origin, open_timeout=10) as ws:
             ws.send("[" * 2000 + "]" * 2000)  # deep nesting: once a RecursionError in the terminal
             ws.send('{"type": "pointer", "kind": "move", "u": ' + "[" * 1000 + "]" * 1000 + "}")
+            ws.send(json.dumps({"type": "command", "name": "start"}))  # read after them: its state says they were read
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline:
+                msg = ws.recv(timeout=10)
+                if isinstance(msg, str) and json.loads(msg).get("recording"):
+                    break
+            ws.send(json.dumps({"type": "command", "name": "discard"}))
         before = rss_mb()
         with connect(ws_url, origin=origin, open_timeout=10) as ws:  # a flood: dropped over the budget, then cut
             move = json.dumps({"type": "pointer", "kind": "move", "u": 0.01, "v": 0.02, "t_ms": 1.0})
