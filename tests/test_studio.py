@@ -16,7 +16,7 @@ from robot_app.benchmarks.harness import chromium, missing_browser
 from robot_app.geometry import point_to_polyline_distance
 from robot_app.studio.live import Pacer, hand_step
 from robot_app.studio.server import StudioServer
-from robot_app.studio.session import PageInput
+from robot_app.studio.session import PageInput, model_is_newer
 from robot_app.teleop.core import Command, PointerEvent
 
 
@@ -70,6 +70,32 @@ def test_websocket_origin_must_match_the_host_the_page_came_from(server):
             while not server.received and time.monotonic() < deadline:
                 time.sleep(0.01)
         assert server.received.pop() == {"type": "mode", "name": "execute"}
+
+
+def test_learn_asks_before_replacing_a_newer_model_it_did_not_write(tmp_path):
+    import os
+
+    takes, model = tmp_path / "demos" / "s", tmp_path / "s.pt"
+    takes.mkdir(parents=True)
+    (takes / "demo_000.npz").write_bytes(b"x")
+    assert not model_is_newer(model, takes, None)  # no model yet
+    model.write_bytes(b"m")
+    os.utime(takes / "demo_000.npz", (1000, 1000))
+    os.utime(model, (2000, 2000))
+    assert model_is_newer(model, takes, None)  # trained elsewhere after the takes: ask
+    assert not model_is_newer(model, takes, 2000.0)  # the file this studio wrote: replace
+    os.utime(takes / "demo_000.npz", (3000, 3000))
+    assert not model_is_newer(model, takes, None)  # older than a take: out of date, replace
+
+
+def test_lan_urls_for_all_interfaces():
+    s = StudioServer(lambda: {}, lambda msg: None, host="0.0.0.0")
+    try:
+        urls = s.urls()
+    finally:
+        s.server.socket.close()
+    assert urls[-1] == f"http://localhost:{s.port}/?token={s.token}"
+    assert not any("0.0.0.0" in u for u in urls)
 
 
 class _View:
@@ -199,6 +225,12 @@ def test_draw_learn_execute_push_and_touch_in_chromium(tmp_path):
         driver.find_element("id", "mode-record").click()
         touch_drawn = draw(driver, stroke_m(0.02), kind="touch")
         wait_for(driver, lambda: text(driver, "status").startswith("saved demo_004"), 30)
+        # ----- the first run's video, on request, rendered off the live loop
+        driver.find_elements("css selector", "#runs li button.video")[0].click()
+        wait_for(driver, lambda: driver.find_elements("css selector", "#runs li button.video")[0].text
+                 == "video written", 600)
+        assert (first / "video.mp4").stat().st_size > 10_000
+        assert json.loads((first / "summary.json").read_text())["video"]["files"] == [str(first / "video.mp4")]
         console = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
     finally:
         driver.quit()

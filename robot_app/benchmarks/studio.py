@@ -241,7 +241,7 @@ def _session(work, calibration, runs: int, shots) -> dict:
             "return (window.studioStats.fieldShownMs - window.studioStats.learnClickMs) / 1e3")
         row["certificate"] = text(driver, "certificate").splitlines()[0]
         if shots:
-            driver.save_screenshot(str(shots["learned"]))
+            screenshot(driver, shots["learned"])
         driver.find_element("id", "mode-execute").click()
         starts = [stroke_m(TAKE_OFFSETS_M[k % 3])[0] + np.array([0.03, -0.02 - 0.01 * k]) for k in range(runs)]
         statuses = []
@@ -254,7 +254,7 @@ def _session(work, calibration, runs: int, shots) -> dict:
         pen = np.array(driver.execute_script("return pen"))
         draw(driver, np.asarray([pen + [0.0, PUSH_M], pen + [0.005, PUSH_M]]), settle_s=0.6)
         if shots:
-            driver.save_screenshot(str(shots["execute"]))
+            screenshot(driver, shots["execute"])
         statuses.append(wait_execution(driver))
         folders = [wait_run_folder(Path(work) / "runs", n) for n in range(1, runs + 2)]
     finally:
@@ -301,6 +301,12 @@ def format_table(row: dict) -> str:
     lines.append("targets: " + ", ".join(f"{k} {'met' if v else 'MISSED'}" for k, v in met.items())
                  + f" (2 cores shared with other work; {os.cpu_count()} CPUs)")
     return "\n".join(lines)
+
+
+def screenshot(driver, path) -> None:
+    """The page from its top (header and status line in view) as PNG."""
+    driver.execute_script("window.scrollTo(0, 0)")
+    driver.save_screenshot(str(path))
 
 
 def shrink_png(src, dst) -> None:

@@ -136,6 +136,19 @@ class PageInput:
         pass
 
 
+def model_is_newer(model_path, takes_folder, known_mtime) -> bool:
+    """Whether Learn must ask before replacing `model_path`: it exists, is newer than every take
+    of `takes_folder`, and is not the file this studio wrote or loaded (`known_mtime`)."""
+    from robot_app.io.demos import demo_files
+
+    path = Path(model_path)
+    if not path.is_file():
+        return False
+    mtime = path.stat().st_mtime
+    takes = demo_files(takes_folder, include_partial=True) if Path(takes_folder).is_dir() else []
+    return mtime != known_mtime and mtime > max((f.stat().st_mtime for f in takes), default=0.0)
+
+
 def decimated(points, spacing_m: float) -> list:
     from robot_app.sim.review import decimate
 
@@ -442,16 +455,6 @@ class Studio:
         self._publish_takes()
 
     # ----- learning ---------------------------------------------------------------------------------
-    def _model_is_newer(self, path: Path) -> bool:
-        """An existing model file this studio did not write, newer than every take: keep it unless asked."""
-        from robot_app.io.demos import demo_files
-
-        if not path.is_file():
-            return False
-        mtime = path.stat().st_mtime
-        newest_take = max((f.stat().st_mtime for f in demo_files(self.req.folder, include_partial=True)), default=0.0)
-        return mtime != self.model_mtime and mtime > newest_take
-
     def _learn(self, replace_newer: bool) -> None:
         from robot_app.io.demos import demo_files
         from robot_app.studio.jobs import learn_job
@@ -462,7 +465,7 @@ class Studio:
         if not (self.req.folder.is_dir() and demo_files(self.req.folder)):
             self.server.publish("learn", {"state": "error", "text": "draw a take first"})
             return
-        if self._model_is_newer(path) and not replace_newer:
+        if model_is_newer(path, self.req.folder, self.model_mtime) and not replace_newer:
             self.server.publish("ask", {"text": f"{path} is newer than your takes and was not written here. "
                                                 f"Replace it?"})
             return
