@@ -120,14 +120,16 @@ def check_dim_override(overrides, dim: int, trajectories) -> None:
 
 
 def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tuned", seed=0,
-          iterations=None, overrides=(), force=False, figure=False, progress=True, print_fn=print, on_progress=None):
+          iterations=None, overrides=(), force=False, figure=False, progress=True, print_fn=print, on_progress=None,
+          on_trained=None):
     """Train, certify and save a model; returns it.
 
     Every argument and output path is checked, and the data read and checked, before training.
     The model, its training log and its figure are written under temporary names and moved
     into place together at the end: an interrupted or failed run leaves the old files (and
     no sidecar of a model that does not exist); an existing model is kept unless `force`.
-    `on_progress` receives the training-log rows as training makes them (`methods.fit`).
+    `on_progress` receives the training-log rows as training makes them (`methods.fit`);
+    `on_trained` the trained model before it is certified (to show it meanwhile).
     """
     out = Path(out)
     paths = check_request(out, force, seed, iterations, overrides)
@@ -157,6 +159,8 @@ def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tun
         model = methods.fit(preset_name, trajectories, units, seed=seed, overrides=overrides, log_path=staged["log"],
                             progress=progress, provenance=provenance, on_progress=on_progress)
         print_fn(training_line(model, units))
+        if on_trained is not None:
+            on_trained(model)
         model.certificate = certify(model, trajectories, seed=seed)
         print_fn(format_certificate(model.certificate))
         split = {"startup": startup_s, **{k: p["seconds"] for k, p in model.training.get("phases", {}).items()},

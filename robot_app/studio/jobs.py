@@ -106,11 +106,13 @@ class Worker:
 
 # ----- learning ---------------------------------------------------------------------------------
 def learn_job(model_path, folder, preset: str, seed: int, force: bool, board_size_m) -> dict:
-    """Train, certify and save a skill's model; its certificate and field image.
+    """Train, certify and save a skill's model.
 
-    Returns a dict with ``error`` (a one-line problem, nothing else) or ``passed``,
-    ``failed_checks``, ``text`` (the certificate's lines), ``png`` and ``extent`` (the field's
-    image, `fieldview.field_overlay_png`) and ``goal_board_m``.
+    As soon as training ends, before the certificate, the field's image
+    (`fieldview.field_overlay_png`) is streamed as a ``field`` message (``png``, ``extent``,
+    ``goal_board_m``), so the page shows the field while it is being certified. Returns a dict
+    with ``error`` (a one-line problem) or ``passed``, ``failed_checks``, ``text`` (the
+    certificate's lines) and ``train_s``.
     """
     from robot_app.board_model import default_placement
     from robot_app.ds.stability import format_certificate
@@ -122,18 +124,21 @@ def learn_job(model_path, folder, preset: str, seed: int, force: bool, board_siz
         phase, it, loss, val = r[:4]
         _post({"type": "progress", "phase": phase, "iteration": int(it), "loss": float(loss), "val": float(val)})
 
+    def trained(model):
+        _post({"type": "line", "text": "drawing the field; certifying it"})
+        field = BoardField(model, default_placement(model))
+        png, extent = field_overlay_png(field, board_size_m)
+        _post({"type": "field", "png": png, "extent": list(extent), "goal_board_m": field.goal_board_m.tolist()})
+
     try:
         model = learn(model_path, source_folder=folder, preset_name=preset, seed=seed, force=force, progress=False,
-                      print_fn=lambda text: _post({"type": "line", "text": str(text)}), on_progress=row)
+                      print_fn=lambda text: _post({"type": "line", "text": str(text)}), on_progress=row,
+                      on_trained=trained)
     except UserError as e:
         return {"error": " ".join(str(e).split())}
-    _post({"type": "line", "text": "drawing the field"})
     cert = model.certificate
-    field = BoardField(model, default_placement(model))
-    png, extent = field_overlay_png(field, board_size_m)
     return {"passed": bool(cert["passed"]), "failed_checks": list(cert.get("failed_checks", [])),
-            "text": format_certificate(cert), "png": png, "extent": list(extent),
-            "goal_board_m": field.goal_board_m.tolist(), "train_s": model.training.get("seconds")}
+            "text": format_certificate(cert), "train_s": model.training.get("seconds")}
 
 
 # ----- runs -------------------------------------------------------------------------------------

@@ -23,6 +23,39 @@ HAND_ACCEL_M_S2 = 2.0  # ... speeding up and slowing down at up to this (0.3 m/s
 MAX_LAG_S = 0.2  # further behind the wall clock than this, a loop drops the backlog (counted), s
 
 
+def thread_run_delay_s() -> float:
+    """Time the calling thread has spent runnable but waiting for a CPU (Linux schedstat), s; NaN elsewhere.
+
+    The difference over a tick is how long other programs kept the loop off the CPU, which a
+    loaded machine inflates and the loop cannot help.
+    """
+    try:
+        with open("/proc/thread-self/schedstat") as f:
+            return int(f.read().split()[1]) * 1e-9
+    except (OSError, ValueError, IndexError):
+        return float("nan")
+
+
+class TickStamps:
+    """Per tick of a loop: when it was stamped (epoch s), and since the previous stamp the loop
+    thread's CPU time and its wait for a CPU (s)."""
+
+    def __init__(self):
+        self.epoch_s, self.cpu_s, self.delay_s = [], [], []
+        self._last = None
+
+    def stamp(self) -> None:
+        now = (time.time(), time.thread_time(), thread_run_delay_s())
+        if self._last is not None:
+            self.epoch_s.append(now[0])
+            self.cpu_s.append(now[1] - self._last[1])
+            self.delay_s.append(now[2] - self._last[2])
+        self._last = now
+
+    def as_dict(self) -> dict:
+        return {"epoch_s": self.epoch_s, "cpu_s": self.cpu_s, "delay_s": self.delay_s}
+
+
 class Pacer:
     """Keeps a loop of fixed ticks on the wall clock and stamps every tick.
 
@@ -37,19 +70,16 @@ class Pacer:
     def __init__(self, tick_s: float, max_lag_s: float = MAX_LAG_S, clock=time.perf_counter, sleep=time.sleep):
         self.tick_s, self.max_lag_s, self.clock, self.sleep = float(tick_s), float(max_lag_s), clock, sleep
         self.ticks, self.overruns = 0, 0
-        self.wall0 = self.last = None
-        self.epoch_s, self.work_s, self.cpu_s = [], [], []  # per tick: epoch time its work ended, its wall and CPU time (s)
-        self._cpu = time.thread_time()
+        self.wall0 = None
+        self.stamps = TickStamps()
+        self.stamps.stamp()
 
     def wait(self) -> None:
         """End of one tick's work: stamp it, then sleep until the wall clock reaches its end."""
-        now, cpu = self.clock(), time.thread_time()
+        now = self.clock()
         if self.wall0 is None:
-            self.wall0 = self.last = now
-        self.epoch_s.append(time.time())
-        self.work_s.append(now - self.last)
-        self.cpu_s.append(cpu - self._cpu)
-        self._cpu = cpu
+            self.wall0 = now
+        self.stamps.stamp()
         self.ticks += 1
         target = self.wall0 + self.ticks * self.tick_s
         if now - target > self.max_lag_s:
@@ -57,7 +87,6 @@ class Pacer:
             self.overruns += 1
         elif target > now:
             self.sleep(target - now)
-        self.last = self.clock()
 
 
 class Hand:

@@ -29,6 +29,7 @@ import numpy as np
 
 from robot_app.errors import UserError
 from robot_app.io.atomic import write_json_atomic
+from robot_app.studio.live import TickStamps
 from robot_app.teleop import core
 from robot_app.teleop.web import parse_message
 
@@ -85,7 +86,7 @@ class PageInput:
     The teleop core does the rest, as for the drawing pad: pointer down places the pen without
     recording, the take follows the pointer's path, pointer up ends and saves it. `leave`
     makes the session end (``quit``) as soon as no take is in progress. Every poll (one per
-    tick) is stamped with the epoch time and the loop thread's CPU time since the last one.
+    tick) is stamped (`live.TickStamps`).
     """
 
     pointer_source = "browser"  # the source recorded for the takes
@@ -97,8 +98,7 @@ class PageInput:
         self.down = False  # the pointer is down on the board
         self.view = None
         self.leave = threading.Event()
-        self.epoch_s, self.cpu_s = [], []
-        self._cpu = None
+        self.stamps = TickStamps()
 
     def push(self, event) -> None:
         with self.lock:
@@ -109,16 +109,8 @@ class PageInput:
         """A take is being placed, drawn or finished."""
         return self.down or (self.view is not None and self.view.recording)
 
-    def restamp(self) -> None:
-        """Start new tick stamps (a new session)."""
-        self.epoch_s, self.cpu_s, self._cpu = [], [], None
-
     def poll(self) -> list:
-        cpu = time.thread_time()
-        if self._cpu is not None:
-            self.epoch_s.append(time.time())
-            self.cpu_s.append(cpu - self._cpu)
-        self._cpu = cpu
+        self.stamps.stamp()
         with self.lock:
             out, self.incoming = self.incoming, []
         for ev in out:
@@ -134,6 +126,17 @@ class PageInput:
 
     def close(self) -> None:
         pass
+
+
+def tick_figures(stamps, tick_s: float) -> dict:
+    """A loop's longest tick interval, and the same less the time other programs kept it off the CPU
+    (ms), its longest tick CPU time (ms) and the share of its wall time spent waiting for a CPU."""
+    e, c, d = (np.asarray(x, dtype=float) for x in (stamps.epoch_s, stamps.cpu_s, stamps.delay_s))
+    if len(e) < 2:
+        return {}
+    gaps = np.diff(e)
+    return {"tick_gap_max_ms": 1e3 * float(gaps.max()), "tick_gap_own_max_ms": 1e3 * float((gaps - d[1:]).max()),
+            "tick_cpu_max_ms": 1e3 * float(c.max()), "cpu_wait_fraction": float(d[1:].sum() / (e[-1] - e[0]))}
 
 
 def model_is_newer(model_path, takes_folder, known_mtime) -> bool:
@@ -267,15 +270,12 @@ class Studio:
                 session = TeleopSession(scene, self.kin, self.board, self.record_config, self.rt, writer,
                                         self.episode_info, [self.input], log=self._session_line)
                 self.saved_seen = 0
-                self.input.restamp()
+                self.input.stamps = TickStamps()
                 try:
                     session.run()
-                finally:  # the ticks as the session stamped them (end of work), their CPU time as the input saw it
-                    tr = session.result.trace
+                finally:
                     self.trace["loops"].append({"kind": "teleop", "tick_s": 1.0 / self.record_config.rate_hz,
-                                                "epoch_s": tr["epoch_s"], "work_s": tr["work_s"],
-                                                "cpu_epoch_s": self.input.epoch_s, "cpu_s": self.input.cpu_s,
-                                                "overruns": session.result.overruns})
+                                                **self.input.stamps.as_dict(), "overruns": session.result.overruns})
                 job, self.next_execution = self.next_execution, None
                 self.input.leave.clear()
                 if job is not None:
@@ -323,8 +323,7 @@ class Studio:
             self.hand.set(None)
             wall_s = time.perf_counter() - wall0
             pacer = ex.pacer
-            self.trace["loops"].append({"kind": "execute", "tick_s": ex.dt_s, "epoch_s": pacer.epoch_s,
-                                        "work_s": pacer.work_s, "cpu_epoch_s": pacer.epoch_s, "cpu_s": pacer.cpu_s,
+            self.trace["loops"].append({"kind": "execute", "tick_s": ex.dt_s, **pacer.stamps.as_dict(),
                                         "overruns": pacer.overruns})
         if outcome is None:
             return
@@ -338,8 +337,7 @@ class Studio:
         arrays["t_s"] = arrays["t_s"] - arrays["t_s"][0]
         sim_s = pacer.ticks * ex.dt_s
         timing = {"simulated_s": sim_s, "wall_s": wall_s, "realtime_factor": sim_s / wall_s if wall_s > 0 else None,
-                  "overruns": pacer.overruns, "max_work_ms": 1e3 * max(pacer.work_s, default=0.0),
-                  "max_cpu_ms": 1e3 * max(pacer.cpu_s, default=0.0),
+                  "overruns": pacer.overruns, **tick_figures(pacer.stamps, ex.dt_s),
                   "pushes_live": len(outcome["pushes"])}
         goal = job.field.goal_board_m
         req = ExecuteRequest(model_path=self.req.model_path, starts=(tuple(job.start_board_m.tolist()),),
@@ -470,6 +468,7 @@ class Studio:
                                                 f"Replace it?"})
             return
         self.learning = True
+        self.field = None  # the old field is not run while its successor is shown and certified
         t0 = time.time()
         self.trace["learn"].append({"start_epoch_s": t0})
         self.server.publish("learn", {"state": "running", "text": f"training '{self.req.preset}' on "
@@ -484,6 +483,9 @@ class Studio:
         while not self.closing.is_set():
             msg = self.learner.messages(0.5)
             if msg is None:
+                continue
+            if msg["type"] == "field":  # trained, not yet certified: shown, not yet run
+                self._publish_field(msg["png"], msg["extent"], msg["goal_board_m"])
                 continue
             if msg["type"] == "progress":
                 last = msg
@@ -509,7 +511,6 @@ class Studio:
         self.model_mtime = self.req.model_path.stat().st_mtime
         self.model = model
         self.field = BoardField(model, default_placement(model)) if out["passed"] else None
-        self._publish_field(out["png"], out["extent"], out["goal_board_m"])
         self.server.publish("certificate", {"passed": out["passed"], "failed_checks": out["failed_checks"],
                                             "text": out["text"]})
         entry.update(end_epoch_s=time.time(), train_s=out.get("train_s"), passed=out["passed"])
@@ -518,9 +519,8 @@ class Studio:
 
     def _publish_field(self, png: bytes, extent, drawn_goal) -> None:
         self.server.publish_file("/field.png", png, "image/png")
-        goal = self.field.goal_board_m.tolist() if self.field is not None else list(drawn_goal)
-        self.server.publish("field", {"extent": list(extent), "drawn_goal": list(drawn_goal), "goal": goal,
-                                      "version": time.time()})
+        self.server.publish("field", {"extent": list(extent), "drawn_goal": list(drawn_goal),
+                                      "goal": list(drawn_goal), "version": time.time()})
 
     def _load_existing_model(self) -> None:
         """A certified model of the skill already on disk is the field from the start (drawn in the I/O thread)."""
@@ -556,7 +556,8 @@ class Studio:
 
         field = self.field
         if field is None:
-            self.say("learn a field first: the certificate must pass before the robot runs it", "err")
+            self.say("wait for the certificate: the field runs once it has passed" if self.learning else
+                     "learn a field first: the certificate must pass before the robot runs it", "err")
             return
         if self.running or self.next_execution is not None:
             return
