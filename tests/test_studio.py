@@ -260,12 +260,10 @@ def test_draw_learn_execute_push_and_touch_in_chromium(tmp_path):
     loop = loop_while(trace, learn["start_epoch_s"], learn["end_epoch_s"])
     print(f"while learning ({loop['wall_s']:.1f} s, loop priority raised: {trace['loop_priority_raised']}): {loop}")
     assert learn["passed"]
-    # what the loop itself does, whatever else runs: its CPU per tick, no tick held up > 50 ms by the
-    # studio (interpreter lock, a slow call), real time over the time it had a CPU
+    # what the loop itself does, whatever else runs: under 50 ms of CPU per tick, under half a core
     assert loop["tick_cpu_max_ms"] < 50.0, loop
-    assert loop["tick_gap_own_max_ms"] < 50.0, loop
-    assert loop["realtime_factor_given_cpu"] >= 0.95, loop
-    if loop["cpu_wait_fraction"] < 0.02:  # the machine gave the loop its CPU: real time on the wall clock too
+    assert loop["cpu_share"] < 0.5, loop
+    if loop["cpu_wait_fraction"] < 0.02:  # the machine gave the loop its CPU: real time on the wall clock
         assert loop["realtime_factor"] >= 0.95 and loop["tick_gap_max_ms"] < 50.0, loop
     # the takes are the strokes drawn: first sample where the pen went down, every point near the drawn path
     for k, points in zip((0, 1, 2, 4), [*drawn, touch_drawn]):

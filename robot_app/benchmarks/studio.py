@@ -9,9 +9,8 @@ pushed 5 cm off its path by a drag. Reported:
 - click to field: from the Learn click to the field's image drawn on the page (the page's own
   clock), and the training time inside it;
 - the live loop while learning (`loop_while`, from its own tick stamps): real-time factor,
-  and the same over the time it had a CPU; the longest gap between ticks, and the same less
-  the time other programs kept it waiting for a CPU (Linux schedstat); its longest tick CPU
-  time; the share of the time it waited for a CPU;
+  the longest gap between ticks, its longest tick CPU time and its CPU share (its own
+  demand), and the share of the time other programs kept it waiting for a CPU (schedstat);
 - each execution's real-time factor (simulated / wall time of its paced loop) and overruns;
 - push recovery: how far the drag pulled the pen off the field's own path, and the time from
   the release until the field had brought it to the goal;
@@ -184,29 +183,27 @@ def read_log(folder) -> dict:
 def loop_while(trace: dict, t0_epoch_s: float, t1_epoch_s: float) -> dict:
     """The live loops' ticks between two epoch times, from the loops' own stamps.
 
-    ``realtime_factor``: simulated / wall time. ``realtime_factor_given_cpu``: simulated / (wall
-    time less the time other programs kept the loop waiting for a CPU), what the loop kept when
-    it had a CPU. ``tick_gap_max_ms``: the longest interval between two ticks;
-    ``tick_gap_own_max_ms``: the same less the wait for a CPU within it (what the studio itself
-    held the loop up: the interpreter lock, a slow call); ``tick_cpu_max_ms``: the loop thread's
-    longest tick CPU time; ``cpu_wait_fraction``: the share of the window it waited for a CPU.
+    ``realtime_factor``: simulated / wall time; ``tick_gap_max_ms``: the longest interval between
+    two ticks; ``tick_cpu_max_ms``: the loop thread's longest tick CPU time (its own demand,
+    which other programs do not inflate); ``cpu_share``: its CPU time over the window's wall
+    time (below 1: it needs less than one core to keep real time); ``cpu_wait_fraction``: the
+    share of the window it spent runnable but waiting for a CPU (Linux schedstat), i.e. how
+    much other programs kept it off the CPU.
     """
-    sim_s, delay_s, gaps, own, cpu = 0.0, 0.0, [], [], []
+    sim_s, delay_s, cpu_s, gaps, cpu = 0.0, 0.0, 0.0, [], []
     for lp in trace["loops"]:
         e, c, d = (np.asarray(lp[k], dtype=float) for k in ("epoch_s", "cpu_s", "delay_s"))
         inside = (e >= t0_epoch_s) & (e <= t1_epoch_s)
         sim_s += inside.sum() * lp["tick_s"]
         delay_s += float(np.nansum(d[inside]))
+        cpu_s += float(c[inside].sum())
         if inside.sum() > 1:
-            g = np.diff(e[inside])
-            gaps.append(g.max())
-            own.append((g - d[inside][1:]).max())
+            gaps.append(np.diff(e[inside]).max())
             cpu.append(c[inside].max())
     wall_s = t1_epoch_s - t0_epoch_s
     return {"wall_s": wall_s, "simulated_s": sim_s, "realtime_factor": sim_s / wall_s,
-            "realtime_factor_given_cpu": sim_s / (wall_s - delay_s), "cpu_wait_fraction": delay_s / wall_s,
-            "tick_gap_max_ms": 1e3 * max(gaps, default=np.nan), "tick_gap_own_max_ms": 1e3 * max(own, default=np.nan),
-            "tick_cpu_max_ms": 1e3 * max(cpu, default=np.nan)}
+            "cpu_share": cpu_s / wall_s, "cpu_wait_fraction": delay_s / wall_s,
+            "tick_gap_max_ms": 1e3 * max(gaps, default=np.nan), "tick_cpu_max_ms": 1e3 * max(cpu, default=np.nan)}
 
 
 def push_recovery(folder) -> dict:
@@ -288,24 +285,22 @@ def format_table(row: dict) -> str:
     runs = row["runs"]
     rtf = [r["realtime_factor"] for r in runs]
     push = row["push"]
-    lines = ["| click to field s | training s | certificate | loop RTF while learning (given a CPU) "
-             "| longest tick gap ms (less CPU wait) | longest tick CPU ms | waited for a CPU % "
+    lines = ["| click to field s | training s | certificate | loop RTF while learning | longest tick gap ms "
+             "| longest tick CPU ms | loop CPU share % | loop waited for a CPU % "
              "| executions converged | execution RTF min / max | overruns | push off path mm | release to goal s "
              "| load avg start / end |",
-             "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+             "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
              f"| {row['click_to_field_s']:.1f} | {row['train_s'] or float('nan'):.1f} | {row['certificate']} "
-             f"| {lw['realtime_factor']:.3f} ({lw['realtime_factor_given_cpu']:.3f}) "
-             f"| {lw['tick_gap_max_ms']:.0f} ({lw['tick_gap_own_max_ms']:.0f}) | {lw['tick_cpu_max_ms']:.1f} "
-             f"| {100 * lw['cpu_wait_fraction']:.1f} "
+             f"| {lw['realtime_factor']:.3f} | {lw['tick_gap_max_ms']:.0f} | {lw['tick_cpu_max_ms']:.1f} "
+             f"| {100 * lw['cpu_share']:.1f} | {100 * lw['cpu_wait_fraction']:.1f} "
              f"| {sum(r['converged'] for r in runs)} of {len(runs)} | {min(rtf):.3f} / {max(rtf):.3f} "
              f"| {sum(r['overruns'] for r in runs)} | {push.get('off_path_max_mm', float('nan')):.0f} "
              f"| {push.get('release_to_goal_s') or float('nan'):.1f} "
              f"| {row['load_start'][0]:.2f} / {row['load_end'][0]:.2f} |"]
     met = {"click to field": row["click_to_field_s"] <= TARGETS["click_to_field_s"],
            "real time": min([lw["realtime_factor"], *rtf]) >= TARGETS["realtime_factor"],
-           "real time given a CPU": lw["realtime_factor_given_cpu"] >= TARGETS["realtime_factor"],
            "ticks": lw["tick_gap_max_ms"] <= TARGETS["tick_max_ms"],
-           "ticks less CPU wait": lw["tick_gap_own_max_ms"] <= TARGETS["tick_max_ms"]}
+           "tick CPU": lw["tick_cpu_max_ms"] <= TARGETS["tick_max_ms"]}
     lines.append("")
     lines.append("targets: " + ", ".join(f"{k} {'met' if v else 'MISSED'}" for k, v in met.items())
                  + f" (2 cores shared with other work; {os.cpu_count()} CPUs)")

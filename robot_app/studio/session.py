@@ -128,15 +128,14 @@ class PageInput:
         pass
 
 
-def tick_figures(stamps, tick_s: float) -> dict:
-    """A loop's longest tick interval, and the same less the time other programs kept it off the CPU
-    (ms), its longest tick CPU time (ms) and the share of its wall time spent waiting for a CPU."""
+def tick_figures(stamps) -> dict:
+    """A loop's longest tick interval and tick CPU time (ms) and the share of its wall time it
+    waited for a CPU (other programs running)."""
     e, c, d = (np.asarray(x, dtype=float) for x in (stamps.epoch_s, stamps.cpu_s, stamps.delay_s))
     if len(e) < 2:
         return {}
-    gaps = np.diff(e)
-    return {"tick_gap_max_ms": 1e3 * float(gaps.max()), "tick_gap_own_max_ms": 1e3 * float((gaps - d[1:]).max()),
-            "tick_cpu_max_ms": 1e3 * float(c.max()), "cpu_wait_fraction": float(d[1:].sum() / (e[-1] - e[0]))}
+    return {"tick_gap_max_ms": 1e3 * float(np.diff(e).max()), "tick_cpu_max_ms": 1e3 * float(c.max()),
+            "cpu_wait_fraction": float(d[1:].sum() / (e[-1] - e[0]))}
 
 
 def model_is_newer(model_path, takes_folder, known_mtime) -> bool:
@@ -337,7 +336,7 @@ class Studio:
         arrays["t_s"] = arrays["t_s"] - arrays["t_s"][0]
         sim_s = pacer.ticks * ex.dt_s
         timing = {"simulated_s": sim_s, "wall_s": wall_s, "realtime_factor": sim_s / wall_s if wall_s > 0 else None,
-                  "overruns": pacer.overruns, **tick_figures(pacer.stamps, ex.dt_s),
+                  "overruns": pacer.overruns, **tick_figures(pacer.stamps),
                   "pushes_live": len(outcome["pushes"])}
         goal = job.field.goal_board_m
         req = ExecuteRequest(model_path=self.req.model_path, starts=(tuple(job.start_board_m.tolist()),),
