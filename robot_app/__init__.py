@@ -1,6 +1,12 @@
 """robot_app: learn provably stable drawing motions and execute them on a simulated Franka."""
 
 import os
+import sys
+
+if sys.orig_argv[1:3] == ["-m", "robot_app"]:  # the command line, not a library user or a worker
+    from robot_app.signals import exit_quietly_on_interrupt
+
+    exit_quietly_on_interrupt()  # a Ctrl-C while the imports run: "interrupted", 130, no traceback
 
 # The matrices here are small (N x 128 at most): multi-threaded BLAS only adds contention
 # (measured 4.6x slower for 200 x 128 products on 2 shared cores). The environment covers

@@ -5,6 +5,7 @@ Expected failures (`UserError`) become one line on stderr and exit status 2.
 """
 
 import argparse
+import errno
 import sys
 
 from robot_app.argtypes import finite_float, float_between, floats, int_at_least, int_between, positive_float
@@ -70,15 +71,16 @@ def add_progress_flags(p) -> None:
 
 
 def main(argv=None) -> int:
-    from robot_app.signals import install_sigterm_as_interrupt
+    from robot_app.signals import install_sigterm_as_interrupt, interrupts_raise
 
-    install_sigterm_as_interrupt()  # SIGTERM unwinds like Ctrl-C: temp files removed, workers stopped
-    args = build_parser().parse_args(argv)
-    if getattr(args, "progress", False):
-        from robot_app.progress import set_style
-
-        set_style("bar")
     try:
+        install_sigterm_as_interrupt()  # SIGTERM unwinds like Ctrl-C: temp files removed, workers stopped
+        interrupts_raise()
+        args = build_parser().parse_args(argv)
+        if getattr(args, "progress", False):
+            from robot_app.progress import set_style
+
+            set_style("bar")
         return int(args.run(args) or 0)
     except UserError as e:
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)  # always one line
@@ -86,6 +88,24 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except OSError as e:
+        if e.errno not in SYSTEM_REFUSALS:
+            raise
+        print(f"error: {system_refusal(e)}", file=sys.stderr)
+        return 2
+
+
+# What the system refuses while a command writes (a full disk, a file-size limit, ...): one line, not a
+# traceback. Every writer is atomic, so the files that were in place before are unchanged.
+SYSTEM_REFUSALS = {errno.ENOSPC, errno.EFBIG, errno.EDQUOT, errno.EROFS, errno.EIO, errno.EXDEV, errno.ENAMETOOLONG,
+                   errno.EACCES, errno.EPERM, errno.EMFILE, errno.ENFILE}
+
+
+def system_refusal(e: OSError) -> str:
+    """One line for an `OSError` of `SYSTEM_REFUSALS`: the file, what the system said, what was kept."""
+    where = f"{e.filename}: " if e.filename else ""
+    name = errno.errorcode.get(e.errno, str(e.errno))
+    return f"{where}{e.strerror or name} ({name}); files that were in place before are unchanged"
 
 
 # --- learning core -----------------------------------------------------------------------
@@ -221,12 +241,13 @@ def _record(sub):
     def run(args):
         from pathlib import Path
 
-        from robot_app.io.paths import check_output_dir, check_output_file
+        from robot_app.io.paths import check_apart, check_output_dir, check_output_file
         from robot_app.teleop.core import INTERACTIVE_SOURCES
 
         check_output_dir(args.demos_dir, "--demos-dir")  # before importing the simulator
         if args.trace:
             check_output_file(args.trace, (".json",), "--trace")
+            check_apart(args.trace, "--trace", folders=[args.demos_dir], files=[args.calibration, args.source])
         views = None
         if args.source in INTERACTIVE_SOURCES:  # the window opens while the simulator loads
             from robot_app.teleop.run import start_views

@@ -34,6 +34,26 @@ def leave_interrupts_to_parent() -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
+def _exit_interrupted(signum, frame):
+    os.write(2, b"interrupted\n")
+    os._exit(130)
+
+
+def exit_quietly_on_interrupt() -> None:
+    """Until `interrupts_raise`: Ctrl-C or SIGTERM ends the process at once with "interrupted" and
+    status 130 (the first half second of a command is imports; nothing is written yet)."""
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _exit_interrupted)
+    signal.signal(signal.SIGTERM, _exit_interrupted)
+
+
+def interrupts_raise() -> None:
+    """Ctrl-C raises KeyboardInterrupt again (undoes `exit_quietly_on_interrupt`); SIGTERM too, from
+    `install_sigterm_as_interrupt`."""
+    if signal.getsignal(signal.SIGINT) is _exit_interrupted:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 PR_SET_PDEATHSIG = 1  # prctl option (linux/prctl.h): the signal a process gets when its parent dies
 
 

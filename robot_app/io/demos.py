@@ -242,11 +242,16 @@ def _put_back(folder: Path, aside: Path):
         kept_in.mkdir()
         for f in new:
             os.rename(f, kept_in / f.name)
+    _return_aside(folder, aside)
+    return kept_in
+
+
+def _return_aside(folder: Path, aside: Path) -> None:
+    """Move what `aside` holds back into `folder` and remove `aside`."""
     folder.mkdir(exist_ok=True)
     for f in _content(aside):
         os.rename(f, folder / f.name)
     shutil.rmtree(aside)
-    return kept_in
 
 
 def load_trajectories(folder):
@@ -387,7 +392,7 @@ class DemoWriter:
             for f in old:
                 os.rename(f, self._aside / f.name)
         except OSError as e:
-            _put_back(self.folder, self._aside)  # the moved ones back (nothing was recorded into it yet)
+            _return_aside(self.folder, self._aside)  # the ones moved go back; nothing was recorded yet
             self._aside = None
             raise file_error(self.folder, f"cannot move the old demos aside for --force ({describe(e)}); "
                                           "nothing was changed") from None

@@ -97,7 +97,8 @@ def _real(p) -> str:
 
 def check_apart(path, label: str, folders=(), files=()) -> None:
     """Refuse an output `path` inside a folder the command writes (`folders`) or equal to a file it reads
-    (`files`; None entries ignored): ``record --trace demos/SKILL/meta.json`` must not replace the skill's meta."""
+    (`files`: paths or other arguments, e.g. ``lasa:GShape``, which then match nothing; None ignored):
+    ``record --trace demos/SKILL/meta.json`` must not replace the skill's meta."""
     real = _real(path)
     for folder in folders:
         if os.path.commonpath([real, _real(folder)]) == _real(folder):

@@ -301,7 +301,10 @@ def write_reports(folder: Path, model, print_fn) -> None:
     from robot_app.report import write_index, write_report
 
     write_report(folder, model=model, print_fn=print_fn)
-    write_index(folder.parent, print_fn=print_fn)
+    try:
+        write_index(folder.parent, print_fn=print_fn)
+    except UserError as e:  # the run and its report are in place; only the list of runs is not refreshed
+        print_fn(f"runs index not refreshed: {e}")
 
 
 def run_grid(req: ExecuteRequest, print_fn=print) -> dict:

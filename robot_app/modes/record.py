@@ -159,9 +159,8 @@ def skill_folder(req: RecordRequest) -> Path:
     folder = Path(req.demos_root) / skill
     if folder.exists() and not folder.is_dir():
         raise UserError(f"--demos-dir {folder}: exists and is not a folder")
-    if req.trace is not None:
-        kind, arg = guides.parse_source(req.source)
-        check_apart(req.trace, "--trace", folders=[folder], files=[req.calibration_path, arg if kind == "path" else None])
+    if req.trace is not None:  # the CLI checks it too, before a window opens
+        check_apart(req.trace, "--trace", folders=[req.demos_root], files=[req.calibration_path, req.source])
     return folder
 
 

@@ -7,11 +7,13 @@ model object passed in). It is what `execute` calls after a run and what
 """
 
 import json
+import os
 import time
 from pathlib import Path
 
 import numpy as np
 
+from robot_app.errors import file_error, reading
 from robot_app.io.atomic import write_bytes_atomic
 from robot_app.io.atomic import write_png_atomic
 from robot_app.report import data, figures, page
@@ -307,6 +309,25 @@ def _summary_row(folder: Path, s: dict, starts: list):
     return (date, mtime), row
 
 
+MARKER_BYTES = 4096  # the marker sits in the page's head, within its first bytes
+OLD_INDEX_FOOTER = b"and by <code>python -m robot_app report --index"  # an index of a version before the marker
+
+
+def check_our_index(path: Path) -> None:
+    """Refuse to replace an ``index.html`` that this program did not write (no `page.INDEX_MARKER`)."""
+    if not os.path.lexists(path):
+        return
+    if not path.is_file():
+        raise file_error(path, "is not a regular file; the runs index is not written over it")
+    with reading(path, "runs index"):
+        with open(path, "rb") as f:
+            head = f.read(MARKER_BYTES)
+            tail = head + f.read()[-MARKER_BYTES:]
+    if page.INDEX_MARKER.encode() not in head and OLD_INDEX_FOOTER not in tail:
+        raise file_error(path, "was not written by robot_app (no index marker); kept it: move it away to let "
+                               "the runs index be written there")
+
+
 def write_index(runs_root, print_fn=None) -> Path:
     """Write ``runs_root/index.html``: one row per run folder with a summary, newest first.
 
@@ -318,8 +339,9 @@ def write_index(runs_root, print_fn=None) -> Path:
     rows = [r for r in (_run_row(f) for f in folders) if r is not None]
     rows.sort(key=lambda r: r[0], reverse=True)
     html = page.INDEX.substitute(style=page.STYLE, root=page.esc(root), count=f"{len(rows)} run{'s' * (len(rows) != 1)}",
-                                 rows="\n".join(r for _, r in rows))
+                                 rows="\n".join(r for _, r in rows), marker=page.INDEX_MARKER)
     out = root / "index.html"
+    check_our_index(out)
     write_bytes_atomic(out, html.encode())
     if print_fn is not None:
         print_fn(f"wrote {out}")

@@ -101,10 +101,14 @@ damped least-squares solve).</p><figure><img src="report/timing.png" alt="contro
 </body></html>
 """)
 
+# Marks an index this program wrote; `write_index` replaces no other index.html (a hand-written one is kept).
+INDEX_MARKER = '<meta name="generator" content="robot_app runs index">'
+
 INDEX = Template("""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
 <link rel="icon" href="data:,">
+$marker
 <title>robot_app runs</title>
 <style>$style</style></head>
 <body>
