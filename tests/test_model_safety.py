@@ -175,3 +175,26 @@ def test_two_learns_of_one_model_at_once_one_wins(skill, tmp_path):
     assert "another learn" in loser_err or "exists" in loser_err
     (winner,) = [seed for seed, (_, code) in zip((1, 2), results) if code == 0]
     assert load_model(out).provenance["seed"] == winner
+
+
+def test_two_calibrates_of_one_file_at_once_one_wins(tmp_path):
+    """Two boards (yaw 0 and 5 degrees) calibrated into one file at once: one run writes it, the other
+    refuses in one line; the file holds the winner's board (the normal it printed)."""
+    import json
+    import re
+
+    import numpy as np
+
+    out = tmp_path / "same.json"
+    procs = [cli(tmp_path, "calibrate", "-o", out, "--points", "3", "--quiet", "--board-yaw-deg", str(yaw))
+             for yaw in (0.0, 5.0)]
+    results = [(p.communicate(timeout=600), p.returncode) for p in procs]
+    assert sorted(code for _, code in results) == [0, 2], results
+    (loser_err,) = [err.strip() for (_, err), code in results if code == 2]
+    assert loser_err.startswith("error: ") and "same.json" in loser_err and "\n" not in loser_err
+    assert "another calibrate" in loser_err or "exists" in loser_err
+    (winner_out,) = [o for (o, _), code in results if code == 0]
+    printed = json.loads(re.search(r"normal (\[[^\]]*\])", winner_out).group(1))
+    from robot_app.io.calibration import load_calibration
+
+    np.testing.assert_allclose(np.round(load_calibration(out).board.normal_world, 4), printed)

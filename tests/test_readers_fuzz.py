@@ -246,3 +246,62 @@ def test_named_damage_cases(good_model):
     with pytest.raises(UserError, match="does not start with the zip signature") as e:
         read_demo(noise)
     assert "pickle" not in str(e.value) and "unsafe" not in str(e.value)
+
+
+# ----- model files: sizes, certificate and digest, behind a digest that matches ----------------
+size_like = st.one_of(st.integers(-10**12, 10**12), st.sampled_from([0, 1, 2, 8, 16, 17, 1024, 1025, 8000, 10**5]),
+                      st.floats(), st.booleans(), st.none(), st.text(max_size=3))
+
+
+def _model_paths(d) -> list:
+    cert = d["certificate"]
+    return ([("config", k) for k in d["config"]] + [("certificate", k) for k in cert]
+            + [("certificate", "digest"), ("certificate",), ("units",)])
+
+
+@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                        HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_model_pt_resealed_fields(good_model, data):
+    """A field changed and the digest recomputed (as a tool that knows the format would write it):
+    the bounds and type checks behind the digest hold on their own, before any network is built
+    (a width of 10**12 that got past them would exhaust memory here, not fail an assertion)."""
+    from robot_app.ds import load_model
+    from robot_app.io.models import model_digest
+
+    d = torch.load(io.BytesIO(good_model), weights_only=True)
+    keys = data.draw(st.sampled_from(_model_paths(d)))
+    _set_path(d, keys, data.draw(size_like | tensor_like))
+    if isinstance(d.get("certificate"), dict) and keys != ("certificate", "digest"):
+        try:
+            d["certificate"]["digest"] = model_digest(d)
+        except TypeError:
+            pass  # a value the format cannot hold: the reader must refuse it anyway
+    path = WORK / "resealed.pt"
+    buf = io.BytesIO()
+    torch.save(d, buf)
+    path.write_bytes(buf.getvalue())
+    for check_digest in (True, False):  # `certify` reads without the digest check
+        try:
+            model = load_model(path, check_digest=check_digest)
+        except UserError as e:
+            assert "\n" not in str(e) and str(e).startswith(str(path)), str(e)
+            continue
+        cert = model.certificate
+        if check_digest:
+            assert cert is None or isinstance(cert.get("passed"), bool)  # never "no", 1 or None as a pass
+
+
+@FUZZ
+@given(digest=st.text(max_size=70) | st.integers() | st.none() | st.floats() | st.lists(st.integers(), max_size=3))
+def test_model_pt_any_other_digest_is_refused(good_model, digest):
+    from robot_app.ds import load_model
+
+    d = torch.load(io.BytesIO(good_model), weights_only=True)
+    if digest == d["certificate"]["digest"]:
+        return
+    d["certificate"]["digest"] = digest
+    path = WORK / "digest.pt"
+    torch.save(d, path)
+    with pytest.raises(UserError, match="weights changed since certification"):
+        load_model(path)
