@@ -16,7 +16,7 @@ from robot_app.benchmarks.harness import chromium, missing_browser
 from robot_app.geometry import point_to_polyline_distance
 from robot_app.studio.live import Pacer, hand_step
 from robot_app.studio.server import StudioServer
-from robot_app.studio.session import PageInput
+from robot_app.studio.session import PageInput, model_is_newer
 from robot_app.teleop.core import Command, PointerEvent
 
 
@@ -72,6 +72,32 @@ def test_websocket_origin_must_match_the_host_the_page_came_from(server):
         assert server.received.pop() == {"type": "mode", "name": "execute"}
 
 
+def test_learn_asks_before_replacing_a_newer_model_it_did_not_write(tmp_path):
+    import os
+
+    takes, model = tmp_path / "demos" / "s", tmp_path / "s.pt"
+    takes.mkdir(parents=True)
+    (takes / "demo_000.npz").write_bytes(b"x")
+    assert not model_is_newer(model, takes, None)  # no model yet
+    model.write_bytes(b"m")
+    os.utime(takes / "demo_000.npz", (1000, 1000))
+    os.utime(model, (2000, 2000))
+    assert model_is_newer(model, takes, None)  # trained elsewhere after the takes: ask
+    assert not model_is_newer(model, takes, 2000.0)  # the file this studio wrote: replace
+    os.utime(takes / "demo_000.npz", (3000, 3000))
+    assert not model_is_newer(model, takes, None)  # older than a take: out of date, replace
+
+
+def test_lan_urls_for_all_interfaces():
+    s = StudioServer(lambda: {}, lambda msg: None, host="0.0.0.0")
+    try:
+        urls = s.urls()
+    finally:
+        s.server.socket.close()
+    assert urls[-1] == f"http://localhost:{s.port}/?token={s.token}"
+    assert not any("0.0.0.0" in u for u in urls)
+
+
 class _View:
     def __init__(self, recording):
         self.recording = recording
@@ -90,7 +116,23 @@ def test_page_events_reach_the_core_in_order_and_leaving_waits_for_the_take():
     assert page.poll() == [PointerEvent("up", (0.11, 0.05), t_s=1.05)]  # the take is being finished
     page.show(_View(False))  # saved
     assert page.poll() == [Command("quit")]
-    assert len(page.epoch_s) == len(page.cpu_s) == 2  # every poll after the first is a stamped tick
+    assert len(page.stamps.epoch_s) == len(page.stamps.cpu_s) == 2  # every poll after the first is a stamped tick
+
+
+def test_tick_stamps_count_cpu_time_and_not_sleep():
+    from robot_app.studio.live import TickStamps
+
+    stamps = TickStamps()
+    stamps.stamp()
+    time.sleep(0.05)
+    stamps.stamp()
+    t0 = time.thread_time()
+    while time.thread_time() - t0 < 0.03:
+        pass
+    stamps.stamp()
+    assert len(stamps.epoch_s) == 2 and stamps.epoch_s[1] - stamps.epoch_s[0] >= 0.025
+    assert stamps.cpu_s[0] < 0.02 and stamps.cpu_s[1] >= 0.03
+    assert all(d >= 0 for d in stamps.delay_s)
 
 
 def test_the_pacer_sleeps_to_the_wall_clock_and_drops_a_backlog():
@@ -199,6 +241,12 @@ def test_draw_learn_execute_push_and_touch_in_chromium(tmp_path):
         driver.find_element("id", "mode-record").click()
         touch_drawn = draw(driver, stroke_m(0.02), kind="touch")
         wait_for(driver, lambda: text(driver, "status").startswith("saved demo_004"), 30)
+        # ----- the first run's video, on request, rendered off the live loop
+        driver.find_elements("css selector", "#runs li button.video")[0].click()
+        wait_for(driver, lambda: driver.find_elements("css selector", "#runs li button.video")[0].text
+                 == "video written", 600)
+        assert (first / "video.mp4").stat().st_size > 10_000
+        assert json.loads((first / "summary.json").read_text())["video"]["files"] == [str(first / "video.mp4")]
         console = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
     finally:
         driver.quit()
@@ -206,16 +254,19 @@ def test_draw_learn_execute_push_and_touch_in_chromium(tmp_path):
         studio.kill()
     assert code == 0 and "Traceback" not in err, err
     assert console == []
-    # the takes are the strokes drawn: first sample where the pen went down, every point near the drawn path
-    for k, points in zip((0, 1, 2, 4), [*drawn, touch_drawn]):
-        p = read_demo(tmp_path / "demos" / "s" / f"demo_{k:03d}.npz", 100.0)["p_board_m"]
-        assert np.linalg.norm(p[0] - points[0]) <= 3e-3, k
-        assert point_to_polyline_distance(p, points).max() <= 3e-3, k
     # the live loop kept real time while the model was learning (from the loop's own tick stamps)
     trace = json.loads(studio.trace.read_text())
     learn = trace["learn"][0]
     loop = loop_while(trace, learn["start_epoch_s"], learn["end_epoch_s"])
     print(f"while learning ({loop['wall_s']:.1f} s, loop priority raised: {trace['loop_priority_raised']}): {loop}")
     assert learn["passed"]
-    assert loop["tick_cpu_max_ms"] < 50.0, loop  # the loop's own demand per tick, whatever else runs
-    assert loop["realtime_factor"] >= 0.95, loop
+    # what the loop itself does, whatever else runs: under 50 ms of CPU per tick, under half a core
+    assert loop["tick_cpu_max_ms"] < 50.0, loop
+    assert loop["cpu_share"] < 0.5, loop
+    if loop["cpu_wait_fraction"] < 0.02:  # the machine gave the loop its CPU: real time on the wall clock
+        assert loop["realtime_factor"] >= 0.95 and loop["tick_gap_max_ms"] < 50.0, loop
+    # the takes are the strokes drawn: first sample where the pen went down, every point near the drawn path
+    for k, points in zip((0, 1, 2, 4), [*drawn, touch_drawn]):
+        p = read_demo(tmp_path / "demos" / "s" / f"demo_{k:03d}.npz", 100.0)["p_board_m"]
+        assert np.linalg.norm(p[0] - points[0]) <= 3e-3, k
+        assert point_to_polyline_distance(p, points).max() <= 3e-3, k

@@ -8,9 +8,9 @@ pushed 5 cm off its path by a drag. Reported:
 
 - click to field: from the Learn click to the field's image drawn on the page (the page's own
   clock), and the training time inside it;
-- the live loop while learning: real-time factor from its own tick stamps, the longest gap
-  between ticks, the longest tick's work (wall) and its CPU time (the loop thread's own
-  demand, which other programs on the machine do not inflate);
+- the live loop while learning (`loop_while`, from its own tick stamps): real-time factor,
+  the longest gap between ticks, its longest tick CPU time and its CPU share (its own
+  demand), and the share of the time other programs kept it waiting for a CPU (schedstat);
 - each execution's real-time factor (simulated / wall time of its paced loop) and overruns;
 - push recovery: how far the drag pulled the pen off the field's own path, and the time from
   the release until the field had brought it to the goal;
@@ -181,26 +181,29 @@ def read_log(folder) -> dict:
 
 
 def loop_while(trace: dict, t0_epoch_s: float, t1_epoch_s: float) -> dict:
-    """The live loops' ticks between two epoch times: real-time factor, longest gap and work.
+    """The live loops' ticks between two epoch times, from the loops' own stamps.
 
-    Computed from the loop's own stamps (`trace["loops"]`: each loop's tick length and, per
-    tick, the epoch time its work ended and its work time).
+    ``realtime_factor``: simulated / wall time; ``tick_gap_max_ms``: the longest interval between
+    two ticks; ``tick_cpu_max_ms``: the loop thread's longest tick CPU time (its own demand,
+    which other programs do not inflate); ``cpu_share``: its CPU time over the window's wall
+    time (below 1: it needs less than one core to keep real time); ``cpu_wait_fraction``: the
+    share of the window it spent runnable but waiting for a CPU (Linux schedstat), i.e. how
+    much other programs kept it off the CPU.
     """
-    sim_s, gaps, work, cpu = 0.0, [], [], []
+    sim_s, delay_s, cpu_s, gaps, cpu = 0.0, 0.0, 0.0, [], []
     for lp in trace["loops"]:
-        e, w = np.asarray(lp["epoch_s"]), np.asarray(lp["work_s"])
+        e, c, d = (np.asarray(lp[k], dtype=float) for k in ("epoch_s", "cpu_s", "delay_s"))
         inside = (e >= t0_epoch_s) & (e <= t1_epoch_s)
         sim_s += inside.sum() * lp["tick_s"]
+        delay_s += float(np.nansum(d[inside]))
+        cpu_s += float(c[inside].sum())
         if inside.sum() > 1:
             gaps.append(np.diff(e[inside]).max())
-            work.append(w[inside].max())
-        ce, c = np.asarray(lp["cpu_epoch_s"]), np.asarray(lp["cpu_s"])
-        if ((ce >= t0_epoch_s) & (ce <= t1_epoch_s)).any():
-            cpu.append(c[(ce >= t0_epoch_s) & (ce <= t1_epoch_s)].max())
+            cpu.append(c[inside].max())
     wall_s = t1_epoch_s - t0_epoch_s
-    return {"wall_s": wall_s, "simulated_s": sim_s, "realtime_factor": sim_s / wall_s if wall_s > 0 else None,
-            "tick_gap_max_ms": 1e3 * max(gaps, default=np.nan), "tick_work_max_ms": 1e3 * max(work, default=np.nan),
-            "tick_cpu_max_ms": 1e3 * max(cpu, default=np.nan)}
+    return {"wall_s": wall_s, "simulated_s": sim_s, "realtime_factor": sim_s / wall_s,
+            "cpu_share": cpu_s / wall_s, "cpu_wait_fraction": delay_s / wall_s,
+            "tick_gap_max_ms": 1e3 * max(gaps, default=np.nan), "tick_cpu_max_ms": 1e3 * max(cpu, default=np.nan)}
 
 
 def push_recovery(folder) -> dict:
@@ -241,7 +244,7 @@ def _session(work, calibration, runs: int, shots) -> dict:
             "return (window.studioStats.fieldShownMs - window.studioStats.learnClickMs) / 1e3")
         row["certificate"] = text(driver, "certificate").splitlines()[0]
         if shots:
-            driver.save_screenshot(str(shots["learned"]))
+            screenshot(driver, shots["learned"])
         driver.find_element("id", "mode-execute").click()
         starts = [stroke_m(TAKE_OFFSETS_M[k % 3])[0] + np.array([0.03, -0.02 - 0.01 * k]) for k in range(runs)]
         statuses = []
@@ -254,7 +257,7 @@ def _session(work, calibration, runs: int, shots) -> dict:
         pen = np.array(driver.execute_script("return pen"))
         draw(driver, np.asarray([pen + [0.0, PUSH_M], pen + [0.005, PUSH_M]]), settle_s=0.6)
         if shots:
-            driver.save_screenshot(str(shots["execute"]))
+            screenshot(driver, shots["execute"])
         statuses.append(wait_execution(driver))
         folders = [wait_run_folder(Path(work) / "runs", n) for n in range(1, runs + 2)]
     finally:
@@ -282,25 +285,32 @@ def format_table(row: dict) -> str:
     runs = row["runs"]
     rtf = [r["realtime_factor"] for r in runs]
     push = row["push"]
-    lines = ["| click to field s | training s | certificate | loop RTF while learning | longest tick gap / work ms "
-             "| longest tick CPU ms | executions converged | execution RTF min / max | overruns | push off path mm | release to goal s "
+    lines = ["| click to field s | training s | certificate | loop RTF while learning | longest tick gap ms "
+             "| longest tick CPU ms | loop CPU share % | loop waited for a CPU % "
+             "| executions converged | execution RTF min / max | overruns | push off path mm | release to goal s "
              "| load avg start / end |",
-             "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+             "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
              f"| {row['click_to_field_s']:.1f} | {row['train_s'] or float('nan'):.1f} | {row['certificate']} "
-             f"| {lw['realtime_factor']:.3f} | {lw['tick_gap_max_ms']:.0f} / {lw['tick_work_max_ms']:.1f} "
-             f"| {lw['tick_cpu_max_ms']:.1f} "
+             f"| {lw['realtime_factor']:.3f} | {lw['tick_gap_max_ms']:.0f} | {lw['tick_cpu_max_ms']:.1f} "
+             f"| {100 * lw['cpu_share']:.1f} | {100 * lw['cpu_wait_fraction']:.1f} "
              f"| {sum(r['converged'] for r in runs)} of {len(runs)} | {min(rtf):.3f} / {max(rtf):.3f} "
              f"| {sum(r['overruns'] for r in runs)} | {push.get('off_path_max_mm', float('nan')):.0f} "
              f"| {push.get('release_to_goal_s') or float('nan'):.1f} "
              f"| {row['load_start'][0]:.2f} / {row['load_end'][0]:.2f} |"]
     met = {"click to field": row["click_to_field_s"] <= TARGETS["click_to_field_s"],
            "real time": min([lw["realtime_factor"], *rtf]) >= TARGETS["realtime_factor"],
-           "ticks (wall gap)": lw["tick_gap_max_ms"] <= TARGETS["tick_max_ms"],
-           "ticks (own CPU)": lw["tick_cpu_max_ms"] <= TARGETS["tick_max_ms"]}
+           "ticks": lw["tick_gap_max_ms"] <= TARGETS["tick_max_ms"],
+           "tick CPU": lw["tick_cpu_max_ms"] <= TARGETS["tick_max_ms"]}
     lines.append("")
     lines.append("targets: " + ", ".join(f"{k} {'met' if v else 'MISSED'}" for k, v in met.items())
                  + f" (2 cores shared with other work; {os.cpu_count()} CPUs)")
     return "\n".join(lines)
+
+
+def screenshot(driver, path) -> None:
+    """The page from its top (header and status line in view) as PNG."""
+    driver.execute_script("window.scrollTo(0, 0)")
+    driver.save_screenshot(str(path))
 
 
 def shrink_png(src, dst) -> None:
