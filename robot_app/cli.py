@@ -230,7 +230,7 @@ def _benchmark(sub):
 # --- execute and demo (issue 4) ---------------------------------------------------------------
 
 def _push(text):
-    """argparse type: ``T_S,DU_M,DV_M`` or ``T_S,DU_M,DV_M,START`` -> (t_s, du_m, dv_m, start or None)."""
+    """argparse type: ``T_S,DU_M,DV_M`` or ``T_S,DU_M,DV_M,START`` (1-based) -> (t_s, du_m, dv_m, 0-based start or None)."""
     parts = text.split(",")
     try:
         values = [float(x) for x in parts]
@@ -239,9 +239,25 @@ def _push(text):
     import math
 
     if len(values) not in (3, 4) or not all(math.isfinite(v) for v in values) or \
-            (len(values) == 4 and not values[3].is_integer()):
-        raise argparse.ArgumentTypeError(f"expected T_S,DU_M,DV_M[,START] (e.g. 1.5,0.03,0), got {text!r}")
-    return values[0], values[1], values[2], int(values[3]) if len(values) == 4 else None
+            (len(values) == 4 and not (values[3].is_integer() and values[3] >= 1)):
+        raise argparse.ArgumentTypeError(f"expected T_S,DU_M,DV_M[,START] with START counted from 1 (e.g. 1.5,0.03,0 "
+                                         f"or 1.5,0.03,0,2), got {text!r}")
+    return values[0], values[1], values[2], int(values[3]) - 1 if len(values) == 4 else None
+
+
+VIDEO_SIZE_MIN, VIDEO_SIZE_MAX = (320, 180), (3840, 2160)  # --video-size bounds, px
+
+
+def _video_size(text):
+    """argparse type: ``WxH`` -> (w, h), even numbers within `VIDEO_SIZE_MIN`..`VIDEO_SIZE_MAX`."""
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT (e.g. 1280x720), got {text!r}") from None
+    (w0, h0), (w1, h1) = VIDEO_SIZE_MIN, VIDEO_SIZE_MAX
+    if not (w0 <= w <= w1 and h0 <= h <= h1) or w % 2 or h % 2:
+        raise argparse.ArgumentTypeError(f"{text!r}: width and height must be even, {w0}..{w1} x {h0}..{h1}")
+    return w, h
 
 
 @subcommand
@@ -258,7 +274,8 @@ def _execute(sub):
                    help="board metres per model unit (default: 1 for board skills, 0.004 for LASA mm models)")
     p.add_argument("--push", type=_push, action="append", default=[], metavar="T,DU,DV[,I]",
                    help="T s into the field phase, a hand pushes the pen by (DU, DV) m on the board; on every "
-                        "start or on start I only (0-based; repeatable)")
+                        "start or on start I only (numbered from 1, as the table, report and video show; "
+                        "repeatable)")
     p.add_argument("--speed-scale", type=positive_float, default=1.0, help="multiply the field's speed (default: 1)")
     p.add_argument("--max-speed", type=positive_float, metavar="M_S", help="cap the commanded pen speed, m/s")
     p.add_argument("--time-limit", type=positive_float, default=60.0, help="longest field phase per start, s (default: 60)")
@@ -281,6 +298,10 @@ def _execute(sub):
     p.add_argument("--no-video", action="store_true", help="skip the review video")
     p.add_argument("--video", action="store_true", help="render the review video of a --grid run too")
     p.add_argument("--video-per-start", action="store_true", help="one video file per start")
+    p.add_argument("--video-size", type=_video_size, default=(1280, 720), metavar="WxH",
+                   help="review video frame size (default: 1280x720)")
+    p.add_argument("--video-fps", type=int_between(5, 60), default=30, metavar="N",
+                   help="review video frame rate (default: 30)")
     p.add_argument("--no-report", action="store_true", help="do not write report.html nor refresh the runs' index.html")
     p.add_argument("--workers", type=int_at_least(1),
                    help="render processes, and simulation processes of --grid (default: CPU count, at most 4)")
@@ -305,6 +326,7 @@ def _execute(sub):
             force=args.force, allow_uncertified=args.allow_uncertified, speed_scale=args.speed_scale,
             max_speed_m_s=args.max_speed,
             time_limit_s=args.time_limit, control_hz=float(args.control_hz), video=_wants_video(args), video_per_start=args.video_per_start,
+            video_size=args.video_size, video_fps=args.video_fps,
             workers=args.workers, skip_infeasible=args.skip_infeasible, progress=not args.quiet, grid=args.grid,
             report=not args.no_report, executor=args.executor, address=args.address))
 

@@ -148,50 +148,52 @@ def test_push_recovery(tmp_path, calibration):
     assert s["max_deviation_from_rollout_mm"] < 1.0
 
 
-def test_video_decodes_and_its_ink_sits_where_the_tip_went(tmp_path, calibration):
+def test_video_decodes_with_one_ink_colour_per_start_where_each_tip_went(tmp_path, calibration):
+    """The review video at 1280 x 720: each start's ink, in the board view, has that start's colour and lies on
+    the path its logged tip drew on the board."""
     import cv2
 
     from robot_app.io.video import moov_before_mdat, probe, read_frames
-    from robot_app.sim.camera import Camera
-    from robot_app.sim.review import CAPTION_HEIGHT_PX, INK_CONTACT_M, INSET_ORIGIN_PX, INSET_WIDTH_PX, review_camera
-    from robot_app.sim.scene import Scene
+    from robot_app.report.figures import start_colours
+    from robot_app.sim.review import INK_CONTACT_M, board_to_frame_px, video_layout
 
-    summary, log = _run(tmp_path, calibration, [(0.15, 0.12)], video=True, workers=2, time_limit_s=2.5)
+    summary, log = _run(tmp_path, calibration, [(0.15, 0.12), (-0.15, -0.1)], video=True, workers=2,
+                        time_limit_s=1.5)
     video = tmp_path / "runs" / "run" / "video.mp4"
     info = probe(video)
-    expected = int(np.floor(log["t_s"][-1] * 30 + 1e-9)) + 1
-    assert info["codec"] == "h264" and info["pix_fmt"] == "yuv420p" and (info["width"], info["height"]) == (640, 480)
+    expected = int(np.floor((log["t_s"][-1] - log["t_s"][0]) * 30 + 1e-9)) + 1
+    assert info["codec"] == "h264" and info["pix_fmt"] == "yuv420p" and (info["width"], info["height"]) == (1280, 720)
     assert info["frames"] == expected == summary["video"]["frames"]
     assert moov_before_mdat(video)
     frame = read_frames(video, [expected - 1])[0].astype(int)
-    # ink pixels: dark red, outside the inset and the caption
-    r, g, b = frame[..., 0], frame[..., 1], frame[..., 2]
-    ink = (r > 110) & (g < 70) & (b < 80)
-    x0, y0 = INSET_ORIGIN_PX
-    ink[: y0 + 200, : x0 + INSET_WIDTH_PX + 2] = False
-    ink[480 - CAPTION_HEIGHT_PX:] = False
-    assert ink.sum() > 200
-    # where the tip touched the board, projected with the same camera
     board = load_calibration(calibration).board
+    L = video_layout(1280, 720, board.size_m)
+    bx, by, bw, bh = L.board
     touching = np.abs(log["w_board_m"]) <= INK_CONTACT_M
-    with Scene() as scene:
-        cam = Camera(scene.client, review_camera(board))
-        scene.set_joint_state(log["q_rad"][-1])
-        _, depth = cam.render()
-        px, d = cam.project(log["tip_world_m"][touching][::5])
-    # every ink pixel lies on the projected path
-    path_mask = np.zeros((480, 640), np.uint8)
-    cv2.polylines(path_mask, [np.round(px).astype(np.int32)], False, 1, 1)
-    dist = cv2.distanceTransform((1 - path_mask).astype(np.uint8), cv2.DIST_L2, 3)
-    assert np.percentile(dist[ink], 99) <= 2.5
-    # and the visible part of the path is inked
-    from robot_app.sim.camera import visible
-
-    vis = visible(px, d, depth, 3e-3)
-    assert vis.mean() > 0.3
-    ink_dist = cv2.distanceTransform((~ink).astype(np.uint8), cv2.DIST_L2, 3)
-    near = ink_dist[np.clip(px[vis, 1].astype(int), 0, 479), np.clip(px[vis, 0].astype(int), 0, 639)] <= 2.0
-    assert near.mean() > 0.9
+    colours = [np.array(c[:3]) * 255 for c in start_colours(2)]
+    masks = []
+    for i in range(2):
+        k = np.flatnonzero(touching & (log["start"] == i))
+        strokes = np.split(k, np.flatnonzero(np.diff(k) > 1) + 1)  # the pen lifts between strokes
+        m = np.zeros((720, 1280), np.uint8)
+        cv2.polylines(m, [np.round(board_to_frame_px(log["p_board_m"][r], L, board.size_m)).astype(np.int32)
+                          for r in strokes], False, 1, 1)
+        masks.append(m)
+    for i in range(2):
+        other = cv2.distanceTransform((1 - masks[1 - i]), cv2.DIST_L2, 3) > 12  # away from the other path
+        pen = np.ones((720, 1280), bool)
+        c = np.round(board_to_frame_px(log["p_board_m"][-1:], L, board.size_m)[0]).astype(int)
+        pen[c[1] - 15:c[1] + 16, c[0] - 15:c[0] + 16] = False  # and from the pen marker
+        ink = (np.abs(frame - colours[i]).max(axis=2) <= 40) & other & pen
+        ink[:by] = ink[by + bh:] = False
+        ink[:, :bx] = ink[:, bx + bw:] = False  # the board view only (not the legend's swatches)
+        assert ink.sum() > 150, i
+        dist = cv2.distanceTransform((1 - masks[i]), cv2.DIST_L2, 3)
+        assert np.percentile(dist[ink], 99) <= 3.0  # start i's colour lies on start i's path
+        on_path = (masks[i] > 0) & other & pen
+        covered = cv2.dilate(ink.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        assert covered[on_path].mean() > 0.9  # and the whole path is inked
+    assert np.abs(colours[0] - colours[1]).max() > 100  # two different inks
     assert json.loads((tmp_path / "runs" / "run" / "summary.json").read_text())["video"]["files"] == [str(video)]
 
 

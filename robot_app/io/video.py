@@ -88,6 +88,34 @@ class H264Writer:
             self.abort()
 
 
+# ----- frame timing (pure numpy: the report's chapters use it without the renderer) ------------
+def frame_ticks(t_s, fps: float, t_from: float = None, t_to: float = None) -> np.ndarray:
+    """Log tick shown at each frame time ``t_from + f / fps`` up to `t_to` (nearest earlier tick).
+
+    Frame ``f`` is displayed from ``f / fps`` to ``(f + 1) / fps`` video time.
+    """
+    t_s = np.asarray(t_s)
+    t_from = t_s[0] if t_from is None else t_from
+    t_to = t_s[-1] if t_to is None else t_to
+    times = t_from + np.arange(int(np.floor((t_to - t_from) * fps + 1e-9)) + 1) / fps
+    return np.clip(np.searchsorted(t_s, times + 1e-9, side="right") - 1, 0, len(t_s) - 1)
+
+
+def first_frames(start_of_tick, ticks) -> np.ndarray:
+    """First frame (S,) showing each start, from the start index per log tick (T,) and the ticks per frame (F,).
+
+    Starts run in index order; a start too short for any frame gets the next start's first frame.
+    """
+    shown = np.asarray(start_of_tick)[np.asarray(ticks)]
+    n = int(np.max(start_of_tick)) + 1 if len(start_of_tick) else 0
+    return np.array([int(np.argmax(shown >= i)) if np.any(shown >= i) else len(shown) for i in range(n)], dtype=int)
+
+
+def seek_time_s(frame: int, fps: float) -> float:
+    """Video time that shows `frame` in any player: the middle of its display interval, s."""
+    return (frame + 0.5) / fps
+
+
 def probe(path) -> dict:
     """Codec name, pixel format, size, frame rate and decoded frame count of a video file."""
     import av

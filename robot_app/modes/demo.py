@@ -88,28 +88,70 @@ def push_towards_centre(start_board_m, t_s=PUSH_T_S, distance_m=PUSH_M, index=No
 
 def run_demo(req: DemoRequest, say=print) -> dict:
     """Run the whole demo; returns the execute summary."""
-    from robot_app.modes.execute import ExecuteRequest, free_run_folder, run_execute
+    from robot_app.modes.execute import ExecuteRequest
 
     ensure_calibration(req, say)
     if req.paper:
         model = ensure_model(req, say, req.models_root / f"lasa_{PAPER_SHAPE}.pt", lasa_shape=PAPER_SHAPE)
-        name = free_run_folder(req.runs_root, f"paper_{PAPER_SHAPE}").name
         execute = ExecuteRequest(model_path=model, random=PAPER_STARTS, seed=req.seed,
-                                 calibration_path=req.calibration_path, runs_root=req.runs_root, name=name,
+                                 calibration_path=req.calibration_path, runs_root=req.runs_root,
                                  workers=req.workers, progress=req.progress)
-        return run_execute(execute, print_fn=say)
+        return _reuse_or_execute(req, execute, f"paper_{PAPER_SHAPE}", say, f"{PAPER_STARTS} random starts")
     folder = ensure_demos(req, say)
     model = ensure_model(req, say, req.models_root / f"{req.shape}.pt", source_folder=folder)
-    name = free_run_folder(req.runs_root, f"demo_{req.shape}").name
     base = ExecuteRequest(model_path=model, from_demos=True, random=NEW_STARTS, seed=req.seed,
-                          calibration_path=req.calibration_path, runs_root=req.runs_root, name=name,
+                          calibration_path=req.calibration_path, runs_root=req.runs_root,
                           workers=req.workers, progress=req.progress, skip_infeasible=True)
     starts, labels = _planned_starts(base)
     push = push_towards_centre(starts[-1], index=len(starts) - 1)
-    say(f"execute: {len(starts)} starts ({len(starts) - NEW_STARTS} demo starts, {NEW_STARTS} new), push of "
-        f"({push.du_m:+.3f}, {push.dv_m:+.3f}) m at {push.t_s:g} s into the last one")
-    return run_execute(replace(base, starts=tuple(map(tuple, starts)), start_labels=tuple(labels), from_demos=False,
-                               random=0, pushes=(push,)), print_fn=say)
+    execute = replace(base, starts=tuple(map(tuple, starts)), start_labels=tuple(labels), from_demos=False, random=0,
+                      pushes=(push,))
+    return _reuse_or_execute(req, execute, f"demo_{req.shape}", say,
+                             f"{len(starts)} starts ({len(starts) - NEW_STARTS} demo starts, {NEW_STARTS} new), push "
+                             f"of ({push.du_m:+.3f}, {push.dv_m:+.3f}) m at {push.t_s:g} s into the last one")
+
+
+def up_to_date_run(runs_root: Path, stem: str, execute) -> Path | None:
+    """The newest complete run ``runs_root/stem[_N]`` made from the same model, calibration and request, or None.
+
+    Complete: its summary has the same input digests (`run_inputs`), and its video and report exist.
+    """
+    import json
+    import re
+
+    from robot_app.modes.execute import run_inputs
+
+    wanted = run_inputs(execute)
+    found = []
+    for folder in Path(runs_root).glob(f"{stem}*"):
+        if not re.fullmatch(re.escape(stem) + r"(_\d+)?", folder.name):
+            continue
+        try:
+            s = json.loads((folder / "summary.json").read_text())
+        except (OSError, ValueError):
+            continue
+        videos = (s.get("video") or {}).get("files") or []
+        if (isinstance(s, dict) and s.get("inputs") == wanted and videos and (folder / "report.html").is_file()
+                and all((folder / Path(f).name).is_file() for f in videos)):
+            found.append((folder.stat().st_mtime, folder))
+    return max(found)[1] if found else None
+
+
+def _reuse_or_execute(req, execute, stem: str, say, what: str) -> dict:
+    """Run `execute` into a new ``stem[_N]`` folder, unless an up-to-date run exists (and not ``--force``)."""
+    import json
+
+    from robot_app.modes.execute import free_run_folder, run_execute
+
+    if not req.force:
+        folder = up_to_date_run(req.runs_root, stem, execute)
+        if folder is not None:
+            say(f"execute: {folder}/ is up to date (same model, calibration and starts: their digests match); "
+                f"reusing its log, video and report instead of rendering again (--force renders again)")
+            say(f"open {folder / 'report.html'}")
+            return {**json.loads((folder / "summary.json").read_text()), "folder": str(folder), "reused": True}
+    say(f"execute: {what}")
+    return run_execute(replace(execute, name=free_run_folder(req.runs_root, stem).name), print_fn=say)
 
 
 def _planned_starts(req):

@@ -26,7 +26,8 @@ RUN_SCHEMA_VERSION = 1
 RANDOM_MARGIN_M = 0.02  # random starts keep this far inside the board, m
 RANDOM_MIN_GOAL_DIST_M = 0.05  # ... and at least this far from the goal, m
 RANDOM_CANDIDATES = 8  # candidates drawn per requested random start
-VIDEO_FPS = 30
+VIDEO_FPS = 30  # review video frame rate (execute --video-fps)
+VIDEO_SIZE = (1280, 720)  # review video frame size, px (execute --video-size)
 OFF_PLANE_FAIL_MM = 5.0  # a start whose pen leaves the plane by more than this (field or push) failed, mm
 JOINT_SPEED_FAIL_RATIO = 1.0  # ... or whose joints ran faster than their URDF limits
 
@@ -56,6 +57,8 @@ class ExecuteRequest:
     skip_infeasible: bool = False  # drop starts that fail the checks (reported) instead of stopping
     video: bool = True
     video_per_start: bool = False
+    video_size: tuple = VIDEO_SIZE  # review video frame (width, height), px, even
+    video_fps: int = VIDEO_FPS  # review video frame rate
     workers: int = None
     progress: bool = True
     grid: int = None  # run an N x N grid of starts over the board instead (robot_app.modes.grid)
@@ -163,8 +166,8 @@ def report_failures(st: dict, p_board_m, board) -> None:
 
 # ----- video ----------------------------------------------------------------------------------
 def video_captions(a, ticks, starts, labels, goal_board_m, model_label) -> list:
-    """Two caption lines per frame: model and start; time, distance to the goal and phase."""
-    from robot_app.sim.executor import FIELD, PHASE_NAMES
+    """The caption line of each frame: model, start k/N (1-based), field time, distance to the goal, phase."""
+    from robot_app.sim.executor import FIELD, PHASE_NAMES, PUSH
 
     field_t0 = {}
     for i in range(len(starts)):
@@ -174,42 +177,49 @@ def video_captions(a, ticks, starts, labels, goal_board_m, model_label) -> list:
     for k in ticks:
         i, phase = int(a["start"][k]), int(a["phase"][k])
         t_field = a["t_s"][k] - field_t0[i]
-        when = f"field t = {t_field:5.2f} s" if t_field >= 0 else f"run t = {a['t_s'][k]:5.2f} s"
-        captions.append((f"{model_label} | start {i + 1}/{len(starts)} ({labels[i]}) at "
-                         f"({starts[i][0]:+.3f}, {starts[i][1]:+.3f}) m",
-                         f"{when} | distance to goal {np.linalg.norm(a['p_board_m'][k] - goal_board_m) * 1e3:6.1f} mm"
-                         f" | {PHASE_NAMES[phase]}"))
+        when = f"field t {t_field:5.2f} s" if t_field >= 0 else "field t   -  "
+        dist_mm = np.linalg.norm(a["p_board_m"][k] - goal_board_m) * 1e3
+        captions.append(f"{model_label}  |  start {i + 1}/{len(starts)} ({labels[i]})  |  {when}  |  "
+                        f"{dist_mm:6.1f} mm to goal  |  {'PUSH' if phase == PUSH else PHASE_NAMES[phase]}")
     return captions
 
 
 def build_video(folder, a, starts, labels, field, demos_board, board, scene_config, model_label, per_start,
-                workers, progress) -> dict:
-    """Render the review video(s) of a run from its log arrays."""
+                workers, progress, size=VIDEO_SIZE, fps=VIDEO_FPS) -> dict:
+    """Render the review video(s) of a run from its log arrays (`size` (w, h) px, `fps`)."""
+    from robot_app.io.video import frame_ticks
     from robot_app.report.data import per_start_video_name
-    from robot_app.sim.review import (DEMO_SPACING_M, INK_CONTACT_M, VideoJob, decimate, field_inset, frame_ticks,
-                                      ink_strokes, render_videos, review_camera)
+    from robot_app.report.figures import start_colours
+    from robot_app.sim.executor import PUSH
+    from robot_app.sim.review import (INK_CONTACT_M, VideoJob, board_background, ink_strokes, push_directions,
+                                      render_videos, review_camera, video_layout)
 
     touching = np.abs(a["w_board_m"]) <= INK_CONTACT_M
     ink_w, ink_b, ink_t, ink_brk = ink_strokes(a["tip_world_m"], a["p_board_m"], touching)
     if per_start:
         groups = [np.flatnonzero(a["start"] == i) for i in range(len(starts))]
-        ticks = [frame_ticks(a["t_s"], VIDEO_FPS, a["t_s"][g[0]], a["t_s"][g[-1]]) for g in groups]
+        ticks = [frame_ticks(a["t_s"], fps, a["t_s"][g[0]], a["t_s"][g[-1]]) for g in groups]
         paths = [folder / per_start_video_name(i) for i in range(len(starts))]
     else:
-        ticks, paths = [frame_ticks(a["t_s"], VIDEO_FPS)], [folder / "video.mp4"]
+        ticks, paths = [frame_ticks(a["t_s"], fps)], [folder / "video.mp4"]
     tick = np.concatenate(ticks)
-    captions = video_captions(a, tick, starts, labels, field.goal_board_m, model_label)
-    inset, extent = field_inset(field, board.size_m, demos_board)
-    job = VideoJob(scene_config=replace(scene_config, gui=False), camera=review_camera(scene_config.board), q_rad=a["q_rad"][tick],
-                   tick=tick, captions=captions, ink_world_m=ink_w, ink_tick=ink_t, ink_break=ink_brk,
-                   ink_board_m=ink_b, pen_board_m=a["p_board_m"][tick],
-                   demos_world_m=[board.board_to_world(decimate(d, DEMO_SPACING_M)) for d in demos_board], inset_rgb=inset,
-                   inset_extent=extent)
+    layout = video_layout(size[0], size[1], board.size_m)
+    bx, by, bw, bh = layout.board
+    background = board_background(field.velocity, board.size_m, demos_board, field.goal_board_m, (bw, bh))
+    push_dir = push_directions(a["p_board_m"], a["phase"] == PUSH)
+    colours = [tuple(int(round(255 * c)) for c in rgba[:3]) for rgba in start_colours(len(starts))]
+    job = VideoJob(scene_config=replace(scene_config, gui=False), layout=layout,
+                   robot_camera=review_camera(scene_config.board, layout.robot[2], layout.robot[3]),
+                   board_size_m=tuple(board.size_m), q_rad=a["q_rad"][tick], tick=tick, start=a["start"][tick],
+                   captions=video_captions(a, tick, starts, labels, field.goal_board_m, model_label),
+                   pen_board_m=a["p_board_m"][tick], push_dir=push_dir[tick], ink_world_m=ink_w, ink_board_m=ink_b,
+                   ink_tick=ink_t, ink_break=ink_brk, ink_start=a["start"][ink_t].astype(int), start_rgb=colours,
+                   start_names=[f"{i + 1} {lab}" for i, lab in enumerate(labels)], background_rgb=background)
     bounds = np.cumsum([0] + [len(t) for t in ticks])
     outputs = [(pth, int(bounds[j]), int(bounds[j + 1])) for j, pth in enumerate(paths)]
-    stats = render_videos(job, outputs, VIDEO_FPS, workers=workers, progress=progress)
-    stats.update({"files": [str(pth) for pth in paths], "fps": VIDEO_FPS, "width": job.camera.width,
-                  "height": job.camera.height, "wall_over_duration": stats["wall_s"] / stats["video_s"]})
+    stats = render_videos(job, outputs, fps, workers=workers, progress=progress)
+    stats.update({"files": [str(pth) for pth in paths], "fps": fps, "width": layout.width, "height": layout.height,
+                  "wall_over_duration": stats["wall_s"] / stats["video_s"]})
     return stats
 
 
@@ -246,11 +256,11 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
     starts, labels = gather_starts(req, kin, cal.board, field, model, demos_board, config)
     for ps in req.pushes:
         if ps.start is not None and not 0 <= ps.start < len(starts):
-            raise UserError(f"--push ...,{ps.start}: there are starts 0..{len(starts) - 1}")
+            raise UserError(f"--push ...,{ps.start + 1}: there are starts 1..{len(starts)}")
     requested = starts
     kept, q_hover, rollouts, skipped = plan(kin, cal.board, field, starts, config, req.skip_infeasible)
     for i, why in skipped:
-        print_fn(f"skipping start {i} ({labels[i]}): {why}")
+        print_fn(f"skipping start {i + 1} ({labels[i]}): {why}")
     if not kept:
         raise UserError("no feasible start points left (all skipped)")
     starts, labels = starts[kept], [labels[i] for i in kept]
@@ -272,7 +282,7 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
             sim_s = scene.time_s
         loop_wall = time.perf_counter() - wall0
         a = ex.log.arrays()
-        per_start = [{"index": i, "label": labels[i], "start_board_m": starts[i].tolist(),
+        per_start = [{"index": i, "number": i + 1, "label": labels[i], "start_board_m": starts[i].tolist(),
                       **start_metrics(a, i, outcomes[i], rollouts[i], field, kin, config)} for i in range(len(starts))]
         for i, st in enumerate(per_start):
             report_failures(st, a["p_board_m"][a["start"] == i], cal.board)
@@ -285,7 +295,8 @@ def run_execute(req: ExecuteRequest, model=None, print_fn=print) -> dict:
         write_json_atomic(folder / "summary.json", summary)
         if req.video:
             summary["video"] = build_video(folder, a, starts, labels, field, demos_board, cal.board, scene_config,
-                                           Path(req.model_path).name, req.video_per_start, req.workers, req.progress)
+                                           Path(req.model_path).name, req.video_per_start, req.workers, req.progress,
+                                           req.video_size, req.video_fps)
             summary["video"]["files"] = [str(run.final / Path(f).name) for f in summary["video"]["files"]]
             write_json_atomic(folder / "summary.json", summary)
         run.commit()  # in place; the lock is kept while the report is written
@@ -302,6 +313,11 @@ def write_reports(folder: Path, model, print_fn) -> None:
 
     write_report(folder, model=model, print_fn=print_fn)
     write_index(folder.parent, print_fn=print_fn)
+
+
+def grid_cell_label(i: int, n: int) -> str:
+    """Label of grid cell `i` (row by row from the bottom left) of an n x n grid: "row r col c", 1-based."""
+    return f"row {i // n + 1} col {i % n + 1}"
 
 
 def run_grid(req: ExecuteRequest, print_fn=print) -> dict:
@@ -337,7 +353,8 @@ def run_grid(req: ExecuteRequest, print_fn=print) -> dict:
     if not kept:
         raise UserError(f"--grid {req.grid}: every start failed the reach checks")
     a = merge_logs(logs)
-    per_start = [{"index": j, "label": f"grid {i}", "start_board_m": starts[i].tolist(), **m}
+    cell_labels = [grid_cell_label(i, req.grid) for i in kept]
+    per_start = [{"index": j, "number": j + 1, "label": cell_labels[j], "start_board_m": starts[i].tolist(), **m}
                  for j, (i, m) in enumerate(zip(kept, metrics))]
     skipped_list = [{"index_requested": i, "start_board_m": starts[i].tolist(), "reason": why} for i, why in skipped]
     summary = run_summary(req, model, cal, scene_config, field, config, req.pushes, skipped_list, per_start, a,
@@ -357,9 +374,9 @@ def run_grid(req: ExecuteRequest, print_fn=print) -> dict:
         write_json_atomic(folder / "summary.json", summary)
         if req.video:
             demos_board = [placement.to_board(d) for d in model_demos(model)]
-            summary["video"] = build_video(folder, a, kept_starts, [f"grid {i}" for i in kept], field, demos_board,
+            summary["video"] = build_video(folder, a, kept_starts, cell_labels, field, demos_board,
                                            cal.board, scene_config, Path(req.model_path).name, req.video_per_start,
-                                           req.workers, req.progress)
+                                           req.workers, req.progress, req.video_size, req.video_fps)
             summary["video"]["files"] = [str(run.final / Path(f).name) for f in summary["video"]["files"]]
             write_json_atomic(folder / "summary.json", summary)
         run.commit()  # in place; the lock is kept while the report is written
@@ -385,6 +402,27 @@ def model_info(model, path) -> dict:
             "units": model.units, "goal_model": np.asarray(model.goal).tolist(), "provenance_source": prov.get("source"),
             "certificate_passed": bool((cert or {}).get("passed", False)),
             "certificate": {k: cert[k] for k in CERTIFICATE_KEYS if k in cert} if isinstance(cert, dict) else None}
+
+
+REQUEST_DIGEST_EXCLUDES = ("model_path", "calibration_path", "runs_root", "name", "force", "workers", "progress",
+                           "report", "executor", "address")  # where and how a run is made, not what it shows
+
+
+def run_inputs(req: ExecuteRequest) -> dict:
+    """Digests of what a run shows: the model file, the calibration file and the request (starts, pushes, settings).
+
+    Two runs with equal digests show the same thing; `demo` reuses such a run instead of rendering it again.
+    """
+    import hashlib
+    import json
+
+    from robot_app.io.calibration import file_sha256
+
+    request = {k: getattr(req, k) for k in req.__dataclass_fields__ if k not in REQUEST_DIGEST_EXCLUDES}
+    request["pushes"] = [vars(ps) for ps in req.pushes]
+    text = json.dumps(request, sort_keys=True, default=lambda x: np.asarray(x).tolist())
+    return {"model_sha256": file_sha256(req.model_path), "calibration_sha256": file_sha256(req.calibration_path),
+            "request_sha256": hashlib.sha256(text.encode()).hexdigest()}
 
 
 def run_info() -> dict:
@@ -414,6 +452,7 @@ def run_summary(req, model, cal, scene_config, field, config, pushes, skipped_li
 
     summary = {
         "schema": RUN_SCHEMA, "schema_version": RUN_SCHEMA_VERSION,
+        "inputs": run_inputs(req) if Path(req.model_path).is_file() else None,
         "model": model_info(model, req.model_path),
         "placement": {"scale_m_per_unit": field.placement.scale_m_per_unit,
                       "goal_board_m": field.placement.goal_board_m.tolist()},
@@ -444,7 +483,7 @@ def format_summary(s: dict) -> str:
     for st in s["starts"]:
         t = st["time_to_converge_s"]
         dev = st["max_deviation_from_rollout_mm"]
-        lines.append(f"{st['index']:>5} {st['label']:>8} {st['start_board_m'][0]:+.3f},{st['start_board_m'][1]:+.3f} "
+        lines.append(f"{st['index'] + 1:>5} {st['label']:>8} {st['start_board_m'][0]:+.3f},{st['start_board_m'][1]:+.3f} "
                      f"{'yes' if st['converged'] else 'NO':>5} {st['final_error_mm']:8.3f} "
                      f"{(f'{t:.2f}' if t is not None else '-'):>8} {(f'{dev:.3f}' if dev is not None else '-'):>7} "
                      f"{(st['max_off_plane_mm'] or 0):12.4f} {(st['peak_joint_speed_ratio'] or 0):9.2f}")

@@ -22,6 +22,7 @@ DEVIATION_LIMIT_MM = 1.0  # a start whose path leaves its rollout by more than t
 OFF_PLANE_LIMIT_MM = 0.5  # ... or that leaves the plane by more than this, mm
 JOINT_MARGIN_MIN_RAD = 0.1  # ... or that comes closer than this to a joint limit (the planning margin), rad
 RATIO_TOL = 1e-6  # a joint-speed ratio this far above the controller's cap still counts as at the cap
+VIDEO_FPS_DEFAULT = 30  # frame rate of a run whose summary does not give its video's
 
 
 def save_figure(path, fig) -> None:
@@ -57,6 +58,59 @@ def field_of(summary: dict, model, placement):
 
     opts = summary.get("field_options", {})
     return BoardField(model, placement, opts.get("speed_scale", 1.0), opts.get("max_speed_m_s"))
+
+
+# ----- the model: files, training curve, certificate -------------------------------------------
+def _relative_link(target: Path, folder: Path) -> str | None:
+    """`target` relative to the run folder (for an href), or None if it does not exist."""
+    import os
+
+    return os.path.relpath(target.resolve(), folder.resolve()) if target.is_file() else None
+
+
+def model_files(summary: dict, folder: Path) -> list:
+    """(label, href or None, shown path) of the run's files and its model's: summary, log, model, training log."""
+    from robot_app.modes.learn import output_paths
+
+    model = Path(summary["model"]["path"])
+    train_log = output_paths(model)["log"]
+    return [("run summary", "summary.json", "summary.json"), ("run log (per control tick)", "log.npz", "log.npz"),
+            ("model", _relative_link(model, folder), str(model)),
+            ("training log", _relative_link(train_log, folder), str(train_log))]
+
+
+def certificate_text(summary: dict, model) -> str:
+    """The stability certificate as `learn` prints it (from the model file), else the summary's copy."""
+    from robot_app.ds.stability import format_certificate
+
+    cert = getattr(model, "certificate", None)
+    if isinstance(cert, dict):
+        try:
+            return format_certificate(cert)
+        except (KeyError, TypeError, ValueError):
+            pass
+    short = summary["model"].get("certificate") or {}
+    return "\n".join(f"{k}: {v}" for k, v in short.items()) or "no certificate"
+
+
+def model_html(summary: dict, model, folder: Path, figdir: Path) -> str:
+    """The model section: links to the run's and model's files, the training curve, the certificate."""
+    files = model_files(summary, folder)
+    items = "".join(f'<li>{page.esc(label)}: ' + (f'<a href="{page.esc(href)}"><code>{page.esc(shown)}</code></a>'
+                                                   if href else f'<code>{page.esc(shown)}</code> (not found)') + "</li>"
+                    for label, href, shown in files)
+    train_path = Path(summary["model"]["path"])
+    from robot_app.errors import UserError
+    from robot_app.modes.learn import output_paths
+
+    log_path = output_paths(train_path)["log"]
+    try:
+        curve = data.read_train_log(log_path)
+        save_figure(figdir / "training.png", figures.training_figure(curve))
+        training = f'<figure><img src="{FIG_DIR}/training.png" alt="training and validation loss"></figure>'
+    except UserError as e:
+        training = f'<p class="note">No training curve: {page.esc(e)}</p>'
+    return page.model_section(items, training, page.esc(certificate_text(summary, model)))
 
 
 # ----- the report ------------------------------------------------------------------------------
@@ -215,7 +269,7 @@ def write_report(folder, model=None, print_fn=None) -> Path:
                _hex(colours[i])) for i, st in enumerate(s["starts"])]
     per_start = [data.per_start_video_name(i) for i in range(n)]
     if (folder / "video.mp4").is_file():
-        seek = data.video_seek_s(run.log)
+        seek = data.video_seek_s(run.log, s.get("video", {}).get("fps", VIDEO_FPS_DEFAULT))
         video_html = page.video_section(["video.mp4"], [(seek[i], *labels[i]) for i in range(n)])
     elif n and all((folder / name).is_file() for name in per_start):
         video_html = page.video_section(per_start, [(0.0, *labels[i]) for i in range(n)])
@@ -242,7 +296,8 @@ def write_report(folder, model=None, print_fn=None) -> Path:
         f'faster than the controller\'s cap, closer than {JOINT_MARGIN_MIN_RAD:g} rad to a joint limit, V rising.</p>',
         table=page.table(TABLE_HEADER, start_rows(s, [None] * n if energies is None else [e["rises"] for e in energies],
                                                   [_hex(c) for c in colours])),
-        skipped=skipped_html, energy=energy_html(energies, s), folder=page.esc(folder))
+        skipped=skipped_html, energy=energy_html(energies, s), folder=page.esc(folder),
+        model=model_html(s, model, folder, figdir))
     out = folder / "report.html"
     write_bytes_atomic(out, html.encode())
     if print_fn is not None:
@@ -283,6 +338,12 @@ def _run_row(folder: Path):
         return None
 
 
+def model_shape(model_entry: dict) -> str:
+    """What the model draws, from its training data's source: a LASA shape or a demos folder's name."""
+    src = str(model_entry.get("provenance_source") or "")
+    return src.split(":", 1)[1] if src.startswith("lasa:") else (Path(src).name or "–")
+
+
 def _summary_row(folder: Path, s: dict, starts: list):
     """(sort key, row html) of a run folder from its summary `s`."""
     mtime = (folder / "summary.json").stat().st_mtime
@@ -300,10 +361,15 @@ def _summary_row(folder: Path, s: dict, starts: list):
     kind = f'{s["grid"]["n"]} x {s["grid"]["n"]} grid' if "grid" in s else f'{len(starts)} start{"s" * (len(starts) != 1)}'
     skipped = len(s.get("skipped_starts", []))
     kind += f", {skipped} skipped" if skipped else ""
+    m = s.get("model", {})
+    videos = sorted(f.name for f in folder.glob("video*.mp4"))
+    video = (f'<a href="{name}/{page.esc(videos[0])}">{"video" if len(videos) == 1 else f"{len(videos)} videos"}</a>'
+             if videos else "–")
     row = (f'<tr><td class="l"><strong>{link}</strong><br><span class="muted">{page.esc(kind)}</span></td>'
-           f'<td class="l"><code>{page.esc(Path(s.get("model", {}).get("path", "?")).name)}</code></td>'
+           f'<td class="l"><code>{page.esc(Path(m.get("path", "?")).name)}</code></td>'
+           f'<td class="l">{page.esc(m.get("method") or "–")}</td><td class="l">{page.esc(model_shape(m))}</td>'
            f'<td class="l">{page.esc(date)}</td><td class="{"" if ok else "bad"}">{conv} / {len(starts)}</td>'
-           f'<td>{_fmt(worst, ".3f")}</td><td class="l">{thumb}</td></tr>')
+           f'<td>{_fmt(worst, ".3f")}</td><td class="l">{video}</td><td class="l">{thumb}</td></tr>')
     return (date, mtime), row
 
 
@@ -317,7 +383,7 @@ def write_index(runs_root, print_fn=None) -> Path:
     folders = [f for f in sorted(root.iterdir()) if f.is_dir() and not f.name.startswith(".")] if root.is_dir() else []
     rows = [r for r in (_run_row(f) for f in folders) if r is not None]
     rows.sort(key=lambda r: r[0], reverse=True)
-    html = page.INDEX.substitute(style=page.STYLE, root=page.esc(root), count=f"{len(rows)} run{'s' * (len(rows) != 1)}",
+    html = page.INDEX.substitute(style=page.STYLE, script=page.FILTER_SCRIPT, root=page.esc(root), count=f"{len(rows)} run{'s' * (len(rows) != 1)}",
                                  rows="\n".join(r for _, r in rows))
     out = root / "index.html"
     write_bytes_atomic(out, html.encode())

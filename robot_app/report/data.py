@@ -142,11 +142,46 @@ def per_start_video_name(i: int) -> str:
     return f"video_start{i:02d}.mp4"
 
 
-def video_seek_s(log) -> np.ndarray:
-    """Video time (s) at which each start's ticks begin (the video starts at the first tick)."""
-    n = int(log["start"].max()) + 1 if len(log["start"]) else 0
-    t0 = log["t_s"][0]
-    return np.array([log["t_s"][np.flatnonzero(log["start"] == i)[0]] - t0 for i in range(n)])
+def video_seek_s(log, fps: float) -> np.ndarray:
+    """Video time (s) of each start's chapter: the middle of the first frame that shows it.
+
+    The video's frame ``f`` shows the last log tick at or before ``t_s[0] + f / fps``
+    (`robot_app.io.video.frame_ticks`); a player asked for the middle of a frame's display
+    interval shows that frame, with no rounding to the frame before.
+    """
+    from robot_app.io.video import first_frames, frame_ticks, seek_time_s
+
+    frames = first_frames(log["start"], frame_ticks(log["t_s"], fps))
+    return np.array([seek_time_s(f, fps) for f in frames])
+
+
+TRAIN_LOG_COLUMNS = ("phase", "iteration", "train_loss", "val_loss")  # of `learn`'s <model>.train.csv
+
+
+def read_train_log(path) -> dict:
+    """A model's training log (``<model>.train.csv``): per phase, ``iteration``, ``train_loss``, ``val_loss`` arrays.
+
+    Raises a one-line `UserError` naming the file if it is missing or not such a log.
+    """
+    import csv
+
+    path = Path(path)
+    try:
+        with open(path, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+    except (OSError, UnicodeDecodeError, csv.Error) as e:
+        raise file_error(path, f"not readable ({e})")
+    if not rows or any(c not in rows[0] for c in TRAIN_LOG_COLUMNS):
+        raise file_error(path, f"not a training log (expected columns {', '.join(TRAIN_LOG_COLUMNS)})")
+    out = {}
+    try:
+        for r in rows:
+            d = out.setdefault(r["phase"], {"iteration": [], "train_loss": [], "val_loss": []})
+            for k in d:
+                d[k].append(float(r[k]) if r[k] not in ("", None) else np.nan)
+    except ValueError as e:
+        raise file_error(path, f"not a training log ({e})")
+    return {ph: {k: np.asarray(v, dtype=float) for k, v in d.items()} for ph, d in out.items()}
 
 
 def series(log, i: int, dq_max_rad_s) -> dict:

@@ -19,7 +19,10 @@ SKIP_RGB = "#888888"
 LINE_MAX_STARTS = 12  # above this many starts, paths are drawn thin and unlabelled
 STREAM_POINTS = 60  # per axis: streamlines and level sets
 V_LEVELS = 10
-TIMING_TOP_PERCENTILE = 99.9  # the histogram spans up to twice this percentile; slower steps go in the last bin
+TIMING_RANGE_US = (1.0, 1e5)  # the control-step histogram's fixed range (every report alike); outside: end bins, µs
+TIMING_BINS = 100
+LABEL_OFFSET_PT = 7.0  # start labels sit this far from their marker, points
+LABEL_BOX_PT = (9.0, 10.0)  # size of one label character (w) and its height, points
 PLOT_POINTS = 1500  # lines are drawn through at most this many samples per start (the log has one per control tick)
 
 
@@ -88,15 +91,14 @@ def overview_figure(board_size_m, goal, paths, rollouts, starts, converged, push
         ax.plot(p[:, 0], p[:, 1], color=cols[i], lw=1.8 if few else 0.8, zorder=3)
         s = starts[i]
         ax.plot(s[0], s[1], "o", color=cols[i], ms=7 if few else 4, mec="black", mew=0.6, zorder=5)
-        if few:
-            ax.annotate(str(i + 1), s, xytext=(5, 5), textcoords="offset points", fontsize=9, weight="bold",
-                        color="#222222", zorder=7)
         if not converged[i] and len(p):
             ax.plot(p[-1, 0], p[-1, 1], "x", color=FAIL_RGB, ms=11, mew=2.5, zorder=7)
         for a, b in pushes[i]:
             ax.annotate("", b, a, arrowprops=dict(arrowstyle="-|>", color="#111111", lw=1.6, mutation_scale=14),
                         zorder=8)
     _goal(ax, goal)
+    if few and len(paths):
+        _label_starts(fig, ax, starts[:len(paths)], goal)
     handles = [plt.Line2D([], [], color="#555555", lw=1.8, label="executed pen path"),
                plt.Line2D([], [], color="#555555", lw=1.0, ls=(0, (3, 2)), label="field rollout (RK4)"),
                plt.Line2D([], [], color="#111111", marker="*", ms=11, ls="none", label="goal")]
@@ -110,6 +112,19 @@ def overview_figure(board_size_m, goal, paths, rollouts, starts, converged, push
     ax.set_title("board overview (facing the board)", fontsize=10)
     fig.tight_layout()
     return fig
+
+
+def _label_starts(fig, ax, starts, goal) -> None:
+    """Number each start (1-based) next to its marker, with no two labels overlapping."""
+    fig.canvas.draw()  # fixes the axes' final position (equal aspect) for the transform below
+    to_pt = 72.0 / fig.dpi
+    pts = ax.transData.transform(np.asarray(starts, dtype=float)) * to_pt
+    goal_pt = ax.transData.transform(np.asarray(goal, dtype=float).reshape(1, 2)) * to_pt
+    texts = [str(i + 1) for i in range(len(starts))]
+    for s, text, (dx, dy) in zip(starts, texts, place_labels(pts, texts, goal_pt)):
+        ax.annotate(text, s, xytext=(dx, dy), textcoords="offset points", fontsize=9, weight="bold", ha="left",
+                    va="bottom", color="#222222", zorder=7,
+                    bbox=dict(boxstyle="square,pad=0.05", fc="white", ec="none", alpha=0.7))
 
 
 def thumbnail_figure(board_size_m, goal, paths, starts, converged):
@@ -195,33 +210,111 @@ def energy_figure(energies):
     return fig
 
 
+def _us_label(x, _pos=None) -> str:
+    return f"{x:g} µs" if x < 1e3 else f"{x / 1e3:g} ms"
+
+
 def timing_figure(step_us, field_us, kinematics_us, solve_us):
-    """Histogram of the control-step time and its parts (µs, log bins)."""
+    """Histogram of the control-step time and its parts (µs, log bins over the fixed `TIMING_RANGE_US`)."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
     fig, ax = plt.subplots(figsize=(7.2, 3.4), dpi=DPI)
     parts = [("whole step", step_us, "#333333"), ("field", field_us, "#1f77b4"),
              ("FK + Jacobian", kinematics_us, "#2ca02c"), ("DLS solve", solve_us, "#ff7f0e")]
-    allv = np.concatenate([np.asarray(v)[np.isfinite(v) & (np.asarray(v) > 0)] for _, v, _ in parts])
-    if not len(allv):
+    lo, hi = TIMING_RANGE_US
+    if not any(len(v) for _, v, _ in parts):
         ax.text(0.5, 0.5, "no control-step timing in the log", ha="center", transform=ax.transAxes)
         return fig
-    top = min(allv.max(), np.percentile(allv, TIMING_TOP_PERCENTILE) * 2.0)
-    bins = np.geomspace(allv.min(), top * 1.001, 70)
+    bins = np.geomspace(lo, hi, TIMING_BINS + 1)
+    outside = 0
     for name, v, c in parts:
-        v = np.asarray(v)[np.isfinite(v)]
-        ax.hist(np.minimum(v, top), bins=bins, histtype="step" if name == "whole step" else "stepfilled", color=c,
-                alpha=1.0 if name == "whole step" else 0.45, lw=1.3, label=f"{name} (median {np.median(v):.0f} µs)")
-    over = int(np.sum(np.asarray(parts[0][1]) > top))
-    if over:
-        ax.text(0.99, 0.62, f"{over} step(s) over {top / 1e3:.0f} ms (max {allv.max() / 1e3:.0f} ms)\nshown in the last bin",
+        v = np.asarray(v, dtype=float)
+        v = v[np.isfinite(v)]
+        if not len(v):
+            continue
+        outside += int(np.sum((v < lo) | (v > hi)))
+        ax.hist(np.clip(v, lo, hi * 0.999), bins=bins, histtype="step" if name == "whole step" else "stepfilled",
+                color=c, alpha=1.0 if name == "whole step" else 0.45, lw=1.3,
+                label=f"{name} (median {np.median(v):.0f} µs)")
+    if outside:
+        ax.text(0.99, 0.62, f"{outside} value(s) outside {_us_label(lo)}..{_us_label(hi)}\nshown in the end bins",
                 ha="right", va="top", transform=ax.transAxes, fontsize=7, color="#555555")
     ax.set_xscale("log")
-    ax.set_xlabel("time per control step (µs)")
+    ax.set_xlim(lo, hi)
+    ax.xaxis.set_major_locator(LogLocator(base=10, numticks=12))
+    ax.xaxis.set_major_formatter(FuncFormatter(_us_label))
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.set_xlabel("time per control step")
     ax.set_ylabel("ticks")
     ax.legend(fontsize=7.5)
     ax.grid(alpha=0.3)
     ax.tick_params(labelsize=8)
     fig.tight_layout()
     return fig
+
+
+def training_figure(train_log: dict):
+    """Training and validation loss against iteration, one panel per training phase (log axis)."""
+    phases = list(train_log)
+    fig, axes = plt.subplots(1, max(len(phases), 1), figsize=(4.6 * max(len(phases), 1), 3.2), dpi=DPI, squeeze=False)
+    for ax, ph in zip(axes[0], phases):
+        d = train_log[ph]
+        for key, style in (("train_loss", dict(color="#1f77b4", label="training")),
+                           ("val_loss", dict(color="#ff7f0e", ls="--", label="validation"))):
+            ok = np.isfinite(d[key]) & (d[key] > 0)
+            if ok.any():
+                ax.semilogy(d["iteration"][ok], d[key][ok], lw=1.3, **style)
+        ax.set_title(f"{ph} phase", fontsize=9)
+        ax.set_xlabel("iteration")
+        ax.set_ylabel("loss")
+        ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=8)
+        ax.legend(fontsize=7.5)
+    fig.tight_layout()
+    return fig
+
+
+def _boxes_overlap(a, b) -> bool:
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+
+
+def place_labels(points_pt, texts, obstacles_pt=(), offset_pt: float = LABEL_OFFSET_PT, box_pt=LABEL_BOX_PT) -> list:
+    """Offsets (dx, dy) in points, one per label, so that no two labels overlap and none covers a marker.
+
+    Greedy: each label (in order) takes the first of eight directions around its point whose
+    box is free of the labels placed so far and of every point in `points_pt` and
+    `obstacles_pt` (N, 2); if none is free, the direction overlapping the fewest.
+
+    Parameters
+    ----------
+    points_pt : ndarray (S, 2)
+        Label anchors in display points (y up).
+    texts : list of str
+    box_pt : (w, h)
+        One character's width and the label's height, points.
+    """
+    cw, h = box_pt
+    marks = np.vstack([np.asarray(points_pt, dtype=float).reshape(-1, 2),
+                       np.asarray(obstacles_pt, dtype=float).reshape(-1, 2)])
+    r = 4.0  # a marker's half size, points
+    mark_boxes = [(x - r, y - r, x + r, y + r) for x, y in marks]
+    dirs = [(1, 1), (1, -1), (-1, 1), (-1, -1), (1, 0), (-1, 0), (0, 1), (0, -1)]
+    placed, out = [], []
+    for (x, y), text in zip(np.asarray(points_pt, dtype=float).reshape(-1, 2), texts):
+        w = cw * len(text)
+        best, best_hits = None, None
+        for dx, dy in dirs:
+            ox = offset_pt * dx - (w if dx < 0 else w / 2 if dx == 0 else 0)
+            oy = offset_pt * dy - (h if dy < 0 else h / 2 if dy == 0 else 0)
+            box = (x + ox, y + oy, x + ox + w, y + oy + h)
+            hits = sum(_boxes_overlap(box, b) for b in placed + mark_boxes)
+            if best_hits is None or hits < best_hits:
+                best, best_hits = (ox, oy, box), hits
+            if hits == 0:
+                break
+        placed.append(best[2])
+        out.append((best[0], best[1]))
+    return out
 
 
 def field_background(ax, field_velocity, energy, board_size_m):

@@ -49,6 +49,10 @@ ul.findings { margin:6px 0 0 18px; padding:0; }
 .muted { color:var(--muted); font-size:12px; }
 header.top code { background:#2c3446; color:#e6e9f0; }
 img.thumb { width:220px; height:auto; border:1px solid var(--line); border-radius:4px; display:block; }
+h3 { font-size:14px; margin:12px 0 6px; }
+ul.files { margin:0 0 6px 18px; padding:0; }
+pre.cert { font:12px/1.45 ui-monospace,"DejaVu Sans Mono",monospace; background:#f6f7f9; border:1px solid var(--line);
+           border-radius:6px; padding:8px 10px; white-space:pre-wrap; margin:0; }
 footer { color:var(--muted); font-size:12px; text-align:center; margin-top:10px; }
 """
 
@@ -67,6 +71,25 @@ document.querySelectorAll('[data-seek]').forEach(function (el) {
     }
   });
 });
+"""
+
+FILTER_SCRIPT = """
+(function () {
+  var box = document.getElementById('filter'), shown = document.getElementById('shown');
+  var rows = Array.from(document.querySelectorAll('#runs tr')).slice(1);
+  function apply() {
+    var words = box.value.toLowerCase().split(/\\s+/).filter(Boolean), n = 0;
+    rows.forEach(function (r) {
+      var text = r.textContent.toLowerCase();
+      var ok = words.every(function (w) { return text.indexOf(w) >= 0; });
+      r.style.display = ok ? '' : 'none';
+      n += ok ? 1 : 0;
+    });
+    shown.textContent = words.length ? n + ' of ' + rows.length + ' shown' : '';
+  }
+  box.addEventListener('input', apply);
+  apply();
+})();
 """
 
 REPORT = Template("""<!DOCTYPE html>
@@ -92,6 +115,7 @@ pen speed on the board, height above the calibrated plane, and the fastest joint
 (dotted: the controller's cap).</p>
 <figure><img src="report/time.png" alt="distance, speed, height and joint speed against time"></figure></section>
 <section id="energy"><h2>V along each executed path</h2>$energy</section>
+$model
 <section id="timing"><h2>Control-step time</h2>
 <p class="note">Every field-phase control tick ($control_hz): the whole step and its parts (field evaluation, Pinocchio FK + Jacobian,
 damped least-squares solve).</p><figure><img src="report/timing.png" alt="control-step time histogram"></figure></section>
@@ -109,13 +133,16 @@ INDEX = Template("""<!DOCTYPE html>
 <style>$style</style></head>
 <body>
 <header class="top"><h1>Runs</h1><div class="sub">$count in <code>$root</code>, newest first</div></header>
-<main><section><div class="tablewrap" style="max-height:none"><table>
-<tr><th class="l">run</th><th class="l">model</th><th class="l">date (UTC)</th><th>converged</th>
-<th>worst final error (mm)</th><th class="l">on the board</th></tr>
+<main><section><p><label>Filter: <input id="filter" type="search" placeholder="run, model, method, shape, date"
+ size="40" autofocus></label> <span id="shown" class="muted"></span></p>
+<div class="tablewrap" style="max-height:none"><table id="runs">
+<tr><th class="l">run</th><th class="l">model</th><th class="l">method</th><th class="l">shape</th>
+<th class="l">date (UTC)</th><th>converged</th><th>worst final error (mm)</th><th class="l">video</th>
+<th class="l">on the board</th></tr>
 $rows
 </table></div></section>
 <footer>refreshed by every <code>execute</code> and by <code>python -m robot_app report --index $root</code></footer>
-</main></body></html>
+</main><script>$script</script></body></html>
 """)
 
 
@@ -162,6 +189,14 @@ def video_section(video_names, chapters) -> str:
             f'<video id="review" controls preload="auto" src="{esc(video_names[0])}"></video>'
             f'<ol class="chapters">{items}</ol></div>'
             f'<p class="note">Click a start to {"play its video" if per_start else "jump to it in the video"}.</p></section>')
+
+
+def model_section(file_items: str, training_html: str, certificate_text: str) -> str:
+    """Files (``<li>`` items), the training curve and the certificate's lines (escaped by the caller)."""
+    return (f'<section id="model"><h2>Files, training and certificate</h2><ul class="files">{file_items}</ul>'
+            f'<h3>Training</h3><p class="note">Loss of each training phase against iteration, from the model\'s '
+            f'training log.</p>{training_html}'
+            f'<h3>Stability certificate</h3><pre class="cert">{certificate_text}</pre></section>')
 
 
 def grid_section(note: str) -> str:

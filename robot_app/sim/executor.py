@@ -28,6 +28,11 @@ from robot_app.robot.paths import min_jerk, min_jerk_duration, rollout_to_goal
 APPROACH, FIELD, PUSH, REST = 0, 1, 2, 3
 PHASE_NAMES = {APPROACH: "approach", FIELD: "field", PUSH: "push", REST: "rest"}
 REACH_MIN_MARGIN_RAD = 0.1  # joint margin required at checked points, rad
+# A point is reachable if IK puts the tip this close to it: the hover posture only seeds the
+# approach, after which the controller closes any position error; 0.1 mm is a tenth of the
+# 1 mm the executed path may deviate from the field's rollout (docs/review.md).
+REACH_TIP_TOL_M = 1e-4
+REACH_AXIS_TOL_RAD = 1e-3  # ... and the pen's axis this close to the board normal (the plane hold corrects it), rad
 PATH_CHECK_POINTS = 15  # points of the field's own path checked by IK before moving
 ROLLOUT_DT_S = 0.005  # RK4 step of the field's own rollout, s
 MIN_JERK_PEAK = 1.875  # peak / mean speed of a minimum-jerk move
@@ -100,8 +105,16 @@ def _ik(kin, board, p_board, height_m, q_init=None):
 
 def _reach_error(label, p_board, r) -> UserError:
     return UserError(f"{label} (u, v) = ({p_board[0]:.3f}, {p_board[1]:.3f}) m is not reachable with the pen "
-                     f"perpendicular to the board (tip error {r.pos_err_m * 1e3:.1f} mm, joint margin "
-                     f"{r.min_margin_rad:.2f} rad, need {REACH_MIN_MARGIN_RAD} rad)")
+                     f"perpendicular to the board (IK tip error {r.pos_err_m * 1e3:.3g} mm, need <= "
+                     f"{REACH_TIP_TOL_M * 1e3:g} mm; pen axis error {np.degrees(r.axis_err_rad):.2g} deg, need <= "
+                     f"{np.degrees(REACH_AXIS_TOL_RAD):.2g} deg; joint margin {r.min_margin_rad:.2f} rad, need >= "
+                     f"{REACH_MIN_MARGIN_RAD} rad)")
+
+
+def reachable(r) -> bool:
+    """Whether an IK result is close enough for the controller to start from (`REACH_TIP_TOL_M`, ...)."""
+    return (r.pos_err_m <= REACH_TIP_TOL_M and r.axis_err_rad <= REACH_AXIS_TOL_RAD
+            and r.min_margin_rad >= REACH_MIN_MARGIN_RAD)
 
 
 def check_point(kin, board, p_board, label: str, height_m: float = 0.0, q_init=None) -> np.ndarray:
@@ -111,7 +124,7 @@ def check_point(kin, board, p_board, label: str, height_m: float = 0.0, q_init=N
         raise UserError(f"{label} (u, v) = ({p_board[0]:.3f}, {p_board[1]:.3f}) m is outside the {w:.2f} x {h:.2f} m "
                         f"board (u in +-{w / 2:.2f}, v in +-{h / 2:.2f})")
     r = _ik(kin, board, p_board, height_m, q_init)
-    if not r.converged or r.min_margin_rad < REACH_MIN_MARGIN_RAD:
+    if not reachable(r):
         raise _reach_error(label, p_board, r)
     return r.q_rad
 
