@@ -141,11 +141,18 @@ def test_report_page_of_a_short_run(short_run):
         assert not re.match(r"^[a-z]+://|^//", ref), ref
         assert ref in ("../index.html", "data:,") or (folder / ref).is_file(), ref
     assert page.videos == ["video.mp4"]
-    # one chapter per start, at the video time its ticks begin
+    # one chapter per start, in the middle of the first frame that shows it
     with np.load(folder / "log.npz") as z:
         t, start = z["t_s"], z["start"]
-    assert page.seeks == pytest.approx([t[np.argmax(start == i)] - t[0] for i in range(2)], abs=1e-3)
-    assert page.seeks[0] == 0.0 and page.seeks[1] > 0.5
+    fps = summary["video"]["fps"]
+    first = [int(np.ceil((t[np.argmax(start == i)] - t[0]) * fps - 1e-9)) for i in range(2)]
+    assert page.seeks == pytest.approx([(f + 0.5) / fps for f in first], abs=1e-3)
+    assert first[0] == 0 and page.seeks[1] > 0.5
+    # links to the run's files, the model and its training log; the training curve
+    assert {"summary.json", "log.npz"} <= set(page.links)
+    model = Path(summary["model"]["path"])
+    assert any((folder / ref).resolve() == model.resolve() for ref in page.links)
+    assert "report/training.png" in page.imgs or "No training curve" in (folder / "report.html").read_text()
     # the table: one row per start; the failed start's convergence cells are highlighted
     rows = [page.cells[i:i + 11] for i in range(0, len(page.cells), 11)]
     assert len(rows) == 2
@@ -301,6 +308,42 @@ def test_report_of_a_run_with_a_damaged_log_is_one_line(tmp_path, capsys, log_by
     assert err.startswith(f"error: {tmp_path / 'log.npz'}: not a readable") and "\n" not in err, err
 
 
+def _swatch_rgb(frame) -> np.ndarray:
+    """The caption strip's start colour swatch of a decoded 1280 x 720 frame (its centre pixel)."""
+    from robot_app.sim.review import video_layout
+
+    cap_h = video_layout(1280, 720, (0.5, 0.4)).caption[3]
+    return frame[cap_h // 2, 8 + (cap_h - 12) // 2].astype(int)
+
+
+def test_each_chapter_seek_lands_on_the_first_frame_of_its_start(short_run):
+    """Seek the file to each chapter's time as a player does (the frame whose display interval holds it), read
+    the frame's index from its timestamp, compare with the log, and see the start's colour in its caption."""
+    import av
+
+    from robot_app.report.figures import start_colours
+
+    folder, summary = short_run
+    page = _parse(folder / "report.html")
+    with np.load(folder / "log.npz") as z:
+        t, start = z["t_s"], z["start"]
+    fps = summary["video"]["fps"]
+    with av.open(str(folder / "video.mp4")) as c:
+        stream = c.streams.video[0]
+        decoded = [(float(f.pts * stream.time_base), f.to_ndarray(format="rgb24")) for f in c.decode(stream)]
+    times = np.array([ts for ts, _ in decoded])
+    colours = [np.array(col[:3]) * 255 for col in start_colours(len(summary["starts"]))]
+    for i, seek in enumerate(page.seeks):
+        f = int(np.flatnonzero(times <= seek + 1e-9)[-1])  # the frame shown at `seek`
+        assert f == int(round(times[f] * fps))  # its index, from its timestamp
+        shown_tick = np.flatnonzero(t <= t[0] + f / fps + 1e-9)[-1]
+        assert start[shown_tick] == i  # the log: frame f shows start i ...
+        if f > 0:  # ... and the frame before still shows the start before
+            assert start[np.flatnonzero(t <= t[0] + (f - 1) / fps + 1e-9)[-1]] == i - 1
+            assert np.abs(_swatch_rgb(decoded[f - 1][1]) - colours[i - 1]).max() <= 30
+        assert np.abs(_swatch_rgb(decoded[f][1]) - colours[i]).max() <= 30
+
+
 # ----- in a real browser ----------------------------------------------------------------------
 MISSING = missing_browser()
 if MISSING:
@@ -358,6 +401,11 @@ def test_report_in_chromium(short_run, browser, tmp_path):
     assert duration == pytest.approx(_file_duration_s(folder / "video.mp4"), abs=1.0 / fps)
     chapters = browser.find_elements(By.CSS_SELECTOR, "[data-seek]")
     assert len(chapters) == len(summary["starts"])
+    import cv2
+
+    from robot_app.report.figures import start_colours
+
+    colours = [np.array(col[:3]) * 255 for col in start_colours(len(chapters))]
     for el in reversed(chapters):  # the last start first: a real jump
         target = float(el.get_attribute("data-seek"))
         el.click()
@@ -365,6 +413,10 @@ def test_report_in_chromium(short_run, browser, tmp_path):
             lambda d: not d.execute_script("return document.getElementById('review').seeking"))
         now = browser.execute_script("return document.getElementById('review').currentTime")
         assert now == pytest.approx(target, abs=SEEK_TOL_S)
+        i = chapters.index(el)  # what the page shows there: the start's own colour in the caption strip
+        shot = cv2.imdecode(np.frombuffer(browser.find_element(By.ID, "review").screenshot_as_png, np.uint8), 1)
+        frame = cv2.resize(shot[..., ::-1], (1280, 720), interpolation=cv2.INTER_AREA)
+        assert np.abs(_swatch_rgb(frame) - colours[i]).max() <= 40, i
     assert _console_errors(browser) == []
     shot = tmp_path / "report.png"
     full_page_screenshot(browser, shot)
@@ -380,6 +432,16 @@ def test_index_in_chromium(short_run, browser, tmp_path):
     imgs = _images(browser)
     assert imgs and all(w > 0 for _, w in imgs), imgs
     link = browser.find_element(By.CSS_SELECTOR, f'a[href="{folder.name}/report.html"]')
+    assert browser.find_element(By.CSS_SELECTOR, f'a[href="{folder.name}/video.mp4"]')
+    rows = browser.find_elements(By.CSS_SELECTOR, "#runs tr")[1:]
+    box = browser.find_element(By.ID, "filter")
+    box.send_keys("no-such-run-xyz")  # the filter box hides rows that do not match ...
+    assert not any(r.is_displayed() for r in rows)
+    box.clear()
+    box.send_keys(folder.name)  # ... and shows those that do
+    assert any(r.is_displayed() for r in rows)
+    box.clear()
+    box.send_keys(" ")
     assert _console_errors(browser) == []
     shot = tmp_path / "index.png"
     full_page_screenshot(browser, shot)

@@ -104,7 +104,7 @@ def gather_starts(req, kin, board, field, model, demos_board, config) -> tuple:
             src = (getattr(model, "provenance", {}) or {}).get("source", "?")
             raise UserError(f"{req.model_path}: --from-demos: the model's demonstrations ({src}) were not found")
         starts += [d[0] for d in demos_board]
-        labels += [f"demo {i}" for i in range(len(demos_board))]
+        labels += [f"demo {i + 1}" for i in range(len(demos_board))]
     if req.random:
         if req.random < 0:
             raise UserError(f"--random {req.random} must be >= 0")
