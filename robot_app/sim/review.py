@@ -30,6 +30,7 @@ from itertools import islice
 
 import numpy as np
 
+from robot_app.progress import progress_bar
 from robot_app.signals import leave_interrupts_to_parent
 
 INK_CONTACT_M = 5e-4  # the pen leaves ink while its tip is this close to the plane, m
@@ -583,8 +584,6 @@ def render_videos(job: VideoJob, outputs, fps: int, workers: int = None, progres
         ``frames``, ``wall_s``, ``video_s`` (total duration), ``workers`` used, and CPU ms per
         frame of each part (``robot_view_ms``, ``board_view_ms``, ``compose_ms``, ``encode_ms``).
     """
-    from tqdm import tqdm
-
     from robot_app.io.video import H264Writer
 
     n_frames = len(job.q_rad)
@@ -592,7 +591,7 @@ def render_videos(job: VideoJob, outputs, fps: int, workers: int = None, progres
     chunks = [(a, min(a + CHUNK_FRAMES, n_frames)) for a in range(0, n_frames, CHUNK_FRAMES)]
     L = job.layout
     wall = time.perf_counter()
-    bar = tqdm(total=n_frames, desc="render video", unit="frame", disable=not progress, file=sys.stderr)
+    bar = progress_bar(n_frames, "render video", "frame", disable=not progress)
     pool = writer = None
     finished = False
     total = {"robot_view_s": 0.0, "robot_views": 0, "board_view_s": 0.0, "compose_s": 0.0, "frames": 0}
