@@ -105,6 +105,22 @@ def test_v_rises_finds_a_bump_outside_pushes_only():
     assert data.v_rises(t, wiggle, np.zeros_like(bump), far) == []
 
 
+def test_start_labels_are_placed_without_overlaps():
+    """Ten starts within a few label sizes of each other (the demo starts of a skill): no two labels overlap."""
+    from robot_app.report.figures import LABEL_BOX_PT, LABEL_OFFSET_PT, LABEL_RINGS, place_labels
+
+    pts = np.random.default_rng(0).uniform(0, 40, size=(10, 2))  # points, 10 labels in a 40 x 40 pt patch
+    texts = [str(i + 1) for i in range(10)]
+    offsets = place_labels(pts, texts)
+    boxes = [(x + dx, y + dy, x + dx + LABEL_BOX_PT[0] * len(t), y + dy + LABEL_BOX_PT[1])
+             for (x, y), (dx, dy), t in zip(pts, offsets, texts)]
+    for i in range(10):
+        assert np.hypot(*offsets[i]) <= LABEL_OFFSET_PT * max(LABEL_RINGS) + 2 * LABEL_BOX_PT[0]  # near its point
+        for j in range(i):
+            a, b = boxes[i], boxes[j]
+            assert not (a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]), (i, j)
+
+
 def test_series_against_a_synthetic_log():
     dt = 1e-3
     t = np.arange(0, 1.0, dt)

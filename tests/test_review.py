@@ -131,3 +131,31 @@ def test_pen_tip_is_drawn_over_ink_and_push_arrow_in_the_board_view():
     assert left.max() < 80
     ink_px = np.round(board_to_frame_px([[-0.05, 0.02]], job.layout, job.board_size_m)[0]).astype(int)
     assert np.all(np.abs(img[ink_px[1], ink_px[0]] - job.start_rgb[0]) <= 40)  # start 0's ink in its colour
+
+
+# ----- the render workers' lifetime -------------------------------------------------------------
+def test_kill9_of_execute_during_rendering_takes_the_render_workers(tmp_path):
+    """A kill -9 of `execute` while its video renders leaves no render worker running (they once lived on
+    under PID 1, ~270 MB each)."""
+    import signal
+
+    from procs import Watch, cli, descendants, wait_gone
+    from sim_fixtures import write_default_calibration
+    from test_execute_errors import _model_file
+
+    cal = write_default_calibration(tmp_path / "board.json")
+    model = _model_file(tmp_path / "m.pt")
+    runs = tmp_path / "runs"
+    watch = Watch(cli(tmp_path, "execute", model, "--allow-uncertified", "--start", "0.03,0.02", "--time-limit", "2",
+                      "--calibration", cal, "--runs-dir", runs, "--name", "r", "--workers", "2", "--progress"))
+    try:
+        watch.wait_for(lambda w: any(runs.rglob(".video.mp4.*.mp4")) and w.progress() >= 1, 300,
+                       "video frames being encoded")
+        workers = descendants(watch.proc.pid)
+        assert len(workers) >= 2  # the render processes (and multiprocessing's resource tracker)
+        watch.proc.send_signal(signal.SIGKILL)
+        watch.proc.wait(timeout=30)
+        assert wait_gone(workers, timeout_s=20) == set(), "render workers outlived the killed execute"
+    finally:
+        watch.proc.kill()
+        watch.proc.wait()

@@ -8,8 +8,11 @@ Targets (issue 4):
   against the rollout from the release point); off the plane <= 0.1 mm; every start within
   2 mm of the goal;
 - control step (field evaluation + FK + Jacobian + DLS) median <= 0.2 ms, each part shown;
-- review video wall time <= 1.0x its duration at 640x480, 30 fps on 2 cores;
-- ``demo`` end to end <= 5 min on 2 cores (``--demo``; runs it in a fresh folder).
+- review video (1280x720, 30 fps) render time <= 0.5x its duration on 2 idle cores; the table
+  gives each part's CPU time per frame (robot view, board view, composing, encoder) and the
+  wall time with the load beside it (``--video-only`` measures only this);
+- ``demo`` end to end <= 5 min on 2 cores, and a second ``demo`` with nothing changed (it
+  reuses the run) <= 20 s (``--demo``; runs both in a fresh folder).
 
 Starts that fail the pre-motion checks (e.g. a demo start from which the learned field's own
 path leaves the board) are skipped and listed, not executed.
@@ -33,8 +36,9 @@ TARGET_DEV_MM = 1.0
 TARGET_OFF_PLANE_MM = 0.1
 TARGET_FINAL_MM = 2.0
 TARGET_STEP_US = 200.0
-TARGET_VIDEO_RATIO = 1.0
+TARGET_VIDEO_RATIO = 0.5
 TARGET_DEMO_S = 300.0
+TARGET_DEMO_AGAIN_S = 20.0
 MICRO_TICKS = 3000  # control steps timed in isolation
 MOVED_BOARD = ((0.57, 0.04, 0.72), 30.0, 5.0)  # centre (m), tilt, yaw (deg) of the moved board
 
@@ -47,6 +51,7 @@ def add_parser(suites):
     p.add_argument("--out", default=str(OUT_DIR), help=f"results folder (default: {OUT_DIR})")
     p.add_argument("--workers", type=int_at_least(1), default=2, help="video render processes (default: 2)")
     p.add_argument("--no-video", action="store_true", help="skip the video measurement")
+    p.add_argument("--video-only", action="store_true", help="only the video measurement")
     p.add_argument("--demo", action="store_true", help="also time `python -m robot_app demo` in a fresh folder")
     p.set_defaults(run=main)
 
@@ -55,8 +60,8 @@ def _load() -> float:
     return round(os.getloadavg()[0], 2)
 
 
-def prepare(cache: Path) -> dict:
-    """Make (once) the calibrations, recorded demos and models the cases use."""
+def prepare(cache: Path, video_only: bool = False) -> dict:
+    """Make (once) the calibrations, recorded demos and models the cases use (the video case: only GShape's)."""
     from robot_app.geometry import BoardFrame, upright_board_transform
     from robot_app.modes.learn import learn
     from robot_app.sim.scene import default_board
@@ -68,7 +73,7 @@ def prepare(cache: Path) -> dict:
              "mm1": cache / "models" / "lasa_Multi_Models_1.pt"}
     if not paths["calibration"].is_file():
         run_calibrate(paths["calibration"], default_board(), default_board(), progress=False)
-    if not paths["moved"].is_file():
+    if not paths["moved"].is_file() and not video_only:
         centre, tilt, yaw = MOVED_BOARD
         moved = BoardFrame(upright_board_transform(centre, tilt, yaw), default_board().size_m)
         run_calibrate(paths["moved"], moved, default_board(), progress=False)
@@ -77,7 +82,7 @@ def prepare(cache: Path) -> dict:
                                  calibration_path=paths["calibration"], progress=False))
     if not paths["gshape"].is_file():
         learn(paths["gshape"], source_folder=str(paths["demos"]), figure=False, progress=False, print_fn=lambda *_: 0)
-    if not paths["mm1"].is_file():
+    if not paths["mm1"].is_file() and not video_only:
         learn(paths["mm1"], lasa_shape="Multi_Models_1", figure=False, progress=False, print_fn=lambda *_: 0)
     return paths
 
@@ -161,35 +166,64 @@ def micro_step(paths) -> dict:
             "field_us": us(fld), "fk_jac_us": us(kinem), "dls_us": us(dls), "load_avg": _load()}
 
 
-def video_case(summary_folder, paths, workers) -> dict:
-    """A short GShape run (2 seeded random starts) with its review video: wall time vs duration."""
+VIDEO_PARTS = (("robot_view_ms", "robot view"), ("board_view_ms", "board view"), ("compose_ms", "compose + caption"),
+               ("encode_ms", "H.264 encoder"))  # CPU ms per video frame, as render_videos reports them
+
+
+def video_case(runs: Path, paths, workers) -> dict:
+    """A short GShape run (2 seeded random starts) with its review video: time per part and wall vs duration."""
     from robot_app.modes.execute import ExecuteRequest, run_execute
 
     load0 = _load()
     req = ExecuteRequest(model_path=paths["gshape"], random=2, seed=1, calibration_path=paths["calibration"],
-                         runs_root=Path(summary_folder).parent, name="video", force=True, video=True, workers=workers,
-                         progress=False)
+                         runs_root=runs, name="video", force=True, video=True, workers=workers, progress=False)
     s = run_execute(req, print_fn=lambda *_: None)
     v = s["video"]
-    return {**{k: v[k] for k in ("frames", "video_s", "wall_s", "wall_over_duration", "workers", "files")},
-            "load_avg": [load0, _load()]}
+    cpu_ms = sum(v[k] for k, _ in VIDEO_PARTS)
+    frame_ms = 1e3 / v["fps"]
+    return {**{k: v[k] for k in ("frames", "video_s", "wall_s", "wall_over_duration", "workers", "files", "width",
+                                  "height", "fps", "robot_view_every", "robot_view_ms_per_render")},
+            **{k: v[k] for k, _ in VIDEO_PARTS}, "cpu_ms_per_frame": cpu_ms,
+            "cpu_over_duration_2_cores": cpu_ms / (2 * frame_ms), "load_avg": [load0, _load()]}
 
 
 def demo_case() -> dict:
-    """`python -m robot_app demo` in a fresh folder (calibration, recording, training, execution, video)."""
+    """`python -m robot_app demo` in a fresh folder (calibration, recording, training, execution, video), then again."""
     load0 = _load()
+    walls, codes, tails = [], [], []
     with tempfile.TemporaryDirectory(prefix="robot_app_demo_") as tmp:
         env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
-        wall = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "robot_app", "demo", "--quiet"], cwd=tmp, env=env,
-                              capture_output=True, text=True)
-        wall = time.perf_counter() - wall
-    return {"wall_s": wall, "returncode": proc.returncode, "stdout_tail": proc.stdout.strip().splitlines()[-3:],
+        for _ in range(2):  # the second finds the first's run up to date
+            wall = time.perf_counter()
+            proc = subprocess.run([sys.executable, "-m", "robot_app", "demo", "--quiet"], cwd=tmp, env=env,
+                                  capture_output=True, text=True)
+            walls.append(time.perf_counter() - wall)
+            codes.append(proc.returncode)
+            tails.append(proc.stdout.strip().splitlines()[-3:])
+    return {"wall_s": walls[0], "again_wall_s": walls[1], "returncode": max(codes), "stdout_tail": tails,
             "load_avg": [load0, _load()]}
 
 
 def _num(x, fmt: str) -> str:
     return "-" if x is None else format(x, fmt)
+
+
+def video_table(v) -> str:
+    """The review video's cost: CPU ms per frame of each part, and render time over video duration."""
+    frame_ms = 1e3 / v["fps"]
+    head = " | ".join(name for _, name in VIDEO_PARTS)
+    cells = " | ".join(f"{v[k]:.1f}" for k, _ in VIDEO_PARTS)
+    return "\n".join([
+        f"## Review video {v['width']}x{v['height']} @ {v['fps']} fps (target: render time <= {TARGET_VIDEO_RATIO}x "
+        f"the duration on 2 idle cores)", "",
+        f"CPU ms per video frame (one frame lasts {frame_ms:.1f} ms); the robot view is rendered every "
+        f"{v['robot_view_every']} frames ({v['robot_view_ms_per_render']:.0f} ms per render). 'CPU / duration' is "
+        f"the parts' CPU time spread over 2 cores, what an idle machine's wall time would be; 'wall / duration' is "
+        f"what this run took beside the other work (load).", "",
+        f"| {head} | total CPU | CPU / duration (2 cores) | frames | wall (s) | wall / duration | render processes "
+        f"| load avg |", "|" + "---:|" * (len(VIDEO_PARTS) + 7) + "---|",
+        f"| {cells} | {v['cpu_ms_per_frame']:.1f} | {v['cpu_over_duration_2_cores']:.2f} | {v['frames']} | "
+        f"{v['wall_s']:.1f} | {v['wall_over_duration']:.2f} | {v['workers']} | {v['load_avg'][0]}-{v['load_avg'][1]} |"])
 
 
 def format_table(rows, micro, video, demo) -> str:
@@ -213,23 +247,21 @@ def format_table(rows, micro, video, demo) -> str:
               f"| {micro['median_us']:.0f} | {micro['p95_us']:.0f} | {micro['field_us']:.0f} | {micro['fk_jac_us']:.0f} | "
               f"{micro['dls_us']:.0f} | {micro['load_avg']} |"]
     if video:
-        lines += ["", f"## Review video 640x480 @ 30 fps (target wall <= {TARGET_VIDEO_RATIO}x duration)", "",
-                  "| frames | video (s) | wall (s) | wall / duration | render processes | load avg |",
-                  "|---:|---:|---:|---:|---:|---|",
-                  f"| {video['frames']} | {video['video_s']:.1f} | {video['wall_s']:.1f} | "
-                  f"{video['wall_over_duration']:.2f} | {video['workers']} | {video['load_avg'][0]}-{video['load_avg'][1]} |"]
+        lines += ["", video_table(video)]
     if demo:
-        lines += ["", f"## `python -m robot_app demo` in a fresh folder (target <= {TARGET_DEMO_S:.0f} s)", "",
-                  f"wall {demo['wall_s']:.0f} s, exit status {demo['returncode']}, load avg "
-                  f"{demo['load_avg'][0]}-{demo['load_avg'][1]}"]
+        lines += ["", f"## `python -m robot_app demo` in a fresh folder (target <= {TARGET_DEMO_S:.0f} s; again with "
+                      f"nothing changed <= {TARGET_DEMO_AGAIN_S:.0f} s)", "",
+                  f"wall {demo['wall_s']:.0f} s, again {demo['again_wall_s']:.1f} s, exit status {demo['returncode']}, "
+                  f"load avg {demo['load_avg'][0]}-{demo['load_avg'][1]}"]
     ok = {"path vs rollout": all(r["max_dev_mm"] <= TARGET_DEV_MM for r in rows),
           "off plane": all(r["max_off_plane_mm"] <= TARGET_OFF_PLANE_MM for r in rows),
           "final error": all(r["max_final_mm"] <= TARGET_FINAL_MM and r["converged"] == r["starts"] for r in rows),
           "control step": micro["median_us"] <= TARGET_STEP_US}
     if video:
-        ok["video"] = video["wall_over_duration"] <= TARGET_VIDEO_RATIO
+        ok["video (CPU on 2 cores)"] = video["cpu_over_duration_2_cores"] <= TARGET_VIDEO_RATIO
     if demo:
         ok["demo"] = demo["wall_s"] <= TARGET_DEMO_S and demo["returncode"] == 0
+        ok["demo again"] = demo["again_wall_s"] <= TARGET_DEMO_AGAIN_S
     lines += ["", "targets: " + ", ".join(f"{k} {'met' if v else 'MISSED'}" for k, v in ok.items()),
               f"(2 cores shared with other work: load averages above; machine {os.cpu_count()} CPUs)"]
     return "\n".join(lines)
@@ -244,8 +276,17 @@ def main(args):
 
     cache, out = check_output_dir(args.cache, "--cache"), check_output_dir(args.out, "--out")
     print(f"preparing {cache} (calibrations, demos, models; trained once)", file=sys.stderr)
-    paths = prepare(cache)
+    paths = prepare(cache, video_only=args.video_only)
     runs = cache / "runs"
+    if args.video_only:
+        print("video", file=sys.stderr)
+        video = video_case(runs, paths, args.workers)
+        table = video_table(video)
+        print(table)
+        write_json_atomic(out / "video.json", {"video": video, "machine": platform.platform(), "cpus": os.cpu_count()})
+        write_bytes_atomic(out / "video.md", (table + "\n").encode())
+        print(f"wrote {out / 'video.json'} and {out / 'video.md'}")
+        return
     rows = []
     for name, req, push_mode in cases(paths, runs):
         print(f"case: {name}", file=sys.stderr)
@@ -255,7 +296,7 @@ def main(args):
     video = None
     if not args.no_video:
         print("video", file=sys.stderr)
-        video = video_case(rows[0]["folder"], paths, args.workers)
+        video = video_case(runs, paths, args.workers)
     demo = demo_case() if args.demo else None
     table = format_table(rows, micro, video, demo)
     print(table)

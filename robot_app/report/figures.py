@@ -23,6 +23,7 @@ TIMING_RANGE_US = (1.0, 1e5)  # the control-step histogram's fixed range (every 
 TIMING_BINS = 100
 LABEL_OFFSET_PT = 7.0  # start labels sit this far from their marker, points
 LABEL_BOX_PT = (9.0, 10.0)  # size of one label character (w) and its height, points
+LABEL_RINGS = (1.0, 2.5, 4.0, 5.5)  # label distances tried, in units of LABEL_OFFSET_PT (beyond the first: a leader line)
 PLOT_POINTS = 1500  # lines are drawn through at most this many samples per start (the log has one per control tick)
 
 
@@ -122,9 +123,11 @@ def _label_starts(fig, ax, starts, goal) -> None:
     goal_pt = ax.transData.transform(np.asarray(goal, dtype=float).reshape(1, 2)) * to_pt
     texts = [str(i + 1) for i in range(len(starts))]
     for s, text, (dx, dy) in zip(starts, texts, place_labels(pts, texts, goal_pt)):
+        far = np.hypot(dx, dy) > 2 * LABEL_OFFSET_PT + LABEL_BOX_PT[0] * len(text)
         ax.annotate(text, s, xytext=(dx, dy), textcoords="offset points", fontsize=9, weight="bold", ha="left",
                     va="bottom", color="#222222", zorder=7,
-                    bbox=dict(boxstyle="square,pad=0.05", fc="white", ec="none", alpha=0.7))
+                    bbox=dict(boxstyle="square,pad=0.05", fc="white", ec="none", alpha=0.7),
+                    arrowprops=dict(arrowstyle="-", lw=0.6, color="#555555", shrinkA=0, shrinkB=3) if far else None)
 
 
 def thumbnail_figure(board_size_m, goal, paths, starts, converged):
@@ -253,6 +256,15 @@ def timing_figure(step_us, field_us, kinematics_us, solve_us):
     return fig
 
 
+def _plain_log_ticks(axis) -> None:
+    """Ticks of a log axis at 1, 2 and 5 times the powers of ten, labelled as plain numbers (no crowded minors)."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullLocator
+
+    axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+    axis.set_major_formatter(FuncFormatter(lambda y, _pos=None: f"{y:.3g}"))
+    axis.set_minor_locator(NullLocator())
+
+
 def training_figure(train_log: dict):
     """Training and validation loss against iteration, one panel per training phase (log axis)."""
     phases = list(train_log)
@@ -265,6 +277,7 @@ def training_figure(train_log: dict):
             if ok.any():
                 ax.semilogy(d["iteration"][ok], d[key][ok], lw=1.3, **style)
         ax.set_title(f"{ph} phase", fontsize=9)
+        _plain_log_ticks(ax.yaxis)
         ax.set_xlabel("iteration")
         ax.set_ylabel("loss")
         ax.grid(alpha=0.3)
@@ -279,11 +292,12 @@ def _boxes_overlap(a, b) -> bool:
 
 
 def place_labels(points_pt, texts, obstacles_pt=(), offset_pt: float = LABEL_OFFSET_PT, box_pt=LABEL_BOX_PT) -> list:
-    """Offsets (dx, dy) in points, one per label, so that no two labels overlap and none covers a marker.
+    """Offsets (dx, dy) in points of each label's lower-left corner, so that no two labels overlap.
 
-    Greedy: each label (in order) takes the first of eight directions around its point whose
-    box is free of the labels placed so far and of every point in `points_pt` and
-    `obstacles_pt` (N, 2); if none is free, the direction overlapping the fewest.
+    Greedy: each label (in order) takes the first free place around its point, trying eight
+    directions at the distance `offset_pt`, then on rings `LABEL_RINGS` times farther (drawn
+    with a leader line); free means clear of the labels placed so far and of every point in
+    `points_pt` and `obstacles_pt` (N, 2). If no place is free, the one overlapping least.
 
     Parameters
     ----------
@@ -303,14 +317,18 @@ def place_labels(points_pt, texts, obstacles_pt=(), offset_pt: float = LABEL_OFF
     for (x, y), text in zip(np.asarray(points_pt, dtype=float).reshape(-1, 2), texts):
         w = cw * len(text)
         best, best_hits = None, None
-        for dx, dy in dirs:
-            ox = offset_pt * dx - (w if dx < 0 else w / 2 if dx == 0 else 0)
-            oy = offset_pt * dy - (h if dy < 0 else h / 2 if dy == 0 else 0)
-            box = (x + ox, y + oy, x + ox + w, y + oy + h)
-            hits = sum(_boxes_overlap(box, b) for b in placed + mark_boxes)
-            if best_hits is None or hits < best_hits:
-                best, best_hits = (ox, oy, box), hits
-            if hits == 0:
+        for ring in LABEL_RINGS:
+            d = offset_pt * ring
+            for dx, dy in dirs:
+                ox = d * dx - (w if dx < 0 else w / 2 if dx == 0 else 0)
+                oy = d * dy - (h if dy < 0 else h / 2 if dy == 0 else 0)
+                box = (x + ox, y + oy, x + ox + w, y + oy + h)
+                hits = sum(_boxes_overlap(box, b) for b in placed + mark_boxes)
+                if best_hits is None or hits < best_hits:
+                    best, best_hits = (ox, oy, box), hits
+                if hits == 0:
+                    break
+            if best_hits == 0:
                 break
         placed.append(best[2])
         out.append((best[0], best[1]))

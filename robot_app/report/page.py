@@ -28,10 +28,11 @@ dl.meta { display:grid; grid-template-columns:190px 1fr; gap:3px 14px; margin:0;
 dl.meta dt { color:var(--muted); } dl.meta dd { margin:0; overflow-wrap:anywhere; }
 code { font:12px/1.4 ui-monospace,"DejaVu Sans Mono",monospace; background:#f0f2f5; padding:1px 4px;
        border-radius:3px; }
-.videorow { display:flex; gap:16px; align-items:flex-start; flex-wrap:wrap; }
-video { width:640px; max-width:100%; background:#000; border-radius:6px; }
-ol.chapters { list-style:none; margin:0; padding:0; min-width:260px; flex:1; max-height:480px; overflow:auto; }
-ol.chapters li { margin:0 0 4px; }
+.videorow { display:flex; flex-direction:column; gap:10px; }
+video { width:100%; max-width:1120px; aspect-ratio:16/9; background:#000; border-radius:6px; }
+ol.chapters { list-style:none; margin:0; padding:0; display:grid; gap:4px;
+              grid-template-columns:repeat(auto-fill, minmax(250px, 1fr)); max-height:300px; overflow:auto; }
+ol.chapters li { margin:0; }
 ol.chapters button { width:100%; text-align:left; border:1px solid var(--line); background:#fafbfc;
                      border-radius:5px; padding:5px 9px; cursor:pointer; font:inherit; color:inherit; }
 ol.chapters button:hover { background:#eef3fc; border-color:#c6d5f0; }

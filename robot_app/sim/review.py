@@ -16,11 +16,8 @@ by the parent (H.264, `robot_app.io.video`). The robot view is rendered every
 `ROBOT_VIEW_EVERY` frames and held in between (it is the costly part: see docs/review.md).
 """
 
-import ctypes
 import multiprocessing as mp
 import os
-import signal
-import sys
 import time
 from collections import deque
 from concurrent.futures import ProcessPoolExecutor
@@ -31,7 +28,7 @@ from itertools import islice
 import numpy as np
 
 from robot_app.progress import progress_bar
-from robot_app.signals import leave_interrupts_to_parent
+from robot_app.signals import die_with_parent, leave_interrupts_to_parent
 
 INK_CONTACT_M = 5e-4  # the pen leaves ink while its tip is this close to the plane, m
 INK_SPACING_M = 3e-4  # ink polyline vertices at least this far apart, m
@@ -58,7 +55,6 @@ SUBPIXEL_SHIFT = 4  # cv2 fixed-point bits for anti-aliased polylines
 ROBOT_EYE_OFFSET_M = (-0.6, -0.95, 0.3)  # robot view camera: from the board centre, world frame (robot's right)
 ROBOT_TARGET_OFFSET_M = (-0.25, 0.0, -0.2)  # ... looking between the board and the arm
 ROBOT_FOV_DEG = 50.0
-PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
 # ----- layout and the board view's drawing transform (pure numpy) ------------------------------
@@ -490,19 +486,6 @@ class FrameRenderer:
 
 
 _RENDERER = None
-
-
-def die_with_parent(parent_pid: int) -> None:
-    """In a worker process: have the kernel kill it when its parent dies (Linux), and exit if that already happened.
-
-    Without it a ``kill -9`` of the parent leaves the render workers running under PID 1.
-    """
-    if sys.platform.startswith("linux"):
-        libc = ctypes.CDLL(None, use_errno=True)
-        if libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0:
-            raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
-    if os.getppid() != parent_pid:  # the parent died before the line above
-        os._exit(1)
 
 
 def _init_worker(job):
