@@ -13,7 +13,6 @@ import pytest
 from sim_fixtures import write_default_calibration
 
 from robot_app.benchmarks.harness import Recorder, chromium, missing_browser
-from robot_app.geometry import point_to_polyline_distance
 from robot_app.io.demos import read_demo
 from robot_app.teleop.core import Command, PointerEvent
 from robot_app.teleop.web import WebPad, parse_message
@@ -114,47 +113,37 @@ def _start_recorder(tmp_path):
 
 
 NEEDS_BROWSER = pytest.mark.skipif(bool(missing_browser()), reason=missing_browser() or "")
-TOL_M = 3e-3  # a demo's samples against the drawn path: 3 mm (+ one CSS pixel of the page)
-# strokes in board metres; the pen rests at the board centre, and each begins >= 10 cm from where the last ended
-STROKES = [([(-0.15, 0.08), (-0.12, 0.0), (-0.08, -0.05), (-0.02, -0.08)], 0.15),
-           ([(0.05, 0.10), (0.08, -0.06), (0.11, 0.06), (0.14, -0.06), (0.17, 0.10)], 0.6),  # a W at 0.6 m/s
-           ([(-0.12, -0.15), (0.0, -0.10), (0.10, -0.14)], 0.1)]
 
 
 def _open_pad(driver, url):
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import WebDriverWait
 
+    from robot_app.benchmarks.harness import watch_pointer
+
     driver.get(url)
     status = driver.find_element(By.ID, "status")
     WebDriverWait(driver, 30).until(lambda d: status.text == "ready" or d.find_element(By.ID, "pen").text != "–")
     board = driver.find_element(By.ID, "board")
-    driver.execute_script("window.drawn = []; arguments[0].addEventListener('pointermove', "
-                          "e => window.drawn.push([e.timeStamp, e.clientX, e.clientY]));", board)
+    watch_pointer(driver, board)
     return status, board
 
 
 def _px_per_m(driver, board):
-    """CSS pixels per board metre of the page's drawing area now (aspect kept, centred)."""
-    width, height = driver.execute_script("const r = arguments[0].getBoundingClientRect(); return [r.width, r.height];",
-                                          board)
-    return min(width / BOARD[0], height / BOARD[1])
+    from robot_app.benchmarks.harness import board_px_per_m
 
-
-def _page_speed_m_s(driver, px_per_m):
-    """The speed of the stroke just drawn, from the page's own event time stamps, m/s."""
-    pts = np.array(driver.execute_script("const d = window.drawn; window.drawn = []; return d;"), dtype=float)
-    length_px = np.linalg.norm(np.diff(pts[:, 1:], axis=0), axis=1).sum()
-    return length_px / px_per_m / ((pts[-1, 0] - pts[0, 0]) / 1e3)
+    return board_px_per_m(driver, board, BOARD)
 
 
 def _check_demo(path, drawn_m, px_per_m):
-    """Distances (mm) of a demo to the drawn stroke: first, last, recorded->drawn, drawn->recorded."""
-    p = read_demo(path, 100.0)["p_board_m"]
-    got = (np.linalg.norm(p[0] - drawn_m[0]), np.linalg.norm(p[-1] - drawn_m[-1]),
-           point_to_polyline_distance(p, drawn_m).max(), point_to_polyline_distance(drawn_m, p).max())
-    tol = TOL_M + 1.0 / px_per_m
-    assert got[0] < TOL_M and got[1] < TOL_M and got[2] < tol and got[3] < tol, (path.name, np.round(got, 4) * 1e3)
+    """A demo against the drawn stroke: first and last sample within 3 mm of pen down and up, the path both
+    ways within 3 mm + one CSS pixel."""
+    from robot_app.benchmarks.teleop import TOL_M, stroke_fidelity
+
+    got = stroke_fidelity(read_demo(path, 100.0)["p_board_m"], drawn_m)
+    tol_mm = (TOL_M + 1.0 / px_per_m) * 1e3
+    assert got["first_mm"] < TOL_M * 1e3 and got["last_mm"] < TOL_M * 1e3 and got["recorded_to_drawn_mm"] < tol_mm \
+        and got["drawn_to_recorded_mm"] < tol_mm, (path.name, got)
     return got
 
 
@@ -163,7 +152,8 @@ def test_pen_strokes_begun_away_from_the_pen_are_recorded_from_pen_down_to_pen_u
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import WebDriverWait
 
-    from robot_app.benchmarks.harness import pen_stroke
+    from robot_app.benchmarks.harness import drawn_speed_m_s, pen_stroke
+    from robot_app.benchmarks.teleop import AWAY_STROKES
 
     rec = _start_recorder(tmp_path)
     driver = chromium()
@@ -171,12 +161,12 @@ def test_pen_strokes_begun_away_from_the_pen_are_recorded_from_pen_down_to_pen_u
     try:
         status, board = _open_pad(driver, rec.url)
         rest, _px_per_m_first = np.zeros(2), _px_per_m(driver, board)
-        for k, (corners, speed) in enumerate(STROKES):
+        for k, (corners, speed) in enumerate(AWAY_STROKES):
             assert np.linalg.norm(np.subtract(corners[0], rest)) >= 0.10  # begun away from where the pen rests
             px_per_m = _px_per_m(driver, board)
             # slow strokes in 25 px moves; the W corner to corner (each WebDriver move costs 10-100 ms)
             drawn.append(pen_stroke(driver, board, corners, px_per_m, speed, step_px=25 if speed < 0.3 else None))
-            speeds.append(_page_speed_m_s(driver, px_per_m))
+            speeds.append(drawn_speed_m_s(driver, px_per_m)[0])
             WebDriverWait(driver, 60).until(lambda d: status.text.startswith(f"saved demo_00{k}"))
             rest = drawn[-1][-1]
         take = driver.find_element(By.ID, "take").text

@@ -155,6 +155,27 @@ def pen_stroke(driver, element, points_board_m, px_per_m: float, speed_m_s: floa
     return (at - [cx, cy]) * [1, -1] / px_per_m
 
 
+def board_px_per_m(driver, element, board_size_m) -> float:
+    """CSS pixels per board metre of a drawing area that shows the whole board, aspect kept and centred."""
+    width, height = driver.execute_script("const r = arguments[0].getBoundingClientRect(); return [r.width, r.height];",
+                                          element)
+    return min(width / board_size_m[0], height / board_size_m[1])
+
+
+def watch_pointer(driver, element) -> None:
+    """Keep the page's own pointermove events while pressed (time stamp, position) for `drawn_speed_m_s`."""
+    driver.execute_script("window.drawn = []; arguments[0].addEventListener('pointermove', "
+                          "e => { if (e.buttons) window.drawn.push([e.timeStamp, e.clientX, e.clientY]); });", element)
+
+
+def drawn_speed_m_s(driver, px_per_m: float) -> tuple:
+    """``(speed m/s, duration s)`` of what was drawn since the last call, from the page's event time stamps."""
+    pts = np.array(driver.execute_script("const d = window.drawn; window.drawn = []; return d;"), dtype=float)
+    length_px = np.linalg.norm(np.diff(pts[:, 1:], axis=0), axis=1).sum()
+    duration_s = (pts[-1, 0] - pts[0, 0]) / 1e3
+    return length_px / px_per_m / duration_s, duration_s
+
+
 # ----- a recording process -------------------------------------------------------------------
 class Recorder:
     """``python -m robot_app record --source SOURCE ...`` run as a user runs it.

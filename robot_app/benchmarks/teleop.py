@@ -36,7 +36,13 @@ HOLD_S = 1.0
 REACHED_M = 1e-3  # the pen "reached" a pointer sample when within this distance, m
 TAP_GAP_S = 0.35  # between taps, s
 RATE_WINDOW_S = 3.0  # the page's message rates are counted over this long, s
-TARGETS = {"rtf": 0.05, "hold_rel": 0.10, "ready_s": 5.0}
+TARGETS = {"rtf": 0.05, "hold_rel": 0.10, "ready_s": 5.0, "away_mm": 3.0}
+TOL_M = 3e-3  # a stroke begun away from the pen: first / last sample and the path both ways within this (+ 1 px), m
+# strokes begun away from the pen (board metres, nominal speed m/s); the pen rests at the board centre, and each
+# begins >= 10 cm from where the last one ended; the second is a W at twice the 0.3 m/s cap
+AWAY_STROKES = [([(-0.15, 0.08), (-0.12, 0.0), (-0.08, -0.05), (-0.02, -0.08)], 0.15),
+                ([(0.05, 0.10), (0.08, -0.06), (0.11, 0.06), (0.14, -0.06), (0.17, 0.10)], 0.6),
+                ([(-0.12, -0.15), (0.0, -0.10), (0.10, -0.14)], 0.1)]
 
 
 def add_parser(suites):
@@ -47,6 +53,8 @@ def add_parser(suites):
     p.add_argument("--holds", type=int_between(1, 100), default=5, help="1 s key holds in the window, 1-100 (default: 5)")
     p.add_argument("--taps", type=int_between(1, 1000), default=20,
                    help="taps / clicks per front end, 1-1000 (default: 20)")
+    p.add_argument("--front-ends", choices=("both", "window", "pad"), default="both",
+                   help="which front ends to drive (default: both)")
     p.set_defaults(run=main)
 
 
@@ -98,6 +106,22 @@ def _stroke_numbers(sent_s, points_m, trace, demo_path) -> dict:
     path_err = point_to_polyline_distance(p[on_stroke[0]:], points_m).max()
     return {"lag_median_ms": float(np.median(lags) * 1e3), "lag_p95_ms": float(np.percentile(lags, 95) * 1e3),
             "lag_samples": f"{len(lags)}/{len(sent_s)}", "path_error_mm": float(path_err * 1e3)}
+
+
+def stroke_fidelity(p_board_m, drawn_m) -> dict:
+    """A recorded demo against the stroke drawn: distances in mm.
+
+    ``first_mm`` / ``last_mm``: first / last sample to where the pointer went down / up;
+    ``recorded_to_drawn_mm``: the largest distance of a sample to the drawn polyline;
+    ``drawn_to_recorded_mm``: of a drawn point to the recorded polyline (something cut or lost).
+    """
+    from robot_app.geometry import point_to_polyline_distance
+
+    p, drawn_m = np.asarray(p_board_m, dtype=float), np.asarray(drawn_m, dtype=float)
+    return {"first_mm": float(np.linalg.norm(p[0] - drawn_m[0]) * 1e3),
+            "last_mm": float(np.linalg.norm(p[-1] - drawn_m[-1]) * 1e3),
+            "recorded_to_drawn_mm": float(point_to_polyline_distance(p, drawn_m).max() * 1e3),
+            "drawn_to_recorded_mm": float(point_to_polyline_distance(drawn_m, p).max() * 1e3)}
 
 
 # ----- the window ----------------------------------------------------------------------------
@@ -180,11 +204,12 @@ def _window_stroke(display, window, size_px, shot):
 
 
 # ----- the browser pad -------------------------------------------------------------------------
-def _pad_run(work: Path, taps: int, shot: Path) -> dict:
+def _pad_run(work: Path, taps: int, shot: Path) -> tuple:
+    """The pad's row of the main table and its rows of strokes begun away from the pen."""
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import WebDriverWait
 
-    from robot_app.benchmarks.harness import Recorder, chromium
+    from robot_app.benchmarks.harness import Recorder, chromium, watch_pointer
 
     trace = work / "pad_trace.json"
     rec = Recorder("browser", ["--skill", "pad", "--calibration", work / "board.json", "--demos-dir",
@@ -194,18 +219,16 @@ def _pad_run(work: Path, taps: int, shot: Path) -> dict:
         driver.get(rec.url)
         status = driver.find_element(By.ID, "status")
         WebDriverWait(driver, 30).until(lambda d: status.text == "ready")
+        watch_pointer(driver, driver.find_element(By.ID, "board"))
         rates = _page_rates(driver)
         for k in range(taps):
             driver.find_element(By.ID, "start" if k % 2 == 0 else "stop").click()
             time.sleep(TAP_GAP_S)
         time.sleep(1.0)
-        driver.find_element(By.ID, "start").click()
-        time.sleep(0.5)
-        _pad_stroke(driver)
-        time.sleep(1.0)
-        driver.save_screenshot(str(shot))
-        driver.find_element(By.ID, "stop").click()
-        WebDriverWait(driver, 10).until(lambda d: status.text.startswith("saved demo_"))
+        _pad_stroke(driver)  # pen on paper: from where the pen rests; pen down starts the take, pen up saves it
+        WebDriverWait(driver, 30).until(lambda d: status.text.startswith("saved demo_000"))
+        away_from = time.time()
+        away = _pad_away_strokes(driver, status, shot)
         driver.find_element(By.ID, "quit").click()
         code, err = rec.finish()
     finally:
@@ -216,13 +239,50 @@ def _pad_run(work: Path, taps: int, shot: Path) -> dict:
     t = _trace(trace)
     commands = [i for i in t["inputs"] if i["event"] == "Command"]
     pointer = [i for i in t["inputs"] if i["event"] == "PointerEvent" and i["kind"] in ("down", "move")
-               and i["p_board_m"]]
-    demo = sorted((work / "demos" / "pad").glob("demo_*.npz"))[-1]
+               and i["p_board_m"] and i["epoch_s"] < away_from]
+    folder = work / "demos" / "pad"
     row = {"front end": "browser pad (headless Chromium)", "ready_s": rec.ready_s, "rtf": t["realtime_factor"],
            "overruns": t["overruns"], "holds": 0, "hold_error_pct_mean": None, "hold_error_pct_max": None,
-           "taps_sent": taps + 3, "taps_lost": taps + 3 - len(commands)}  # the clicks, the stroke's start, stop, quit
-    row.update(_stroke_numbers([i["page_epoch_s"] for i in pointer], [i["p_board_m"] for i in pointer], t, demo))
+           "taps_sent": taps + 1, "taps_lost": taps + 1 - len(commands)}  # the clicks and Quit
+    row.update(_stroke_numbers([i["page_epoch_s"] for i in pointer], [i["p_board_m"] for i in pointer], t,
+                               folder / "demo_000.npz"))
     row.update(rates, lag_from="page event timestamp")
+    return row, [_away_row("browser pad", k, a, folder / f"demo_{k + 1:03d}.npz") for k, a in enumerate(away)]
+
+
+def _pad_away_strokes(driver, status, shot) -> list:
+    """Draw `AWAY_STROKES` with a pen, each saved before the next; per stroke what was drawn and how fast."""
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    from robot_app.benchmarks.harness import board_px_per_m, drawn_speed_m_s, pen_stroke
+    from robot_app.sim_defaults import BOARD_SIZE_M
+
+    board = driver.find_element(By.ID, "board")
+    size = BOARD_SIZE_M  # the benchmark's calibration is of the default board
+    out, rest = [], np.zeros(2)
+    driver.execute_script("window.drawn = []")  # the earlier stroke's events
+    for k, (corners, speed) in enumerate(AWAY_STROKES):
+        px_per_m = board_px_per_m(driver, board, size)
+        drawn = pen_stroke(driver, board, corners, px_per_m, speed, step_px=25 if speed < 0.3 else None)
+        real_speed, duration = drawn_speed_m_s(driver, px_per_m)
+        WebDriverWait(driver, 60).until(lambda d: status.text.startswith(f"saved demo_{k + 1:03d}"))
+        if k == 1:
+            driver.save_screenshot(str(shot))  # the W and its numbers
+        out.append({"drawn_m": drawn, "nominal_m_s": speed, "speed_m_s": real_speed, "duration_s": duration,
+                    "from_pen_mm": float(np.linalg.norm(drawn[0] - rest) * 1e3), "px_m": 1.0 / px_per_m})
+        rest = drawn[-1]
+    return out
+
+
+def _away_row(front_end: str, k: int, stroke: dict, demo_path) -> dict:
+    from robot_app.io.demos import read_demo
+
+    demo = read_demo(demo_path)
+    row = {"front end": front_end, "stroke": k + 1, "drawn_m_s": stroke["speed_m_s"],
+           "from_pen_mm": stroke["from_pen_mm"], "px_mm": stroke["px_m"] * 1e3,
+           "duration_ratio": float((demo["t_s"][-1] - demo["t_s"][0]) / stroke["duration_s"])}
+    row.update(stroke_fidelity(demo["p_board_m"], stroke["drawn_m"]))
     return row
 
 
@@ -277,6 +337,18 @@ def format_table(rows) -> str:
     return "\n".join(lines)
 
 
+def format_away_table(rows) -> str:
+    """Strokes begun away from the pen: how close each demo is to what was drawn (targets: 3 mm, + 1 px for the path)."""
+    lines = ["| front end | stroke | begun from the pen mm | drawn at m/s | first sample to pen down mm | "
+             "last sample to pen up mm | recorded to drawn max mm | drawn to recorded max mm | 1 px mm | "
+             "recorded / drawn duration |", "|" + "---|" * 10]
+    for r in rows:
+        lines.append(f"| {r['front end']} | {r['stroke']} | {r['from_pen_mm']:.0f} | {r['drawn_m_s']:.2f} | "
+                     f"{r['first_mm']:.2f} | {r['last_mm']:.2f} | {r['recorded_to_drawn_mm']:.2f} | "
+                     f"{r['drawn_to_recorded_mm']:.2f} | {r['px_mm']:.2f} | {r['duration_ratio']:.2f} |")
+    return "\n".join(lines)
+
+
 def main(args):
     import os
 
@@ -292,20 +364,31 @@ def main(args):
         raise UserError(f"benchmark teleop needs {missing_x_tools() or missing_browser()}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    load0 = os.getloadavg()
+    rows, away = [], []
     with tempfile.TemporaryDirectory(prefix="robot_app_teleop_") as tmp:
         work = Path(tmp)
         with Scene() as scene:
             save_calibration(work / "board.json", calibrate_board(scene, PandaKinematics(), default_board()))
-        print("window: holds, taps, a drag ...", file=sys.stderr)
-        rows = [_window_run(work, args.holds, args.taps, out / "window.png")]
-        print("browser pad: clicks, a pen stroke ...", file=sys.stderr)
-        rows.append(_pad_run(work, args.taps, out / "pad.png"))
-        for name in ("window_trace.json", "pad_trace.json"):  # kept for a closer look (not committed)
-            shutil.copy(work / name, out / name)
-    table = format_table(rows)
-    print(table)
+        if args.front_ends in ("both", "window"):
+            print("window: holds, taps, a drag ...", file=sys.stderr)
+            rows.append(_window_run(work, args.holds, args.taps, out / "window.png"))
+            shutil.copy(work / "window_trace.json", out / "window_trace.json")  # for a closer look (not committed)
+        if args.front_ends in ("both", "pad"):
+            print("browser pad: clicks, a pen stroke, strokes begun away from the pen ...", file=sys.stderr)
+            row, pad_away = _pad_run(work, args.taps, out / "pad.png")
+            rows.append(row)
+            away.extend(pad_away)
+            shutil.copy(work / "pad_trace.json", out / "pad_trace.json")
     load = os.getloadavg()
-    write_json_atomic(out / "results.json", {"rows": rows, "load_average_1_5_15": load, "targets": TARGETS})
-    write_bytes_atomic(out / "table.md", (f"Measured {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
-                                          f"load average {load[0]:.2f} at the end.\n\n{table}\n").encode())
-    print(f"wrote {out / 'results.json'}, {out / 'table.md'} and the screenshots window.png, pad.png")
+    table = format_table(rows) + ("\n\nStrokes begun away from the pen (pen down places it, unrecorded):\n\n"
+                                  + format_away_table(away) if away else "")
+    print(table)
+    write_json_atomic(out / "results.json", {"rows": rows, "away_rows": away, "load_average_1_5_15": load,
+                                             "load_average_at_start_1_5_15": load0, "cpu_count": os.cpu_count(),
+                                             "targets": TARGETS})
+    write_bytes_atomic(out / "table.md", (f"Measured {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} on "
+                                          f"{os.cpu_count()} cores, load average {load0[0]:.2f} at the start and "
+                                          f"{load[0]:.2f} at the end (other programs ran beside it)."
+                                          f"\n\n{table}\n").encode())
+    print(f"wrote {out / 'results.json'}, {out / 'table.md'} and the screenshots")

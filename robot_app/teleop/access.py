@@ -91,9 +91,9 @@ def origin_matches_host(origin, host) -> bool:
 
 def forbidden_page(what: str = "this page") -> bytes:
     """The 403 page (HTML): why, and what to do."""
-    return (f"<!doctype html><html lang='en'><head><meta charset='utf-8'><title>403: the session's token is "
+    return (f"<!doctype html><html lang='en'><head><meta charset='utf-8'><title>403: the recorder's token is "
             f"needed</title></head><body style='font: 16px/1.5 system-ui, sans-serif; max-width: 40em; "
-            f"margin: 3em auto'><h1>403: {html.escape(what)} needs the session's token</h1>"
+            f"margin: 3em auto'><h1>403: {html.escape(what)} needs the recorder's token</h1>"
             f"<p>Open the address that the recorder printed in its terminal, the whole line after "
-            f"<code>open</code>, including its <code>?token=...</code> part. Each session has a new token; "
-            f"an address from an earlier session no longer works.</p></body></html>\n").encode()
+            f"<code>open</code>, including its <code>?token=...</code> part. Each run of the recorder has a new "
+            f"token; an address from an earlier run no longer works.</p></body></html>\n").encode()
