@@ -470,15 +470,17 @@ def _studio(sub):
             check_output_dir(folder, flag)
         if args.trace:
             check_output_file(args.trace, (".json",), "--trace")
+        from robot_app.studio.session import StudioRequest
+
+        req = StudioRequest(skill=args.skill, host=args.host, port=args.port, calibration_path=Path(args.calibration),
+                            demos_root=Path(args.demos_dir), models_root=Path(args.models_dir),
+                            runs_root=Path(args.runs_dir), seed=args.seed, trace=Path(args.trace) if args.trace else None)
         from robot_app.teleop.run import start_views
 
         camera = start_views("browser", False)[0]  # the camera view's process comes up while the rest loads
-        from robot_app.modes.studio import StudioRequest, run_studio
+        from robot_app.modes.studio import run_studio
 
-        run_studio(StudioRequest(skill=args.skill, host=args.host, port=args.port,
-                                 calibration_path=Path(args.calibration), demos_root=Path(args.demos_dir),
-                                 models_root=Path(args.models_dir), runs_root=Path(args.runs_dir), seed=args.seed,
-                                 trace=Path(args.trace) if args.trace else None), camera=camera)
+        run_studio(req, camera=camera)
 
     p.set_defaults(run=run)
 

@@ -65,6 +65,11 @@ CASES = [
     (None, ["learn", "demos/still", "-o", "n.pt"], "demo_000.npz: the pen moves only 0.55 mm"),
     (None, ["learn", "demos/bad", "-o", "n.pt"], "demos/bad/demo_000.npz: not a readable .npz file"),
     (None, ["learn", "demos/none", "-o", "n.pt"], "demos/none: demo folder not found"),
+    # studio
+    (PATH, ["studio", "--runs-dir", "README.md"], "--runs-dir README.md: is a file"),
+    (PATH, ["studio", "--trace", "t.txt"], "--trace"),
+    (None, ["studio", "--skill", "../up"], "--skill '../up': expected a plain folder name"),
+    (None, ["studio", "--port", "70000"], "--port: must be <= 65535"),
     # record
     (PATH, ["record", "--source", "lasa:GShape", "--demos-dir", "README.md"], "--demos-dir README.md: is a file"),
     (PATH, ["record", "--source", "lasa:GShape", "--demos-dir", "/proc/demos"], "cannot create files in /proc"),
