@@ -1,10 +1,11 @@
 """The studio's local HTTP + WebSocket server and its page (``static/``).
 
-Same rules as the drawing pad (`robot_app.teleop.web`): bound to 127.0.0.1 unless asked
-otherwise, every request carries the session's random token (``?token=...``) or gets a 403
-page saying what to do, and a WebSocket upgrade is accepted only from the page's own origin
-(its Origin must match the Host the page was served from, so a LAN address or ``localhost``
-works as well as the printed URL).
+Same rules as the drawing pad, through the same functions (`robot_app.teleop.access`): bound
+to 127.0.0.1 unless asked otherwise, every request carries the session's random token
+(``?token=...``) or gets a 403 page saying what to do, a WebSocket upgrade is accepted only
+from the page's own origin (its Origin must match the Host the page was served from, so a LAN
+address or ``localhost`` works as well as the printed URL), and messages are bounded as the
+pad's are.
 
 The page sends pointer events in board metres and its buttons as small JSON messages; the
 server hands each to `on_message` (the studio) and pushes, at `SEND_HZ`, the live pen and
@@ -12,47 +13,26 @@ ink, plus every "sticky" message the studio published since the page last heard 
 training progress, the field, the certificate, the run) and JPEG frames of the arm.
 """
 
-import hmac
 import json
 import logging
 import secrets
-import socket
 import string
 import threading
 import time
 from importlib import resources
-from urllib.parse import parse_qs, urlsplit
+from urllib.parse import urlsplit
 
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.server import serve
 
 from robot_app.errors import UserError
-from robot_app.teleop.web import _response
+from robot_app.teleop import access
+from robot_app.teleop.web import MAX_MESSAGE_BYTES, _response, decode_message
 
 SEND_HZ = 40.0  # state checks per second per page
 STATIC = {"/": ("studio.html", "text/html; charset=utf-8"),
           "/studio.js": ("studio.js", "text/javascript; charset=utf-8"),
           "/studio.css": ("studio.css", "text/css; charset=utf-8")}
-FORBIDDEN_PAGE = ("<!doctype html><meta charset=utf-8><title>robot_app studio: forbidden</title>"
-                  "<h1>This page needs the studio's token</h1><p>Open the link the terminal printed "
-                  "when <code>python -m robot_app studio</code> started (it ends in <code>?token=...</code>).</p>")
-
-
-def lan_addresses() -> list:
-    """This machine's IPv4 addresses other than loopback (best effort, no network traffic)."""
-    found = set()
-    try:
-        for info in socket.getaddrinfo(socket.gethostname(), None, socket.AF_INET):
-            found.add(info[4][0])
-    except OSError:
-        pass
-    try:  # the address of the default route, without sending anything
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.connect(("192.0.2.1", 9))
-            found.add(s.getsockname()[0])
-    except OSError:
-        pass
-    return sorted(a for a in found if not a.startswith("127."))
 
 
 class _OneLine(logging.Formatter):
@@ -101,7 +81,7 @@ class StudioServer:
         self.files = {}  # route -> (bytes, content type) published by the studio (the field's image)
         try:
             self.server = serve(self._session, host, port, process_request=self._http, compression=None,
-                                logger=quiet_logger())
+                                max_size=MAX_MESSAGE_BYTES, logger=quiet_logger())
         except OSError as e:
             raise UserError(f"--host {host} --port {port}: cannot listen ({e.strerror or e})")
         self.host, self.port = host, self.server.socket.getsockname()[1]
@@ -109,8 +89,7 @@ class StudioServer:
 
     def urls(self) -> list:
         """The links to print: the bound address, or for 0.0.0.0 each LAN address and localhost."""
-        hosts = [*lan_addresses(), "localhost"] if self.host in ("0.0.0.0", "") else [self.host]
-        return [f"http://{h}:{self.port}/?token={self.token}" for h in hosts]
+        return access.page_urls(self.host, self.port, self.token)
 
     def start(self) -> None:
         self.thread.start()
@@ -135,16 +114,13 @@ class StudioServer:
             self.view = view
 
     # ----- HTTP ------------------------------------------------------------------------------
-    def _authorised(self, path: str) -> bool:
-        given = parse_qs(urlsplit(path).query).get("token", [""])[0]
-        return hmac.compare_digest(given.encode(), self.token.encode())
-
     def _http(self, connection, request):
-        if not self._authorised(request.path):
-            return _response(403, FORBIDDEN_PAGE.encode(), "text/html; charset=utf-8")
+        if not access.token_ok(request.path, self.token):
+            return _response(403, access.forbidden_page("the studio"), "text/html; charset=utf-8")
         route = urlsplit(request.path).path
         if request.headers.get("Upgrade", "").lower() == "websocket":
-            if route != "/ws" or request.headers.get("Origin") != f"http://{request.headers.get('Host')}":
+            if route != "/ws" or not access.origin_matches_host(request.headers.get("Origin"),
+                                                                request.headers.get("Host")):
                 return _response(403, b"forbidden: WebSocket from another origin\n")
             return None  # go on with the handshake
         if route == "/view.jpg":
@@ -194,11 +170,8 @@ class StudioServer:
             pass
 
     def _receive(self, text) -> None:
-        try:
-            message = json.loads(text)
-        except (TypeError, ValueError):
-            return
-        if isinstance(message, dict):
+        message, _ = decode_message(text)  # bounded as the pad's: too deep, not JSON, not an object: ignored
+        if message is not None:
             self.on_message(message)
 
     @staticmethod
