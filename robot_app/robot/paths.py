@@ -66,6 +66,20 @@ def densify(polyline, spacing: float) -> np.ndarray:
     return np.vstack(parts + [P[-1:]])
 
 
+def decimate(polyline, spacing: float) -> np.ndarray:
+    """Vertices of a polyline (K, d) at least `spacing` apart along it, first and last kept, (M, d)."""
+    P = np.asarray(polyline, dtype=float)
+    if len(P) < 3:
+        return P
+    keep, last = [0], P[0]
+    for k in range(1, len(P) - 1):
+        if np.linalg.norm(P[k] - last) >= spacing:
+            keep.append(k)
+            last = P[k]
+    keep.append(len(P) - 1)
+    return P[keep]
+
+
 def path_distance(points, polyline, spacing: float = 2e-5) -> np.ndarray:
     """Distance (N,) of each point (N, d) to a polyline (K, d), overestimated by at most spacing / 2.
 

@@ -152,10 +152,10 @@ def model_is_newer(model_path, takes_folder, known_mtime) -> bool:
 
 
 def decimated(points, spacing_m: float) -> list:
-    from robot_app.sim.review import decimate
+    """A board polyline (K, 2) as a short JSON list for the page (vertices `spacing_m` apart, 10 um)."""
+    from robot_app.robot.paths import decimate
 
-    points = np.asarray(points, dtype=float).reshape(-1, 2)
-    return decimate(points, spacing_m).round(5).tolist() if len(points) > 1 else points.tolist()
+    return decimate(np.asarray(points, dtype=float).reshape(-1, 2), spacing_m).round(5).tolist()
 
 
 def warm_field_kernels(preset: str) -> None:
@@ -244,6 +244,17 @@ class Studio:
         if self.req.trace is not None:
             write_json_atomic(self.req.trace, self.trace)
 
+    def _background(self, fn, *args) -> None:
+        """Run `fn(*args)` in the I/O thread; a failure is one line on the terminal and the page."""
+        def guarded():
+            try:
+                fn(*args)
+            except Exception as e:  # noqa: BLE001  (the studio goes on; the person is told)
+                self.say(f"{fn.__name__.strip('_').replace('_', ' ')} failed: {' '.join(str(e).split()) or repr(e)}",
+                         "err")
+
+        self.io.submit(guarded)
+
     def say(self, text: str, kind: str = "") -> None:
         """Status line: the terminal now, every page's ``#status``."""
         print(text, file=sys.stderr, flush=True)
@@ -263,7 +274,7 @@ class Studio:
             scene.set_joint_state(q_start)
             scene.set_pen_board_collision(False)
             self._hold_pen(scene)
-            self.io.submit(self._publish_takes)
+            self._background(self._publish_takes)
             self._load_existing_model()
             while True:
                 session = TeleopSession(scene, self.kin, self.board, self.record_config, self.rt, writer,
@@ -299,7 +310,7 @@ class Studio:
             self.camera.show(view)
         if view.saved != self.saved_seen:  # a take was saved: the list and the ghosts change
             self.saved_seen = view.saved
-            self.io.submit(self._publish_takes)
+            self._background(self._publish_takes)
 
     def _execute(self, scene, job: Execution) -> None:
         from robot_app.modes.execute import ExecuteRequest
@@ -380,13 +391,13 @@ class Studio:
         elif kind == "goal":
             point = parse_message(json.dumps({**msg, "type": "pointer", "kind": "move"}), self.board.size_m)
             if point is not None and point.p_board_m is not None:
-                self.io.submit(self._move_goal, np.asarray(point.p_board_m))
+                self._background(self._move_goal, np.asarray(point.p_board_m))
         elif kind == "stop" and self.running:
             self.stop_execution.set()
         elif kind == "video" and isinstance(msg.get("folder"), str):
             self._video(msg["folder"])
         elif kind == "delete" and isinstance(msg.get("index"), int):
-            self.io.submit(self._delete_take, msg["index"])
+            self._background(self._delete_take, msg["index"])
 
     def _pointer(self, event) -> None:
         if self.mode == "record":
@@ -400,7 +411,7 @@ class Studio:
         elif event.kind == "up" and self.down_at is not None:
             start, self.down_at = self.down_at, None
             if event.p_board_m is None or np.linalg.norm(np.asarray(event.p_board_m) - start) <= TAP_MAX_M:
-                self.io.submit(self._plan, start)
+                self._background(self._plan, start)
 
     def _set_mode(self, name: str) -> None:
         if name == self.mode:
@@ -536,7 +547,7 @@ class Studio:
             return
         self.model, self.model_mtime = model, path.stat().st_mtime
         self.field = BoardField(model, default_placement(model))
-        self.io.submit(self._draw_loaded_field)
+        self._background(self._draw_loaded_field)
 
     def _draw_loaded_field(self) -> None:
         from robot_app.ds.stability import format_certificate
