@@ -135,6 +135,16 @@ def test_tick_stamps_count_cpu_time_and_not_sleep():
     assert all(d >= 0 for d in stamps.delay_s)
 
 
+def test_decimate_keeps_the_ends_and_vertices_at_least_the_spacing_apart():
+    from robot_app.robot.paths import decimate
+
+    line = np.column_stack([np.linspace(0, 0.1, 101), np.zeros(101)])  # 1 mm steps
+    out = decimate(line, 0.0025)
+    assert np.array_equal(out[0], line[0]) and np.array_equal(out[-1], line[-1])
+    assert np.all(np.linalg.norm(np.diff(out[:-1], axis=0), axis=1) >= 0.0025 - 1e-12)
+    assert len(out) == 35  # every third 1 mm vertex (3 mm >= 2.5 mm), then the end
+
+
 def test_the_pacer_sleeps_to_the_wall_clock_and_drops_a_backlog():
     now = [0.0]
     slept = []
