@@ -44,7 +44,7 @@ def test_the_server_binds_loopback_and_needs_the_token_everywhere(server):
     base = f"http://127.0.0.1:{server.port}"
     for path in ("/", "/studio.js", "/field.png", "/view.jpg", "/ws", "/?token=wrong"):
         code, body = _status(base + path)
-        assert code == 403 and b"the studio needs the session's token" in body, path
+        assert code == 403 and b"the studio" in body and b"?token=" in body, path
     url = server.urls()[0]
     code, body = _status(url)
     assert code == 200 and b'id="board"' in body and f"studio.js?token={server.token}".encode() in body
