@@ -9,7 +9,7 @@ from sim_fixtures import write_default_calibration
 
 from robot_app.benchmarks.harness import Recorder, missing_x_tools, screenshot, xdo, xvfb
 from robot_app.io.demos import read_demo
-from robot_app.teleop.run import WINDOW_SIZE_PX
+from robot_app.teleop.run import WINDOW_SIZE_PX, WINDOW_TITLE
 
 WINDOW_W, WINDOW_H = WINDOW_SIZE_PX
 
@@ -25,7 +25,7 @@ class Window:
         cal = write_default_calibration(tmp_path / "board.json")
         self.rec = Recorder("keyboard", ["--gui", "--skill", "kb", "--calibration", cal, "--demos-dir",
                                          tmp_path / "demos"], tmp_path, display)
-        self.window = xdo(display, "search", "--sync", "--name", "Bullet").split()[-1]
+        self.window = xdo(display, "search", "--sync", "--name", WINDOW_TITLE).split()[-1]
         xdo(display, "windowfocus", "--sync", self.window)
 
     def key(self, name, hold_s=None):

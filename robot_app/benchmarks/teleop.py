@@ -101,14 +101,14 @@ def _stroke_numbers(sent_s, points_m, trace, demo_path) -> dict:
 def _window_run(work: Path, holds: int, taps: int, shot: Path) -> dict:
     from robot_app.benchmarks.harness import Recorder, xdo, xvfb
     from robot_app.io.demos import read_demo
-    from robot_app.teleop.run import WINDOW_SIZE_PX
+    from robot_app.teleop.run import WINDOW_SIZE_PX, WINDOW_TITLE
 
     trace = work / "window_trace.json"
     with xvfb() as display:
         rec = Recorder("keyboard", ["--gui", "--skill", "kb", "--calibration", work / "board.json", "--demos-dir",
                                     work / "demos", "--trace", trace], work, display)
         try:
-            window = xdo(display, "search", "--sync", "--name", "Bullet").split()[-1]
+            window = xdo(display, "search", "--sync", "--name", WINDOW_TITLE).split()[-1]
             xdo(display, "windowfocus", "--sync", window)
             for _ in range(holds):
                 xdo(display, "key", "space")
@@ -218,7 +218,7 @@ def _pad_run(work: Path, taps: int, shot: Path) -> dict:
     row = {"front end": "browser pad (headless Chromium)", "ready_s": rec.ready_s, "rtf": t["realtime_factor"],
            "overruns": t["overruns"], "holds": 0, "hold_error_pct_mean": None, "hold_error_pct_max": None,
            "taps_sent": taps + 3, "taps_lost": taps + 3 - len(commands)}  # the clicks, the stroke's start, stop, quit
-    row.update(_stroke_numbers([i["page_epoch_s"] for i in pointer], [i["p_board_m"] for i in pointer], t, demo))
+    row.update(_stroke_numbers([i["stamp_epoch_s"] for i in pointer], [i["p_board_m"] for i in pointer], t, demo))
     row.update(rates, lag_from="page event timestamp")
     return row
 

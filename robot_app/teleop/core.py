@@ -34,10 +34,14 @@ HELP_TEXT = "arrows/WASD or drag on the board: move pen | SPACE: start/stop | X:
 
 @dataclass(frozen=True)
 class KeyEvent:
-    """A key went ``"down"``, came ``"up"``, or was pressed and released within one poll (``"tap"``)."""
+    """A key went ``"down"``, came ``"up"``, or was pressed and released within one poll (``"tap"``).
+
+    `t_s`: when, on the front end's clock, s (None: when it reached the core).
+    """
 
     key: str
     kind: str
+    t_s: float = None
 
 
 @dataclass(frozen=True)
@@ -51,6 +55,7 @@ class PointerEvent:
     kind: str
     p_board_m: tuple = None
     gesture: bool = False
+    t_s: float = None
 
 
 @dataclass(frozen=True)

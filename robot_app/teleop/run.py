@@ -17,6 +17,7 @@ from robot_app.teleop.realtime import RealtimeConfig, TeleopSession
 from robot_app.teleop.views import ViewProcess
 
 WINDOW_SIZE_PX = (1024, 768)  # PyBullet window, px
+WINDOW_TITLE = "robot_app record"  # the window's X title (tests and benchmarks find it by this)
 CAMERA_SIZE_PX = (320, 240)  # the pad's camera view of the arm, px
 CAMERA_FPS = 8.0  # the pad's camera view rate, frames/s
 DISPLAY_HZ = 30.0  # LiveViews per second to the front ends, Hz
@@ -39,7 +40,8 @@ def start_views(kind: str, gui: bool) -> list:
     if not os.environ.get("DISPLAY"):
         raise UserError("--gui needs a display (DISPLAY is not set); use --source browser on a headless machine")
     w, h = WINDOW_SIZE_PX
-    return [ViewProcess(window.window_main, {"width": w, "height": h, "display_hz": DISPLAY_HZ}, "window")]
+    return [ViewProcess(window.window_main, {"width": w, "height": h, "display_hz": DISPLAY_HZ, "title": WINDOW_TITLE},
+                       "window")]
 
 
 def _view_spec(cal, scene_config, q_start) -> dict:
@@ -76,13 +78,15 @@ def _wait_ready(front_ends) -> None:
 
 
 def _write_trace(path, result, front_ends) -> None:
-    """Timing trace for `benchmark teleop`: every tick's wall time and pen, every input's arrival."""
+    """Timing trace for `benchmark teleop`: every tick's wall time and pen, every input's arrival.
+
+    An input's ``stamp_epoch_s`` is its own time stamp (the page's event time, the X server's)
+    on the wall clock, or None.
+    """
     inputs = []
     for fe in front_ends:
-        for item in fe.inputs:
-            arrival, event = item[0], item[-1]
-            page = item[1] if len(item) == 3 else None
-            inputs.append({"epoch_s": arrival, "page_epoch_s": page, "event": type(event).__name__,
+        for arrival, stamp, event in fe.inputs:
+            inputs.append({"epoch_s": arrival, "stamp_epoch_s": stamp, "event": type(event).__name__,
                            **{k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(event).items()}})
     write_json_atomic(path, {"realtime_factor": result.realtime_factor, "sim_s": result.sim_s,
                              "wall_s": result.wall_s, "overruns": result.overruns,

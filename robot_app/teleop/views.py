@@ -1,16 +1,21 @@
 """A live view in its own process (`robot_app.sim.window`), seen from the physics loop.
 
 `ViewProcess` starts the view, sends it `LiveView`s (only the ink it has not seen yet) and
-collects what it sends back: input events (the window) or JPEG frames (the camera). A view
-that dies or is closed turns into one ``Command("quit")``, so closing the window ends the
-session like Q does, and the episode in progress is kept.
+collects what comes back: JPEG frames (the camera view) or, for the window, its X window id
+and camera, from which a `robot_app.teleop.xcapture.XCapture` thread here, in the physics
+process, reads every key and pointer event of the window from the X server. A view that dies
+or is closed turns into one ``Command("quit")``, so closing the window ends the session like
+Q does, and the episode in progress is kept.
 """
 
 import multiprocessing as mp
 import threading
 import time
 
+import numpy as np
+
 from robot_app.errors import UserError
+from robot_app.geometry import BoardFrame
 from robot_app.teleop import core
 
 READY_TIMEOUT_S = 30.0  # a view that is not up by then is reported as failed, s
@@ -42,7 +47,9 @@ class ViewProcess:
         child.close()
         self.closed = False
         self.frame = None  # latest JPEG (camera views)
-        self.inputs = []  # (epoch_s, event) received, for latency measurements
+        self.inputs = []  # (arrival epoch s, event's own time as epoch s, event) received, for latency measurements
+        self.board, self.capture = None, None  # the window's input reader, once it is up
+        self._send_lock = threading.Lock()  # the sender and the capture threads both write to the pipe
         # `show` only hands the latest view to a sender thread: a view that falls behind can
         # make the pipe full, and a blocked send must never stall the physics loop
         self._latest, self._wake, self._lock = None, threading.Event(), threading.Lock()
@@ -51,7 +58,12 @@ class ViewProcess:
 
     def configure(self, spec: dict) -> None:
         """Send the cell to show (board pose and size, pen offset, start posture, display rate)."""
-        self.conn.send(("spec", spec))
+        self.board = BoardFrame(np.asarray(spec["T_world_board"]), np.asarray(spec["size_m"]))
+        self._send(("spec", spec))
+
+    def _send(self, msg) -> None:
+        with self._send_lock:
+            self.conn.send(msg)
 
     def wait_ready(self, timeout_s: float = READY_TIMEOUT_S) -> None:
         """Block until the view says it is up; a one-line error if it fails or times out."""
@@ -63,11 +75,26 @@ class ViewProcess:
                     detail = msg[1] if msg and msg[0] == "error" else "it exited"
                     raise UserError(f"the {self.name} could not start: {detail}")
                 if msg[0] == "ready":
+                    if "x_window" in msg[1]:
+                        self._start_capture(msg[1])
                     return
             elif not self.process.is_alive():
                 raise UserError(f"the {self.name} could not start (exit code {self.process.exitcode}); "
                                 f"is the display usable?")
         raise UserError(f"the {self.name} did not start within {timeout_s:g} s")
+
+    def _start_capture(self, info: dict) -> None:
+        """Read the window's input from the X server (see `robot_app.teleop.xcapture`)."""
+        from robot_app.teleop.xcapture import XCapture
+
+        self.capture = XCapture(info["x_window"], self.board, info["camera"], on_camera=self._camera_request)
+
+    def _camera_request(self, what: str) -> None:
+        """From the capture thread: ``"home"`` puts the window's camera back, ``"moved"`` asks for it."""
+        try:
+            self._send(("camera", what))
+        except (BrokenPipeError, OSError, ValueError):
+            pass
 
     def _recv(self):
         try:
@@ -90,11 +117,15 @@ class ViewProcess:
             if msg is None or msg[0] == "closed":
                 self.closed = True
                 events.append(core.Command("quit"))
-            elif msg[0] == "events":
-                events.extend(msg[1])
-                self.inputs.extend((msg[2], ev) for ev in msg[1])
+            elif msg[0] == "camera" and self.capture is not None:
+                self.capture.set_camera(msg[1])
             elif msg[0] == "frame":
                 self.frame = msg[1]
+        if self.capture is not None:
+            arrival = time.time()
+            taken = self.capture.take()
+            self.inputs.extend((arrival, stamp, ev) for stamp, ev in taken)
+            events = [ev for _, ev in taken] + events  # a quit (window closed) after the input before it
         return events
 
     def show(self, view) -> None:
@@ -118,7 +149,7 @@ class ViewProcess:
                    "recording": view.recording, "episode_s": view.episode_s, "saved": view.saved, "status": view.status}
             sent_ink = len(view.ink_board_m)
             try:
-                self.conn.send(("view", msg))
+                self._send(("view", msg))
             except (BrokenPipeError, OSError, ValueError):
                 return
 
@@ -127,8 +158,10 @@ class ViewProcess:
         self.closed = True
         self._wake.set()
         self._sender.join(CLOSE_TIMEOUT_S)
+        if self.capture is not None:
+            self.capture.stop()
         try:
-            self.conn.send(("close",))
+            self._send(("close",))
         except (BrokenPipeError, OSError):
             pass
         self.process.join(CLOSE_TIMEOUT_S)
