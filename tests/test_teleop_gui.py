@@ -2,12 +2,17 @@
 sent with xdotool to the real window on a virtual X display, then the demo files checked."""
 
 import json
+import subprocess
+import sys
 import time
+
+import numpy as np
 
 import pytest
 from sim_fixtures import write_default_calibration
 
 from robot_app.benchmarks.harness import Recorder, missing_x_tools, screenshot, xdo, xvfb
+from robot_app.benchmarks.teleop import affine_match_error_m, still_fraction
 from robot_app.io.demos import read_demo
 from robot_app.teleop.run import WINDOW_SIZE_PX, WINDOW_TITLE
 
@@ -23,8 +28,9 @@ class Window:
     def __init__(self, tmp_path, display):
         self.display, self.folder = display, tmp_path / "demos" / "kb"
         cal = write_default_calibration(tmp_path / "board.json")
+        self.trace = tmp_path / "trace.json"
         self.rec = Recorder("keyboard", ["--gui", "--skill", "kb", "--calibration", cal, "--demos-dir",
-                                         tmp_path / "demos"], tmp_path, display)
+                                         tmp_path / "demos", "--trace", self.trace], tmp_path, display)
         self.window = xdo(display, "search", "--sync", "--name", WINDOW_TITLE).split()[-1]
         xdo(display, "windowfocus", "--sync", self.window)
 
@@ -148,3 +154,57 @@ def test_x_in_the_real_window_discards_and_unnamed_keys_do_nothing(tmp_path, dis
     assert sorted(p.name for p in win.folder.glob("demo_*.npz")) == ["demo_000.npz"], err  # no partial at Quit
     d, _ = _displacement(win.folder / "demo_000.npz")
     assert d[0] > 0.03 and abs(d[1]) < 0.01, d  # the Right episode, not the Up one
+
+
+@pytest.fixture
+def busy_core():
+    """Another program keeps one core busy while the test runs."""
+    proc = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    yield proc
+    proc.kill()
+    proc.wait()
+
+
+def arc_px(n_moves=150):
+    """A half-ellipse over the top, from left of the board centre to right of it: (n_moves + 1, 2) px."""
+    cx, cy = WINDOW_W // 2, WINDOW_H // 2
+    a = np.linspace(0.0, np.pi, n_moves + 1)
+    return np.c_[cx - 75 - 115 * np.cos(a), cy + 40 - 90 * np.sin(a)].astype(int)
+
+
+def test_every_input_counts_in_the_window_on_a_loaded_machine(tmp_path, display, busy_core):
+    win = Window(tmp_path, display)
+    try:
+        win.key("space")
+        win.key("Right", hold_s=1.0)
+        win.key("space")
+        takes = []  # three quick takes 150 ms apart, in one xdotool process (its timing is the X server's)
+        for key in ("Left", "Left", "Right"):
+            takes += ["key", "space", "sleep", "0.15", "keydown", key, "sleep", "0.4", "keyup", key, "sleep", "0.15",
+                      "key", "space", "sleep", "0.15"]
+        xdo(display, *takes)
+        time.sleep(0.5)
+        drawn = arc_px()
+        moves = [arg for x, y in drawn[1:] for arg in ("mousemove", "--window", win.window, str(x), str(y),
+                                                       "sleep", "0.016")]
+        xdo(display, "mousemove", "--window", win.window, *map(str, drawn[0]), "mousedown", "1", *moves, "mouseup",
+            "1")
+        time.sleep(1.5)
+        win.key("q")
+        code, err = win.rec.finish()
+    finally:
+        win.rec.kill()
+    assert code == 0, err
+    assert "Traceback" not in err
+    files = sorted(win.folder.glob("demo_*.npz"))
+    assert [f.name for f in files] == [f"demo_{i:03d}.npz" for i in range(5)], err  # 1 hold, 3 quick takes, 1 stroke
+    hold, _ = _displacement(files[0])
+    assert hold[0] == pytest.approx(0.08, rel=0.10), hold  # 1.0 s at 0.08 m/s
+    for f, sign in zip(files[1:4], (-1, -1, 1)):
+        d, _ = _displacement(f)
+        assert d[0] * sign == pytest.approx(0.032, rel=0.15), (f.name, d)  # 0.4 s each
+    pen_before = read_demo(files[3], 100.0)["p_board_m"][-1]
+    stroke = read_demo(files[4], 100.0)["p_board_m"]
+    assert np.linalg.norm(stroke[0] - pen_before) > 0.10  # the stroke began away from the pen
+    assert affine_match_error_m(drawn, stroke) < 0.002
+    assert still_fraction(stroke, 100.0) < 0.15

@@ -37,6 +37,7 @@ REACHED_M = 1e-3  # the pen "reached" a pointer sample when within this distance
 TAP_GAP_S = 0.35  # between taps, s
 RATE_WINDOW_S = 3.0  # the page's message rates are counted over this long, s
 TARGETS = {"rtf": 0.05, "hold_rel": 0.10, "ready_s": 5.0}
+STILL_M_S = 0.01  # a recorded sample slower than this stands still, m/s
 
 
 def add_parser(suites):
@@ -75,6 +76,51 @@ def pointer_lag_s(sent_epoch_s, points_m, tick_epoch_s, pen_m, reached_m: float 
         if len(hit):
             lags.append(tick_epoch_s[hit[0]] - t0)
     return np.asarray(lags)
+
+
+def resample_by_arc_length(points, n: int) -> np.ndarray:
+    """`n` points (n, 2) evenly spaced along a polyline (K, 2)."""
+    pts = np.asarray(points, dtype=float)
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]
+    at = np.linspace(0.0, s[-1], n)
+    return np.c_[np.interp(at, s, pts[:, 0]), np.interp(at, s, pts[:, 1])]
+
+
+def affine_match_error_m(drawn_px, recorded_m, n: int = 300) -> float:
+    """How far a recorded path is from the drawn one under the best affine map pixels -> board, m.
+
+    The map starts from a least-squares fit of the two polylines matched by arc length and is
+    refined (least squares) on the distances of each curve's points to the other curve. The
+    result is the largest of those distances, both ways (every recorded point to the mapped
+    drawing and every drawn point to the recording): an upper bound of the best map's.
+
+    Parameters
+    ----------
+    drawn_px : array (N, 2)
+        The pointer's pixels in the order they were sent.
+    recorded_m : array (K, 2)
+        The recorded pen path on the board, m.
+    """
+    from scipy.optimize import least_squares
+
+    from robot_app.geometry import point_to_polyline_distance
+
+    drawn, rec = np.asarray(drawn_px, dtype=float), np.asarray(recorded_m, dtype=float)
+    a, b = resample_by_arc_length(drawn, n), resample_by_arc_length(rec, n)
+    M0, *_ = np.linalg.lstsq(np.c_[a, np.ones(n)], b, rcond=None)
+
+    def distances(m):
+        mapped = np.c_[drawn, np.ones(len(drawn))] @ m.reshape(3, 2)
+        return np.r_[point_to_polyline_distance(b, mapped), point_to_polyline_distance(mapped, rec)]
+
+    fit = least_squares(distances, M0.ravel())
+    return float(distances(fit.x).max())
+
+
+def still_fraction(p_board_m, rate_hz: float, still_m_s: float = STILL_M_S) -> float:
+    """Share of a recording's sample intervals in which the pen moved slower than `still_m_s`."""
+    speed = np.linalg.norm(np.diff(np.asarray(p_board_m, dtype=float), axis=0), axis=1) * rate_hz
+    return float(np.mean(speed < still_m_s))
 
 
 def _trace(path) -> dict:

@@ -44,15 +44,26 @@ def start_views(kind: str, gui: bool) -> list:
                        "window")]
 
 
-def _view_spec(cal, scene_config, q_start) -> dict:
-    """The cell as the views draw it: worked out here, so a view imports neither SciPy nor Pinocchio."""
+def _view_spec(cal, scene_config, q_start, tick_s: float, folder) -> dict:
+    """The cell as the views draw it (worked out here, so a view imports neither SciPy nor
+    Pinocchio), the physics tick (s), and the skill's saved demos as references."""
     from robot_app.robot.kinematics import ARM_JOINTS
     from robot_app.sim.scene import board_box, pen_urdf_path
 
     return {"T_world_board": cal.board.T_world_board.tolist(), "size_m": cal.board.size_m.tolist(),
             "board_box": board_box(cal.board, scene_config.board_thickness_m), "pen_offset_m": float(cal.pen_offset_m),
             "urdf_path": str(pen_urdf_path(cal.pen_offset_m, light=True)), "arm_joints": list(ARM_JOINTS),
-            "q_rad": np.asarray(q_start).tolist()}
+            "q_rad": np.asarray(q_start).tolist(), "tick_s": tick_s, **_references(folder)}
+
+
+def _references(folder) -> dict:
+    """The skill's last saved demo (the window's ghost) and every demo's end (its goal mark), board m."""
+    from robot_app.io.demos import demo_files, read_demo
+
+    paths = demo_files(folder) if folder.is_dir() else []
+    demos = [read_demo(path)["p_board_m"] for path in paths]
+    return {"ghost_board_m": demos[-1].tolist() if demos else None,
+            "demo_ends_board_m": [d[-1].tolist() for d in demos]}
 
 
 def _front_ends(kind: str, req, views: list, spec: dict) -> list:
@@ -111,7 +122,8 @@ def run_teleop_session(req, kind, folder, cal, scene_config, config, kin, writer
         start = solve_tip_ik(kin, cal.board.board_to_world([0.0, 0.0]), -cal.board.normal_world)
         if not start.converged:
             raise UserError("the board centre is not reachable with the pen perpendicular; recalibrate the board")
-        front_ends = _front_ends(kind, req, views, _view_spec(cal, scene_config, start.q_rad))
+        front_ends = _front_ends(kind, req, views, _view_spec(cal, scene_config, start.q_rad,
+                                                                  config.steps_per_sample / config.sim_hz, folder))
         result = _record(req, kind, folder, cal, scene_config, config, kin, writer_meta, episode_info, rt,
                          start.q_rad, front_ends)
     finally:

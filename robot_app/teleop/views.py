@@ -8,6 +8,7 @@ or is closed turns into one ``Command("quit")``, so closing the window ends the 
 Q does, and the episode in progress is kept.
 """
 
+import collections
 import multiprocessing as mp
 import threading
 import time
@@ -20,6 +21,70 @@ from robot_app.teleop import core
 
 READY_TIMEOUT_S = 30.0  # a view that is not up by then is reported as failed, s
 CLOSE_TIMEOUT_S = 3.0  # a view that does not exit by then after "close" is terminated, s
+INPUT_DELAY_S = 0.06  # the window's input reaches the core this long after it happened (a jitter buffer), s
+TAP_MAX_S = 0.05  # a key released this soon after its press is a tap (one tick), s
+SCHEDULE_WINDOW = 50  # polls over which the physics tick's scheduled time is estimated
+
+
+class InputSchedule:
+    """Hands stamped input to the core tick by tick, so that key holds last as long as they did.
+
+    The core moves the hand one tick for every tick a movement key is down, and the physics
+    loop's ticks do not follow the wall clock evenly: on a busy machine it falls behind (and
+    drops the backlog), or catches up with ticks back to back. So:
+
+    - an event is handed over at the first tick scheduled at least `delay_s` after its stamp
+      (a tick's scheduled wall time is estimated as the earliest ``poll time - tick *
+      tick_s`` over the last `window` polls), which absorbs delivery delays up to `delay_s`;
+    - a movement key's release is handed over ``round((t_up - t_down) / tick_s)`` ticks after
+      its press was (later only if it arrives later), so a hold lasts its stamped time in
+      simulated time, however fast the loop runs; what came after it waits behind it;
+    - a key released less than `tap_s` after its press is one ``"tap"`` (one tick).
+
+    `feed` is called once per tick with ``(stamp epoch s, event)`` pairs in stamp order.
+    """
+
+    def __init__(self, tick_s: float, delay_s: float = INPUT_DELAY_S, tap_s: float = TAP_MAX_S,
+                 window: int = SCHEDULE_WINDOW):
+        self.tick_s, self.delay_s, self.tap_s, self.tick = tick_s, delay_s, tap_s, 0
+        self.starts = collections.deque(maxlen=window)  # poll epoch s - tick * tick_s
+        self.waiting = collections.deque()  # (stamp epoch s, event) not handed over yet
+        self.down = {}  # movement key -> (tick its press was handed over, its stamp s)
+
+    def feed(self, now_epoch_s: float, items) -> list:
+        self.tick += 1
+        self.starts.append(now_epoch_s - self.tick * self.tick_s)
+        tick_epoch_s = min(self.starts) + self.tick * self.tick_s
+        self.waiting.extend(items)
+        out = []
+        while self.waiting and self._due(*self.waiting[0], tick_epoch_s):
+            _, ev = self.waiting.popleft()
+            ev = self._tap_or(ev)
+            if isinstance(ev, core.KeyEvent) and ev.key in core.MOVE_KEYS:
+                if ev.kind == "down":
+                    self.down[ev.key] = (self.tick, ev.t_s)
+                elif ev.kind == "up":
+                    self.down.pop(ev.key, None)
+            out.append(ev)
+        return out
+
+    def _due(self, stamp_epoch_s: float, ev, tick_epoch_s: float) -> bool:
+        if isinstance(ev, core.KeyEvent) and ev.kind == "up" and ev.key in self.down:
+            tick0, t0_s = self.down[ev.key]
+            return self.tick >= tick0 + round((ev.t_s - t0_s) / self.tick_s)
+        return stamp_epoch_s + self.delay_s <= tick_epoch_s
+
+    def _tap_or(self, ev):
+        """A key press whose release is waiting less than `tap_s` after it becomes a tap."""
+        if not (isinstance(ev, core.KeyEvent) and ev.kind == "down"):
+            return ev
+        for i, (_, later) in enumerate(self.waiting):
+            if isinstance(later, core.KeyEvent) and later.key == ev.key:
+                if later.kind == "up" and later.t_s - ev.t_s < self.tap_s:
+                    del self.waiting[i]
+                    return core.KeyEvent(ev.key, "tap", t_s=ev.t_s)
+                break
+        return ev
 
 
 class ViewProcess:
@@ -59,6 +124,7 @@ class ViewProcess:
     def configure(self, spec: dict) -> None:
         """Send the cell to show (board pose and size, pen offset, start posture, display rate)."""
         self.board = BoardFrame(np.asarray(spec["T_world_board"]), np.asarray(spec["size_m"]))
+        self.schedule = InputSchedule(spec["tick_s"])
         self._send(("spec", spec))
 
     def _send(self, msg) -> None:
@@ -104,7 +170,8 @@ class ViewProcess:
 
     # ----- front-end protocol ----------------------------------------------------------------
     def poll(self) -> list:
-        """Input events since the last call; ``[Command("quit")]`` once if the view went away."""
+        """Input events since the last call (called once per physics tick: see `InputSchedule`);
+        ``[Command("quit")]`` once if the view went away."""
         events = []
         while not self.closed:
             try:
@@ -125,7 +192,7 @@ class ViewProcess:
             arrival = time.time()
             taken = self.capture.take()
             self.inputs.extend((arrival, stamp, ev) for stamp, ev in taken)
-            events = [ev for _, ev in taken] + events  # a quit (window closed) after the input before it
+            events = self.schedule.feed(arrival, taken) + events  # a quit (window closed) after the input
         return events
 
     def show(self, view) -> None:

@@ -40,7 +40,6 @@ from robot_app.teleop import core
 
 SAMPLE_S = 0.008  # during a drag the motion history is read this often (125 Hz), s
 IDLE_WAIT_S = 0.1  # otherwise the thread wakes at least this often (to see `stop`), s
-TAP_MAX_S = 0.05  # a key released this soon after its press is a tap (one tick), s
 LEFT_BUTTON, WHEEL_BUTTONS = 1, (4, 5, 6, 7)
 XI_RAW_PRESS, XI_RAW_RELEASE = xinput.RawButtonPress, xinput.RawButtonRelease
 RAW_HEADER = struct.Struct("<HII")  # deviceid, time (ms), detail (button) at the start of a raw event's data
@@ -55,24 +54,6 @@ WINDOW_EVENTS = X.KeyPressMask | X.KeyReleaseMask | X.FocusChangeMask | X.Struct
 def top_level_windows(display) -> set:
     """Ids of the root window's children."""
     return {w.id for w in display.screen().root.query_tree().children}
-
-
-def merge_taps(events) -> list:
-    """Key ``down`` then ``up`` of one key less than `TAP_MAX_S` apart -> one ``tap`` (one tick).
-
-    `events` are in time order; other events pass through unchanged.
-    """
-    out, downs = [], {}
-    for ev in events:
-        if isinstance(ev, core.KeyEvent) and ev.kind == "down":
-            downs[ev.key] = len(out)
-        elif isinstance(ev, core.KeyEvent) and ev.kind == "up" and ev.key in downs:
-            i = downs.pop(ev.key)
-            if ev.t_s - out[i].t_s < TAP_MAX_S:
-                out[i] = core.KeyEvent(ev.key, "tap", t_s=out[i].t_s)
-                continue
-        out.append(ev)
-    return out
 
 
 class XCapture:
@@ -118,7 +99,7 @@ class XCapture:
         self.repeat = None  # keycode of an auto-repeat whose press is still to be dropped
         self.motion_t_ms, self.motion_seen = None, set()  # motion history read up to here; entries seen at that ms
         self.last_point = None
-        self.queue = collections.deque()  # (epoch_s, core event), appended by the thread
+        self.queue = collections.deque()  # core events, appended by the thread
         self.closed = False  # the window is gone
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._run, name="robot_app-xcapture", daemon=True)
@@ -151,12 +132,11 @@ class XCapture:
         self.camera = camera
 
     def take(self) -> list:
-        """``(epoch_s, event)`` read since the last call, in time order, quick key taps merged."""
-        items = []
+        """``(stamp as epoch s, event)`` read since the last call, in time order."""
+        events = []
         while self.queue:
-            items.append(self.queue.popleft())
-        events = merge_taps([ev for _, ev in items])
-        return [(self.epoch_of(ev.t_s), ev) for ev in events]
+            events.append(self.queue.popleft())
+        return [(self.epoch_of(ev.t_s), ev) for ev in sorted(events, key=lambda ev: ev.t_s)]
 
     def stop(self) -> None:
         self._stop.set()
@@ -177,7 +157,7 @@ class XCapture:
             self.closed = True
 
     def _emit(self, t_ms: int, event) -> None:
-        self.queue.append((time.time(), event))
+        self.queue.append(event)
         self.offset_s = min(self.offset_s, time.time() - t_ms / 1e3)  # an event never arrives before it happened
 
     def _handle(self, batch) -> None:
@@ -235,10 +215,7 @@ class XCapture:
             if self.gesture_keys:
                 self.gesturing = True
                 return
-            if not self._pointer_inside():
-                return
-            self.motion_t_ms, self.motion_seen = max(t_ms - 1000, 1), set()  # the position at the press
-            point = self._read_motion(t_ms, emit=False)
+            point = self._press_point(t_ms)
             if point is not None and self.board.contains(np.asarray(point))[()]:
                 self.dragging, self.last_point = True, point
                 self._emit(t_ms, core.PointerEvent("down", point, t_s=t_ms / 1e3))
@@ -251,39 +228,51 @@ class XCapture:
             self.dragging = False
             self._emit(t_ms, core.PointerEvent("up", self.last_point, t_s=t_ms / 1e3))
 
-    def _pointer_inside(self) -> bool:
-        reply = self.window.query_pointer()
+    def _pointer_inside(self, reply=None) -> bool:
+        reply = reply or self.window.query_pointer()
         return bool(reply.same_screen) and 0 <= reply.win_x < self.camera["width"] and \
             0 <= reply.win_y < self.camera["height"]
 
-    def _read_motion(self, until_ms, emit: bool = True):
-        """Motion history since the last read (up to `until_ms`, or now); returns the last point.
+    def _press_point(self, t_ms: int):
+        """Board point of a press at `t_ms`, or None if the pointer is not over the window.
 
-        With `emit`, every new position becomes a ``move`` (None where it is off the board).
+        Where the pointer has not moved since the press, that is where it is now (a warped
+        pointer, as xdotool's, reaches the motion history only with the next device event);
+        otherwise the last position before the press in the history (or the first after it).
+        From here on, the history is read from the press on.
         """
+        reply = self.window.query_pointer()
+        if not self._pointer_inside(reply):
+            return None
+        entries = [e for e in self.window.get_motion_events(max(t_ms - 1000, 1), X.CurrentTime) if (e.x, e.y) != (0, 0)]
+        before, after = [e for e in entries if e.time <= t_ms], [e for e in entries if e.time > t_ms]
+        self.motion_t_ms, self.motion_seen = t_ms, {(e.time, e.x, e.y) for e in before if e.time == t_ms}
+        if not after:
+            return self._board_point(reply.win_x, reply.win_y)
+        e = before[-1] if before else after[0]
+        return self._board_point(e.x, e.y)
+
+    def _read_motion(self, until_ms) -> None:
+        """Motion history since the last read (up to `until_ms`, or now): every new position
+        becomes a ``move`` (None where it is off the board)."""
         stop = X.CurrentTime if until_ms is None else until_ms
         entries = self.window.get_motion_events(self.motion_t_ms, stop)
-        point, seen = None, set()
+        seen = set()
         for e in entries:
             key = (e.time, e.x, e.y)
             if (e.x, e.y) == (0, 0) or (e.time == self.motion_t_ms and key in self.motion_seen):
                 continue  # (0, 0) entries come with key and button events, not with motion (measured)
             seen.add(key)
             point = self._board_point(e.x, e.y)
-            if emit:
-                on_board = point is not None and self.board.contains(np.asarray(point))[()]
-                self._emit(e.time, core.PointerEvent("move", point if on_board else None, t_s=e.time / 1e3))
-                if on_board:
-                    self.last_point = point
+            on_board = point is not None and self.board.contains(np.asarray(point))[()]
+            self._emit(e.time, core.PointerEvent("move", point if on_board else None, t_s=e.time / 1e3))
+            if on_board:
+                self.last_point = point
         if entries:
             last = max(e.time for e in entries)
             self.motion_seen = {k for k in seen if k[0] == last} | (self.motion_seen if last == self.motion_t_ms
                                                                     else set())
             self.motion_t_ms = last
-        if point is None and not emit:
-            reply = self.window.query_pointer()
-            point = self._board_point(reply.win_x, reply.win_y)
-        return point
 
     def _board_point(self, x: float, y: float):
         c = self.camera
