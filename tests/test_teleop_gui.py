@@ -41,6 +41,13 @@ class Window:
             xdo(self.display, "keydown", name, "sleep", str(hold_s), "keyup", name)
         time.sleep(0.3)
 
+    def wait_for(self, text, timeout_s=60.0):
+        """Until the session has said `text` on the terminal (a take is saved once its path is drawn)."""
+        deadline = time.monotonic() + timeout_s
+        while text not in self.rec.stderr:
+            assert time.monotonic() < deadline and self.rec.proc.poll() is None, f"no {text!r}: {self.rec.stderr}"
+            time.sleep(0.05)
+
     def drag(self, start_px, end_px, steps=20, modifier=None):
         if modifier:
             xdo(self.display, "keydown", modifier)
@@ -67,6 +74,18 @@ def display():
         if "did not start" in str(e) or "no free X display" in str(e):
             pytest.skip(f"no X server could be started: {e}")
         raise
+
+
+def _stamped_holds(trace):
+    """``[(key, X-server seconds from press to release)]`` of the movement keys, from a session trace."""
+    down, holds = {}, []
+    for i in json.loads(trace.read_text())["inputs"]:
+        if i["event"] == "KeyEvent" and i["key"] in ("left", "right", "up", "down"):
+            if i["kind"] == "down":
+                down[i["key"]] = i["t_s"]
+            elif i["kind"] == "up" and i["key"] in down:
+                holds.append((i["key"], i["t_s"] - down.pop(i["key"])))
+    return holds
 
 
 def _displacement(path):
@@ -189,7 +208,7 @@ def test_every_input_counts_in_the_window_on_a_loaded_machine(tmp_path, display,
                                                        "sleep", "0.016")]
         xdo(display, "mousemove", "--window", win.window, *map(str, drawn[0]), "mousedown", "1", *moves, "mouseup",
             "1")
-        time.sleep(1.5)
+        win.wait_for("saved demo_004")
         win.key("q")
         code, err = win.rec.finish()
     finally:
@@ -198,11 +217,15 @@ def test_every_input_counts_in_the_window_on_a_loaded_machine(tmp_path, display,
     assert "Traceback" not in err
     files = sorted(win.folder.glob("demo_*.npz"))
     assert [f.name for f in files] == [f"demo_{i:03d}.npz" for i in range(5)], err  # 1 hold, 3 quick takes, 1 stroke
-    hold, _ = _displacement(files[0])
-    assert hold[0] == pytest.approx(0.08, rel=0.10), hold  # 1.0 s at 0.08 m/s
-    for f, sign in zip(files[1:4], (-1, -1, 1)):
+    # each hold moves the pen 0.08 m/s x its time at the X server (xdotool's 1.0 s and 0.4 s, stretched
+    # by however long a busy machine kept xdotool from sending the release)
+    holds = _stamped_holds(win.trace)
+    assert [key for key, _ in holds] == ["right", "left", "left", "right"], holds
+    for f, (key, hold_s) in zip(files[:4], holds):
         d, _ = _displacement(f)
-        assert d[0] * sign == pytest.approx(0.032, rel=0.15), (f.name, d)  # 0.4 s each
+        assert abs(d[0]) == pytest.approx(0.08 * hold_s, rel=0.10), (f.name, d, hold_s)
+        assert np.sign(d[0]) == (1 if key == "right" else -1), (f.name, d)
+    assert holds[0][1] == pytest.approx(1.0, abs=0.25)  # the X server saw about the hold xdotool made
     pen_before = read_demo(files[3], 100.0)["p_board_m"][-1]
     stroke = read_demo(files[4], 100.0)["p_board_m"]
     assert np.linalg.norm(stroke[0] - pen_before) > 0.10  # the stroke began away from the pen

@@ -39,7 +39,9 @@ class InputSchedule:
     - a movement key's release is handed over ``round((t_up - t_down) / tick_s)`` ticks after
       its press was (later only if it arrives later), so a hold lasts its stamped time in
       simulated time, however fast the loop runs; what came after it waits behind it;
-    - a key released less than `tap_s` after its press is one ``"tap"`` (one tick).
+    - a key released less than `tap_s` after its press is one ``"tap"`` (one tick);
+    - pointer events go at once, unless key events before them wait: the core replays a
+      pointer's path by its stamps (`robot_app.teleop.core`), after a jitter buffer of its own.
 
     `feed` is called once per tick with ``(stamp epoch s, event)`` pairs in stamp order.
     """
@@ -69,6 +71,8 @@ class InputSchedule:
         return out
 
     def _due(self, stamp_epoch_s: float, ev, tick_epoch_s: float) -> bool:
+        if isinstance(ev, core.PointerEvent):
+            return True  # the core replays a pointer's path by its stamps, after its own jitter buffer
         if isinstance(ev, core.KeyEvent) and ev.kind == "up" and ev.key in self.down:
             tick0, t0_s = self.down[ev.key]
             return self.tick >= tick0 + round((ev.t_s - t0_s) / self.tick_s)

@@ -40,6 +40,7 @@ from robot_app.teleop import core
 
 SAMPLE_S = 0.008  # during a drag the motion history is read this often (125 Hz), s
 IDLE_WAIT_S = 0.1  # otherwise the thread wakes at least this often (to see `stop`), s
+REPEAT_WAIT_S = 0.02  # after a key release, this long for the press of an auto-repeat, s
 LEFT_BUTTON, WHEEL_BUTTONS = 1, (4, 5, 6, 7)
 XI_RAW_PRESS, XI_RAW_RELEASE = xinput.RawButtonPress, xinput.RawButtonRelease
 RAW_HEADER = struct.Struct("<HII")  # deviceid, time (ms), detail (button) at the start of a raw event's data
@@ -149,12 +150,18 @@ class XCapture:
         try:
             while not self._stop.is_set() and not self.closed:
                 select.select([fd], [], [], SAMPLE_S if self.dragging else IDLE_WAIT_S)
-                batch = [self.display.next_event() for _ in range(self.display.pending_events())]
+                batch = self._drain()
+                # an auto-repeat is a release and a press with one time stamp: never split them
+                while batch and batch[-1].type == X.KeyRelease and select.select([fd], [], [], REPEAT_WAIT_S)[0]:
+                    batch += self._drain()
                 self._handle(batch)
                 if self.dragging:
                     self._read_motion(None)
         except (xerror.XError, xerror.ConnectionClosedError, OSError):
             self.closed = True
+
+    def _drain(self) -> list:
+        return [self.display.next_event() for _ in range(self.display.pending_events())]
 
     def _emit(self, t_ms: int, event) -> None:
         self.queue.append(event)
