@@ -119,6 +119,19 @@ def _learn(sub):
     p.set_defaults(run=run)
 
 
+@subcommand
+def _certify(sub):
+    p = sub.add_parser("certify", help="recompute a model's stability certificate and store it, tied to its weights")
+    p.add_argument("model", help="a model file, e.g. models/lasa_GShape.pt")
+    p.add_argument("--seed", type=int_at_least(0), help="seed of the random starts (default: the model's training seed)")
+
+    def run(args):
+        from robot_app.modes.certify import main_certify
+        return main_certify(args)
+
+    p.set_defaults(run=run)
+
+
 # --- scene, calibration and recording (issue 3) ----------------------------------------------
 
 @subcommand
@@ -185,7 +198,8 @@ def _record(sub):
                    help="LASA guides: board metres per LASA millimetre (default: 0.004, a 50 mm shape -> 0.2 m)")
     p.add_argument("--center", type=floats(2), default=(0.0, 0.0), metavar="U,V",
                    help="LASA guides: board point of the shape's bounding-box centre, m (default: 0,0)")
-    p.add_argument("--speed", type=positive_float, default=0.1, help="untimed CSV strokes: peak speed, m/s (default: 0.1)")
+    p.add_argument("--speed", type=float_between(1e-3, 1.0), default=0.1,
+                   help="untimed CSV strokes: peak speed, 0.001-1 m/s (default: 0.1)")
     p.add_argument("--noise", type=finite_float, default=0.0,
                    help="hand tremor and speed variation, 0 = none, 1 = 0.3 mm tremor and +-15%% speed")
     p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the noise (default: 0)")
@@ -274,7 +288,7 @@ def _demos(sub):
 BENCHMARK_SUITES = {"lasa": "robot_app.benchmarks.lasa", "record": "robot_app.benchmarks.record",
                     "execute": "robot_app.benchmarks.execute", "teleop": "robot_app.benchmarks.teleop",
                     "grid": "robot_app.benchmarks.grid", "learn": "robot_app.benchmarks.learn",
-                    "reference": "robot_app.benchmarks.reference"}
+                    "reference": "robot_app.benchmarks.reference", "studio": "robot_app.benchmarks.studio"}
 
 
 @subcommand
@@ -321,7 +335,8 @@ def _execute(sub):
                         "start or on start I only (0-based; repeatable)")
     p.add_argument("--speed-scale", type=positive_float, default=1.0, help="multiply the field's speed (default: 1)")
     p.add_argument("--max-speed", type=positive_float, metavar="M_S", help="cap the commanded pen speed, m/s")
-    p.add_argument("--time-limit", type=positive_float, default=60.0, help="longest field phase per start, s (default: 60)")
+    p.add_argument("--time-limit", type=float_between(1e-3, 3600.0), default=60.0,
+                   help="longest field phase per start, s, at most 3600 (default: 60)")
     p.add_argument("--control-hz", type=int_between(1, 1000), default=250, choices=CONTROL_RATES_HZ, metavar="HZ",
                    help="control loop and log rate; divides the 1 kHz physics "
                         f"({', '.join(map(str, CONTROL_RATES_HZ))}; default: %(default)s)")
@@ -405,6 +420,44 @@ def _report(sub):
             if not root.is_dir():
                 raise UserError(f"{root}: no such runs folder")
             write_index(root, print_fn=print)
+
+    p.set_defaults(run=run)
+
+
+@subcommand
+def _studio(sub):
+    p = sub.add_parser("studio", help="one browser page: draw takes, learn them, watch the robot run the field")
+    p.add_argument("--skill", default="studio", help="skill name: demos/<skill>/, models/<skill>.pt (default: %(default)s)")
+    p.add_argument("--host", default="127.0.0.1", help="interface to bind; 0.0.0.0 for a tablet on the LAN "
+                                                       "(default: %(default)s)")
+    p.add_argument("--port", type=int_between(0, 65535), default=0, help="port (default: 0 = any free port)")
+    p.add_argument("--calibration", default="calibration/board.json",
+                   help="board calibration, made if missing (default: %(default)s)")
+    p.add_argument("--demos-dir", default="demos", help="root of the skill folders (default: %(default)s)")
+    p.add_argument("--models-dir", default="models", help="where the skill's model goes (default: %(default)s)")
+    p.add_argument("--runs-dir", default="runs", help="where executions are saved (default: %(default)s)")
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of training (default: 0)")
+    p.add_argument("--trace", help="write the live loops' tick stamps and the learn/run events here (JSON) at exit")
+
+    def run(args):
+        from pathlib import Path
+
+        from robot_app.io.paths import check_output_dir, check_output_file
+
+        for folder, flag in ((args.demos_dir, "--demos-dir"), (args.models_dir, "--models-dir"),
+                             (args.runs_dir, "--runs-dir")):
+            check_output_dir(folder, flag)
+        if args.trace:
+            check_output_file(args.trace, (".json",), "--trace")
+        from robot_app.teleop.run import start_views
+
+        camera = start_views("browser", False)[0]  # the camera view's process comes up while the rest loads
+        from robot_app.modes.studio import StudioRequest, run_studio
+
+        run_studio(StudioRequest(skill=args.skill, host=args.host, port=args.port,
+                                 calibration_path=Path(args.calibration), demos_root=Path(args.demos_dir),
+                                 models_root=Path(args.models_dir), runs_root=Path(args.runs_dir), seed=args.seed,
+                                 trace=Path(args.trace) if args.trace else None), camera=camera)
 
     p.set_defaults(run=run)
 
