@@ -2,6 +2,7 @@
 sent with xdotool to the real window on a virtual X display, then the demo files checked."""
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -11,8 +12,8 @@ import numpy as np
 import pytest
 from sim_fixtures import write_default_calibration
 
-from robot_app.benchmarks.harness import Recorder, missing_x_tools, screenshot, xdo, xvfb
-from robot_app.benchmarks.teleop import affine_match_error_m, still_fraction
+from robot_app.benchmarks.harness import REPO, Recorder, free_display, missing_x_tools, screenshot, xdo, xvfb
+from robot_app.benchmarks.teleop import affine_match_error_m, pointer_still_fraction, still_fraction
 from robot_app.io.demos import read_demo
 from robot_app.teleop.run import WINDOW_SIZE_PX, WINDOW_TITLE
 
@@ -230,4 +231,22 @@ def test_every_input_counts_in_the_window_on_a_loaded_machine(tmp_path, display,
     stroke = read_demo(files[4], 100.0)["p_board_m"]
     assert np.linalg.norm(stroke[0] - pen_before) > 0.10  # the stroke began away from the pen
     assert affine_match_error_m(drawn, stroke) < 0.002
-    assert still_fraction(stroke, 100.0) < 0.15
+    # the pen stands still < 15 % of the take beyond the pointer's own pauses (none in a steady drag;
+    # a busy machine can keep xdotool from sending for a while, and the X server stamps that)
+    moves = [i for i in json.loads(win.trace.read_text())["inputs"] if i["event"] == "PointerEvent"
+             and i["kind"] in ("down", "move") and i["p_board_m"]]
+    paused = pointer_still_fraction([i["t_s"] for i in moves], [i["p_board_m"] for i in moves], 100.0)
+    assert still_fraction(stroke, 100.0) - paused < 0.15, paused
+
+
+@pytest.mark.parametrize("display_name", ["", ":{free}", "no-such-host:3"])
+def test_a_window_without_a_usable_display_is_one_error_line_and_exit_2(tmp_path, display_name):
+    cal = write_default_calibration(tmp_path / "board.json")
+    env = {**os.environ, "PYTHONPATH": str(REPO), "DISPLAY": display_name.format(free=free_display())}
+    done = subprocess.run([sys.executable, "-m", "robot_app", "record", "--source", "keyboard", "--gui", "--skill",
+                           "kb", "--calibration", str(cal)], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.count("\n") == 1 and done.stderr.startswith("error: --gui"), done.stderr
+    assert "display" in done.stderr, done.stderr
+    assert not (tmp_path / "demos").exists()

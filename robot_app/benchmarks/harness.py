@@ -34,7 +34,8 @@ def missing_x_tools() -> list:
     return [t for t in ("Xvfb", "xdotool", "xdpyinfo", "import") if shutil.which(t) is None]
 
 
-def _free_display() -> int:
+def free_display() -> int:
+    """The number of an X display that no server uses here."""
     for n in range(90, 200):
         if not Path(f"/tmp/.X{n}-lock").exists() and not Path(f"/tmp/.X11-unix/X{n}").exists():
             return n
@@ -44,7 +45,7 @@ def _free_display() -> int:
 @contextlib.contextmanager
 def xvfb():
     """Start Xvfb on a free display; yields its DISPLAY string; stops it afterwards."""
-    n = _free_display()
+    n = free_display()
     proc = subprocess.Popen(["Xvfb", f":{n}", "-screen", "0", SCREEN, "-nolisten", "tcp"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     display = f":{n}"

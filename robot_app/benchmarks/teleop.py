@@ -126,6 +126,22 @@ def still_fraction(p_board_m, rate_hz: float, still_m_s: float = STILL_M_S) -> f
     return float(np.mean(speed < still_m_s))
 
 
+def pointer_still_fraction(t_s, p_m, rate_hz: float, still_m_s: float = STILL_M_S) -> float:
+    """`still_fraction` of the pointer itself, from its stamped samples (N,), (N, 2) m.
+
+    Read as the core reads it: across a gap longer than ``core.HOLD_GAP_S`` the pointer stood
+    at the earlier sample until just before the later one; it is sampled at `rate_hz`.
+    """
+    from robot_app.teleop.core import HOLD_GAP_S
+
+    t, p = np.asarray(t_s, dtype=float), np.asarray(p_m, dtype=float)
+    gap = np.flatnonzero(np.diff(t) > HOLD_GAP_S)
+    t = np.insert(t, gap + 1, t[gap + 1] - HOLD_GAP_S)
+    p = np.insert(p, gap + 1, p[gap], axis=0)
+    at = np.arange(t[0], t[-1], 1.0 / rate_hz)
+    return still_fraction(np.c_[np.interp(at, t, p[:, 0]), np.interp(at, t, p[:, 1])], rate_hz, still_m_s)
+
+
 def _trace(path) -> dict:
     t = json.loads(Path(path).read_text())
     t["tick_epoch_s"] = np.asarray(t["ticks"]["epoch_s"])

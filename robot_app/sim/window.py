@@ -48,7 +48,7 @@ TEXT_HZ = 4.0  # the status line is redrawn at most this often (each redraw cost
 INK_HZ = 5.0  # new ink is drawn in batches at most this often (one call each), Hz
 HELP_BELOW_M = 0.035  # the key help sits this far below the board's lower edge, m
 HELP_TEXT = core.HELP_TEXT + " | C/Home: camera back"
-WINDOW_APPEAR_S = 5.0  # longest wait for PyBullet's X window to exist, s
+WINDOW_APPEAR_S = 20.0  # longest wait for PyBullet's X window to exist, s
 VIEW_NICENESS = 5  # views run at lower CPU priority than the paced physics
 WARM_UP_MAX_S = 5.0  # longest wait for the window's first frames, s
 WARM_FRAME_S = 0.1  # frames faster than this count as warmed up, s
@@ -308,6 +308,10 @@ def window_main(conn, options: dict) -> None:
     _as_background_process()
     try:
         window = Window(options["width"], options["height"], options["title"])
+    except (p.error, OSError) as e:
+        conn.send(("error", str(e)))
+        return
+    try:
         spec = _wait_spec(conn)
         window.build(spec)
         _warm_up(window)
@@ -356,7 +360,7 @@ def camera_main(conn, options: dict) -> None:
     try:
         while True:
             t0 = time.monotonic()
-            view, _, close = _drain(conn)
+            view, _, _, close = _drain(conn)
             if close:
                 break
             q = view["q"] if view is not None else q

@@ -39,9 +39,22 @@ def start_views(kind: str, gui: bool) -> list:
         raise UserError(f"--source {kind} is interactive: add --gui (it opens a window; needs a display)")
     if not os.environ.get("DISPLAY"):
         raise UserError("--gui needs a display (DISPLAY is not set); use --source browser on a headless machine")
+    _check_display(os.environ["DISPLAY"])
     w, h = WINDOW_SIZE_PX
     return [ViewProcess(window.window_main, {"width": w, "height": h, "display_hz": DISPLAY_HZ, "title": WINDOW_TITLE},
                        "window")]
+
+
+def _check_display(name: str) -> None:
+    """A one-line error unless X display `name` can be opened (the window needs it, and reads its input there)."""
+    from Xlib import display as xdisplay
+    from Xlib import error as xerror
+
+    try:
+        xdisplay.Display(name).close()
+    except (xerror.DisplayError, OSError) as e:
+        raise UserError(f"--gui: cannot open the X display {name!r} ({e}); start an X server or use "
+                        f"--source browser") from None
 
 
 def _view_spec(cal, scene_config, q_start, tick_s: float, folder) -> dict:
