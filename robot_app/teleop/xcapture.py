@@ -243,20 +243,22 @@ class XCapture:
     def _press_point(self, t_ms: int):
         """Board point of a press at `t_ms`, or None if the pointer is not over the window.
 
-        Where the pointer has not moved since the press, that is where it is now (a warped
-        pointer, as xdotool's, reaches the motion history only with the next device event);
-        otherwise the last position before the press in the history (or the first after it).
-        From here on, the history is read from the press on.
+        If the pointer has not moved since the press, where it is now. Otherwise the last
+        position before the press in the motion history, unless a position-less entry (0, 0)
+        came after it: a warped pointer (xdotool's) leaves one and reaches the history only
+        with the next device event (measured); then the first position after the press.
+        From here on the history is read from the press on.
         """
         reply = self.window.query_pointer()
         if not self._pointer_inside(reply):
             return None
-        entries = [e for e in self.window.get_motion_events(max(t_ms - 1000, 1), X.CurrentTime) if (e.x, e.y) != (0, 0)]
-        before, after = [e for e in entries if e.time <= t_ms], [e for e in entries if e.time > t_ms]
-        self.motion_t_ms, self.motion_seen = t_ms, {(e.time, e.x, e.y) for e in before if e.time == t_ms}
+        entries = self.window.get_motion_events(max(t_ms - 1000, 1), X.CurrentTime)
+        self.motion_t_ms, self.motion_seen = t_ms, {(e.time, e.x, e.y) for e in entries if e.time == t_ms}
+        after = [e for e in entries if e.time > t_ms and (e.x, e.y) != (0, 0)]
         if not after:
             return self._board_point(reply.win_x, reply.win_y)
-        e = before[-1] if before else after[0]
+        before = [e for e in entries if e.time < t_ms]
+        e = before[-1] if before and (before[-1].x, before[-1].y) != (0, 0) else after[0]
         return self._board_point(e.x, e.y)
 
     def _read_motion(self, until_ms) -> None:
