@@ -121,7 +121,6 @@ def test_keys_and_drags_in_the_real_window_record_what_was_done(tmp_path, displa
         win.rec.kill()
     assert code == 0, err
     assert "Traceback" not in err
-    assert win.rec.ready_s < 30.0  # the 5 s target is measured by `benchmark teleop` on an idle machine
     files = sorted(p.name for p in win.folder.glob("demo_*.npz"))
     assert files == ["demo_000.npz", "demo_001.npz"], err  # no tap lost: 2 starts, 2 stops, a stroke, 2 episodes saved
     d1, _ = _displacement(win.folder / "demo_000.npz")

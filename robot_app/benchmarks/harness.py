@@ -10,6 +10,7 @@
 import contextlib
 import importlib.util
 import os
+import select
 import shutil
 import signal
 import subprocess
@@ -44,19 +45,19 @@ def free_display() -> int:
 
 @contextlib.contextmanager
 def xvfb():
-    """Start Xvfb on a free display; yields its DISPLAY string; stops it afterwards."""
-    n = free_display()
-    proc = subprocess.Popen(["Xvfb", f":{n}", "-screen", "0", SCREEN, "-nolisten", "tcp"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    display = f":{n}"
-    deadline = time.monotonic() + X_START_TIMEOUT_S
-    while subprocess.run(["xdpyinfo", "-display", display], capture_output=True).returncode != 0:
-        if proc.poll() is not None or time.monotonic() > deadline:
-            proc.kill()
-            raise RuntimeError(f"Xvfb {display} did not start")
-        time.sleep(0.1)
+    """Start Xvfb on a display it picks itself (``-displayfd``: no race between parallel tests);
+    yields its DISPLAY string; stops it afterwards."""
+    read_fd, write_fd = os.pipe()
+    proc = subprocess.Popen(["Xvfb", "-displayfd", str(write_fd), "-screen", "0", SCREEN, "-nolisten", "tcp"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, pass_fds=(write_fd,))
+    os.close(write_fd)
     try:
-        yield display
+        with os.fdopen(read_fd) as numbers:
+            ready, _, _ = select.select([numbers], [], [], X_START_TIMEOUT_S)
+            number = numbers.readline().strip() if ready else ""
+        if not number.isdigit():
+            raise RuntimeError(f"Xvfb did not start (no display number within {X_START_TIMEOUT_S:g} s)")
+        yield f":{number}"
     finally:
         proc.terminate()
         proc.wait(timeout=5)

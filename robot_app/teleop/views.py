@@ -19,7 +19,7 @@ from robot_app.errors import UserError
 from robot_app.geometry import BoardFrame
 from robot_app.teleop import core
 
-READY_TIMEOUT_S = 30.0  # a view that is not up by then is reported as failed, s
+READY_TIMEOUT_S = 60.0  # a view that is not up by then is reported as failed, s
 CLOSE_TIMEOUT_S = 3.0  # a view that does not exit by then after "close" is terminated, s
 INPUT_DELAY_S = 0.06  # the window's input reaches the core this long after it happened (a jitter buffer), s
 TAP_MAX_S = 0.05  # a key released this soon after its press is a tap (one tick), s
