@@ -12,7 +12,8 @@ time stamps:
 - buttons: XInput 2.2 raw button events on the root window. A second client may not select
   ``ButtonPress`` on a window, and an XInput 2 selection on it would take the events away
   from PyBullet (whose Ctrl-drag moves the camera); raw events are copies, delivered even
-  while PyBullet holds the drag's implicit grab;
+  while PyBullet holds the drag's implicit grab. A press is where the last core
+  ``MotionNotify`` / ``EnterNotify`` (selected on the window too) put the pointer;
 - pointer motion during a drag: the server's motion history (``GetMotionEvents``: every
   pointer position with its time, inside the window), read every `SAMPLE_S`. Motion events
   themselves go only to the grabbing client (PyBullet) while a button is held.
@@ -49,7 +50,8 @@ KEY_NAMES = {XK.XK_Left: "left", XK.XK_Right: "right", XK.XK_Up: "up", XK.XK_Dow
              **{XK.string_to_keysym(ch): ch for ch in "wasdqxr"}}
 CAMERA_HOME_KEYS = (XK.XK_Home, XK.XK_c)  # put the camera back where it started
 GESTURE_KEYS = (XK.XK_Control_L, XK.XK_Control_R, XK.XK_Alt_L, XK.XK_Alt_R, XK.XK_Meta_L, XK.XK_Meta_R)
-WINDOW_EVENTS = X.KeyPressMask | X.KeyReleaseMask | X.FocusChangeMask | X.StructureNotifyMask
+WINDOW_EVENTS = (X.KeyPressMask | X.KeyReleaseMask | X.FocusChangeMask | X.StructureNotifyMask | X.PointerMotionMask |
+                 X.EnterWindowMask | X.LeaveWindowMask)
 
 
 def top_level_windows(display) -> set:
@@ -100,6 +102,8 @@ class XCapture:
         self.repeat = None  # keycode of an auto-repeat whose press is still to be dropped
         self.motion_t_ms, self.motion_seen = None, set()  # motion history read up to here; entries seen at that ms
         self.last_point = None
+        pointer = self.window.query_pointer()  # where the pointer hovers (window px), None: not over the window
+        self.hover_px = (pointer.win_x, pointer.win_y) if self._pointer_inside(pointer) else None
         self.queue = collections.deque()  # core events, appended by the thread
         self.closed = False  # the window is gone
         self._stop = threading.Event()
@@ -171,6 +175,10 @@ class XCapture:
         for i, ev in enumerate(batch):
             if ev.type in (X.KeyPress, X.KeyRelease):
                 self._key(ev, batch[i + 1] if i + 1 < len(batch) else None)
+            elif ev.type in (X.MotionNotify, X.EnterNotify):
+                self.hover_px = (ev.event_x, ev.event_y)
+            elif ev.type == X.LeaveNotify and ev.mode == X.NotifyNormal:
+                self.hover_px = None
             elif ev.type == X.FocusOut and ev.mode == X.NotifyNormal:
                 self._release_all()
             elif ev.type == X.DestroyNotify:
@@ -222,7 +230,12 @@ class XCapture:
             if self.gesture_keys:
                 self.gesturing = True
                 return
-            point = self._press_point(t_ms)
+            if self.hover_px is None:
+                return  # not over the window
+            point = self._board_point(*self.hover_px)
+            # the drag's path: the motion history after the press (an entry at its very time can be stale:
+            # a warped pointer's old place, measured)
+            self.motion_t_ms, self.motion_seen = t_ms + 1, set()
             if point is not None and self.board.contains(np.asarray(point))[()]:
                 self.dragging, self.last_point = True, point
                 self._emit(t_ms, core.PointerEvent("down", point, t_s=t_ms / 1e3))
@@ -239,27 +252,6 @@ class XCapture:
         reply = reply or self.window.query_pointer()
         return bool(reply.same_screen) and 0 <= reply.win_x < self.camera["width"] and \
             0 <= reply.win_y < self.camera["height"]
-
-    def _press_point(self, t_ms: int):
-        """Board point of a press at `t_ms`, or None if the pointer is not over the window.
-
-        If the pointer has not moved since the press, where it is now. Otherwise the last
-        position before the press in the motion history, unless a position-less entry (0, 0)
-        came after it: a warped pointer (xdotool's) leaves one and reaches the history only
-        with the next device event (measured); then the first position after the press.
-        From here on the history is read from the press on.
-        """
-        reply = self.window.query_pointer()
-        if not self._pointer_inside(reply):
-            return None
-        entries = self.window.get_motion_events(max(t_ms - 1000, 1), X.CurrentTime)
-        self.motion_t_ms, self.motion_seen = t_ms, {(e.time, e.x, e.y) for e in entries if e.time == t_ms}
-        after = [e for e in entries if e.time > t_ms and (e.x, e.y) != (0, 0)]
-        if not after:
-            return self._board_point(reply.win_x, reply.win_y)
-        before = [e for e in entries if e.time < t_ms]
-        e = before[-1] if before and (before[-1].x, before[-1].y) != (0, 0) else after[0]
-        return self._board_point(e.x, e.y)
 
     def _read_motion(self, until_ms) -> None:
         """Motion history since the last read (up to `until_ms`, or now): every new position
