@@ -196,7 +196,8 @@ class ViewProcess:
             arrival = time.time()
             taken = self.capture.take()
             self.inputs.extend((arrival, stamp, ev) for stamp, ev in taken)
-            events = self.schedule.feed(arrival, taken) + events  # a quit (window closed) after the input
+            # a quit (window closed) waits behind the input before it, a hold still being drawn too
+            events = self.schedule.feed(arrival, taken + [(arrival, ev) for ev in events])
         return events
 
     def show(self, view) -> None:
