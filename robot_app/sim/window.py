@@ -200,7 +200,7 @@ class Window:
         kwargs = {"replaceItemUniqueId": self.text_ids[key]} if key in self.text_ids else {}
         at = self._in_front(at_board_m)[0]
         self.text_ids[key] = self.client.addUserDebugText(text, at.tolist(), textColorRGB=list(rgb),
-                                                          textSize=size * FRONT_FRACTION, **kwargs)
+                                                          textSize=size, **kwargs)
         self.text[key] = text
 
     def _write_help(self) -> None:
