@@ -37,16 +37,15 @@ def describe(exc: BaseException) -> str:
 
 
 def require_regular_file(path, what: str) -> None:
-    """Refuse a path that is not a regular file (a FIFO or a device would block or never end) before opening it."""
+    """Refuse a path that exists but is not a regular file (a FIFO or a device would block or never end),
+    before opening it."""
     import os
     import stat
 
     try:
         mode = os.stat(path).st_mode
-    except FileNotFoundError:
-        raise file_error(path, "not found") from None
-    except OSError as e:
-        raise file_error(path, f"cannot read ({e.strerror or type(e).__name__})") from None
+    except OSError:
+        return  # missing or unreadable: the reader's own open says so, in its words
     if not stat.S_ISREG(mode):
         kind = "a folder" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode) else "not a regular file"
         raise file_error(path, f"is {kind}; expected a {what} file")
