@@ -145,7 +145,7 @@ def test_interrupted_learn_force_keeps_the_old_model(tmp_path, sig, when):
         watch.wait_for(lambda w: "trained in" in w.out, 600, "the end of training")
     _interrupt(watch, sig)
     assert {p: p.read_bytes() for p in old} == old
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.png", "m.pt", "m.train.csv"]  # no temporaries
+    assert sorted(p.name for p in tmp_path.iterdir() if not p.name.endswith(".lock")) == ["m.png", "m.pt", "m.train.csv"]  # no temporaries (the empty lock file stays)
 
 
 # ----- video rendering ------------------------------------------------------------------------
