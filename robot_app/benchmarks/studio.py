@@ -158,7 +158,9 @@ def wait_for(driver, condition, timeout_s: float) -> None:
 
 def wait_execution(driver, timeout_s: float = 90.0) -> str:
     """Wait for an execution's end; the status text (``converged ...`` or ``did not converge ...``)."""
-    wait_for(driver, lambda: text(driver, "status") == "running", 30)
+    wait_for(driver, lambda: text(driver, "status") == "running" or text(driver, "status").startswith("cannot"), 30)
+    if text(driver, "status").startswith("cannot"):
+        raise RuntimeError(text(driver, "status"))
     wait_for(driver, lambda: text(driver, "status").startswith(("converged", "did not")), timeout_s)
     return text(driver, "status")
 
@@ -242,6 +244,7 @@ def _session(work, calibration, runs: int, shots) -> dict:
         wait_for(driver, lambda: driver.execute_script("return window.studioStats.fieldShownMs") is not None, 300)
         row["click_to_field_s"] = driver.execute_script(
             "return (window.studioStats.fieldShownMs - window.studioStats.learnClickMs) / 1e3")
+        wait_for(driver, lambda: text(driver, "certificate").startswith(("passed", "failed:")), 300)  # drawn first
         row["certificate"] = text(driver, "certificate").splitlines()[0]
         if shots:
             screenshot(driver, shots["learned"])
@@ -251,8 +254,10 @@ def _session(work, calibration, runs: int, shots) -> dict:
         for k, s in enumerate(starts):
             click(driver, s)
             statuses.append(wait_execution(driver))
-        click(driver, stroke_m(0.012)[0] + np.array([0.02, 0.0]))
-        wait_for(driver, lambda: text(driver, "phase") == "running", 30)
+        click(driver, starts[0])  # a start known to be feasible
+        wait_for(driver, lambda: text(driver, "phase") == "running" or text(driver, "status").startswith("cannot"), 30)
+        if text(driver, "status").startswith("cannot"):
+            raise RuntimeError(text(driver, "status"))
         time.sleep(0.4)
         pen = np.array(driver.execute_script("return pen"))
         draw(driver, np.asarray([pen + [0.0, PUSH_M], pen + [0.005, PUSH_M]]), settle_s=0.6)
