@@ -159,3 +159,18 @@ def test_kill9_of_execute_during_rendering_takes_the_render_workers(tmp_path):
     finally:
         watch.proc.kill()
         watch.proc.wait()
+
+
+def test_reach_check_takes_a_tip_residual_the_controller_closes_and_reports_the_real_one():
+    """A 0.011 mm IK residual (a corner grid start once refused against 0.010 mm) is reachable; a refusal
+    prints the residual in mm as it is, next to the tolerance."""
+    from robot_app.robot.ik import IKResult
+    from robot_app.sim.executor import REACH_TIP_TOL_M, _reach_error, reachable
+
+    q = np.zeros(7)
+    assert reachable(IKResult(q, 1.1e-5, 1e-7, 0.5))
+    far = IKResult(q, 4.37e-4, 1e-7, 0.5)
+    assert not reachable(far)
+    text = str(_reach_error("start", np.array([0.2, 0.15]), far))
+    assert "IK tip error 0.437 mm" in text and f"need <= {REACH_TIP_TOL_M * 1e3:g} mm" in text
+    assert not reachable(IKResult(q, 1e-6, 1e-7, 0.05))  # joint margin still required

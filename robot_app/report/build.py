@@ -70,12 +70,16 @@ def _relative_link(target: Path, folder: Path) -> str | None:
     return os.path.relpath(target.resolve(), folder.resolve()) if target.is_file() else None
 
 
-def model_files(summary: dict, folder: Path) -> list:
-    """(label, href or None, shown path) of the run's files and its model's: summary, log, model, training log."""
+def train_log_path(summary: dict) -> Path:
+    """The training log `learn` wrote beside the run's model (``<model>.train.csv``)."""
     from robot_app.modes.learn import output_paths
 
-    model = Path(summary["model"]["path"])
-    train_log = output_paths(model)["log"]
+    return output_paths(Path(summary["model"]["path"]))["log"]
+
+
+def model_files(summary: dict, folder: Path) -> list:
+    """(label, href or None, shown path) of the run's files and its model's: summary, log, model, training log."""
+    model, train_log = Path(summary["model"]["path"]), train_log_path(summary)
     return [("run summary", "summary.json", "summary.json"), ("run log (per control tick)", "log.npz", "log.npz"),
             ("model", _relative_link(model, folder), str(model)),
             ("training log", _relative_link(train_log, folder), str(train_log))]
@@ -101,13 +105,10 @@ def model_html(summary: dict, model, folder: Path, figdir: Path) -> str:
     items = "".join(f'<li>{page.esc(label)}: ' + (f'<a href="{page.esc(href)}"><code>{page.esc(shown)}</code></a>'
                                                    if href else f'<code>{page.esc(shown)}</code> (not found)') + "</li>"
                     for label, href, shown in files)
-    train_path = Path(summary["model"]["path"])
     from robot_app.errors import UserError
-    from robot_app.modes.learn import output_paths
 
-    log_path = output_paths(train_path)["log"]
     try:
-        curve = data.read_train_log(log_path)
+        curve = data.read_train_log(train_log_path(summary))
         save_figure(figdir / "training.png", figures.training_figure(curve))
         training = f'<figure><img src="{FIG_DIR}/training.png" alt="training and validation loss"></figure>'
     except UserError as e:
