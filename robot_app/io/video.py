@@ -19,6 +19,17 @@ CRF = "23"  # x264 constant rate factor: visually clean for rendered scenes at ~
 PRESET = "veryfast"  # x264 speed/size trade-off; the renderer, not the encoder, is the bottleneck
 
 
+def rgb_to_yuv420p(rgb: np.ndarray) -> np.ndarray:
+    """RGB (H, W, 3) uint8 -> planar yuv420p (H * 3 / 2, W) uint8 (BT.601, what the encoder takes).
+
+    OpenCV's conversion costs ~1 ms at 1280 x 720, a fifth of the encoder's own; done in the
+    render workers, it also halves the bytes they send.
+    """
+    import cv2
+
+    return cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2YUV_I420)
+
+
 class H264Writer:
     """Write RGB frames (H, W, 3) uint8 into an MP4; the file appears only when closed cleanly.
 
@@ -56,9 +67,10 @@ class H264Writer:
         self.frames = 0
         self._av = av
 
-    def write(self, rgb: np.ndarray) -> None:
-        """Append one frame (H, W, 3) uint8."""
-        frame = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
+    def write(self, image: np.ndarray) -> None:
+        """Append one frame: RGB (H, W, 3) uint8, or planar yuv420p (H * 3 / 2, W) uint8 (`rgb_to_yuv420p`)."""
+        fmt = "rgb24" if image.ndim == 3 else "yuv420p"
+        frame = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format=fmt)
         for packet in self._stream.encode(frame):
             self._container.mux(packet)
         self.frames += 1

@@ -519,9 +519,18 @@ def _stop_pool(pool, abandon: bool) -> None:
 
 
 def _render_range(bounds):
-    """Frames ``a..b-1`` and the worker's timings so far (reset after each chunk)."""
+    """Frames ``a..b-1`` as yuv420p (what the encoder takes, half the bytes of RGB) and the worker's timings so far
+    (reset after each chunk; the conversion counts as composing)."""
+    from robot_app.io.video import rgb_to_yuv420p
+
     a, b = bounds
-    frames = np.stack([_RENDERER.frame(f) for f in range(a, b)])
+    frames = []
+    for f in range(a, b):
+        img = _RENDERER.frame(f)
+        t0 = time.process_time()
+        frames.append(rgb_to_yuv420p(img))
+        _RENDERER.timings["compose_s"] += time.process_time() - t0
+    frames = np.stack(frames)
     timings = dict(_RENDERER.timings)
     _RENDERER.timings = {k: 0 * v for k, v in timings.items()}
     return frames, timings
