@@ -174,3 +174,17 @@ def test_reach_check_takes_a_tip_residual_the_controller_closes_and_reports_the_
     text = str(_reach_error("start", np.array([0.2, 0.15]), far))
     assert "IK tip error 0.437 mm" in text and f"need <= {REACH_TIP_TOL_M * 1e3:g} mm" in text
     assert not reachable(IKResult(q, 1e-6, 1e-7, 0.05))  # joint margin still required
+
+
+def test_video_size_option_takes_even_sizes_in_range():
+    import argparse
+
+    from robot_app.cli import _push, _video_size
+
+    assert _video_size("640x360") == (640, 360) and _video_size("1920X1080") == (1920, 1080)
+    for bad in ("641x360", "100x100", "1280", "axb", "8000x4000"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            _video_size(bad)
+    assert _push("1,0.02,0,3") == (1.0, 0.02, 0.0, 2)  # --push ...,I counts starts from 1
+    with pytest.raises(argparse.ArgumentTypeError):
+        _push("1,0.02,0,0")
