@@ -19,6 +19,8 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
+
 SCREEN = "1280x800x24"
 X_START_TIMEOUT_S = 10.0
 READY_TIMEOUT_S = 60.0
@@ -102,6 +104,78 @@ def chromium():
     return webdriver.Chrome(options=options, service=Service(CHROMEDRIVER))
 
 
+def resample_polyline(points, step: float) -> np.ndarray:
+    """Points along a polyline (M, 2) every `step` of arc length, its corners kept, (K, 2)."""
+    points = np.asarray(points, dtype=float)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    at = np.union1d(np.arange(0.0, s[-1], step), s)
+    return np.column_stack([np.interp(at, s, points[:, 0]), np.interp(at, s, points[:, 1])])
+
+
+def pen_stroke(driver, element, points_board_m, px_per_m: float, speed_m_s: float, step_px: float = None):
+    """Draw a stroke with a pen (Pointer Events, pointerType "pen") on a board element, as a person would.
+
+    Parameters
+    ----------
+    points_board_m : array (M, 2)
+        The stroke's corners in board metres (u right, v up, origin at the element's centre).
+    px_per_m : float
+        CSS pixels per board metre.
+    speed_m_s : float
+        Nominal drawing speed; each move lasts its length / speed (WebDriver's pointer move
+        duration: the browser fills in the pointer events along it).
+    step_px : float, optional
+        Moves of at most this many CSS pixels (default: one move per corner; each WebDriver
+        action costs ~10-100 ms, so short moves cannot be drawn fast).
+
+    Returns
+    -------
+    array (K, 2)
+        The points drawn, board metres (whole CSS pixels, as sent).
+    """
+    from selenium.webdriver.common.actions import interaction
+    from selenium.webdriver.common.actions.action_builder import ActionBuilder
+    from selenium.webdriver.common.actions.pointer_input import PointerInput
+
+    corners_px = np.asarray(points_board_m) * px_per_m * [1, -1]
+    px = np.rint(corners_px if step_px is None else resample_polyline(corners_px, step_px)).astype(int)
+    px = px[np.r_[True, np.any(np.diff(px, axis=0) != 0, axis=1)]]
+    cx, cy = driver.execute_script("const r = arguments[0].getBoundingClientRect();"
+                                   "return [r.left + r.width / 2, r.top + r.height / 2];", element)
+    at = np.rint(px + [cx, cy]).astype(int)  # viewport pixels: the element's centre, even if partly hidden
+    pen = PointerInput(interaction.POINTER_PEN, "pen")
+    actions = ActionBuilder(driver, mouse=pen, duration=0)
+    pen.create_pointer_move(duration=0, x=int(at[0, 0]), y=int(at[0, 1]), origin="viewport")
+    pen.create_pointer_down(button=0)
+    for a, b in zip(at[:-1], at[1:]):
+        ms = max(1, int(round(np.linalg.norm(b - a) / px_per_m / speed_m_s * 1e3)))
+        pen.create_pointer_move(duration=ms, x=int(b[0]), y=int(b[1]), origin="viewport")
+    pen.create_pointer_up(button=0)
+    actions.perform()
+    return (at - [cx, cy]) * [1, -1] / px_per_m
+
+
+def board_px_per_m(driver, element, board_size_m) -> float:
+    """CSS pixels per board metre of a drawing area that shows the whole board, aspect kept and centred."""
+    width, height = driver.execute_script("const r = arguments[0].getBoundingClientRect(); return [r.width, r.height];",
+                                          element)
+    return min(width / board_size_m[0], height / board_size_m[1])
+
+
+def watch_pointer(driver, element) -> None:
+    """Keep the page's own pointermove events while pressed (time stamp, position) for `drawn_speed_m_s`."""
+    driver.execute_script("window.drawn = []; arguments[0].addEventListener('pointermove', "
+                          "e => { if (e.buttons) window.drawn.push([e.timeStamp, e.clientX, e.clientY]); });", element)
+
+
+def drawn_speed_m_s(driver, px_per_m: float) -> tuple:
+    """``(speed m/s, duration s)`` of what was drawn since the last call, from the page's event time stamps."""
+    pts = np.array(driver.execute_script("const d = window.drawn; window.drawn = []; return d;"), dtype=float)
+    length_px = np.linalg.norm(np.diff(pts[:, 1:], axis=0), axis=1).sum()
+    duration_s = (pts[-1, 0] - pts[0, 0]) / 1e3
+    return length_px / px_per_m / duration_s, duration_s
+
+
 # ----- a recording process -------------------------------------------------------------------
 class Recorder:
     """``python -m robot_app record --source SOURCE ...`` run as a user runs it.
@@ -122,9 +196,19 @@ class Recorder:
         self._reader = threading.Thread(target=lambda: self.lines.extend(iter(self.proc.stderr.readline, "")),
                                         daemon=True)
         self._reader.start()
+        self.out_lines = []  # the pad's stdout after its first line (more "open URL" lines, the result line)
+        self._out_reader = threading.Thread(target=lambda: self.out_lines.extend(iter(self.proc.stdout.readline, "")),
+                                            daemon=True)
         if source == "browser":
             self.url = self.proc.stdout.readline().strip().partition("open ")[2]
+            self._out_reader.start()
         self.ready_s = self._wait_ready()
+
+    @property
+    def urls(self) -> list:
+        """Every URL the pad printed (one per address of the machine with --host 0.0.0.0)."""
+        rest = [line.strip().partition("open ")[2] for line in self.out_lines if line.startswith("open ")]
+        return [self.url] + rest
 
     def _wait_ready(self) -> float:
         deadline = time.monotonic() + READY_TIMEOUT_S
@@ -144,6 +228,8 @@ class Recorder:
         """Wait for the exit; ``(exit code, all stderr)``."""
         self.proc.wait(timeout=timeout_s)
         self._reader.join(timeout=5)
+        if self._out_reader.is_alive():
+            self._out_reader.join(timeout=5)
         return self.proc.returncode, self.stderr
 
     def kill(self) -> None:
