@@ -159,3 +159,32 @@ def test_kill9_of_execute_during_rendering_takes_the_render_workers(tmp_path):
     finally:
         watch.proc.kill()
         watch.proc.wait()
+
+
+def test_reach_check_takes_a_tip_residual_the_controller_closes_and_reports_the_real_one():
+    """A 0.011 mm IK residual (a corner grid start once refused against 0.010 mm) is reachable; a refusal
+    prints the residual in mm as it is, next to the tolerance."""
+    from robot_app.robot.ik import IKResult
+    from robot_app.sim.executor import REACH_TIP_TOL_M, _reach_error, reachable
+
+    q = np.zeros(7)
+    assert reachable(IKResult(q, 1.1e-5, 1e-7, 0.5))
+    far = IKResult(q, 4.37e-4, 1e-7, 0.5)
+    assert not reachable(far)
+    text = str(_reach_error("start", np.array([0.2, 0.15]), far))
+    assert "IK tip error 0.437 mm" in text and f"need <= {REACH_TIP_TOL_M * 1e3:g} mm" in text
+    assert not reachable(IKResult(q, 1e-6, 1e-7, 0.05))  # joint margin still required
+
+
+def test_video_size_option_takes_even_sizes_in_range():
+    import argparse
+
+    from robot_app.cli import _push, _video_size
+
+    assert _video_size("640x360") == (640, 360) and _video_size("1920X1080") == (1920, 1080)
+    for bad in ("641x360", "100x100", "1280", "axb", "8000x4000"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            _video_size(bad)
+    assert _push("1,0.02,0,3") == (1.0, 0.02, 0.0, 2)  # --push ...,I counts starts from 1
+    with pytest.raises(argparse.ArgumentTypeError):
+        _push("1,0.02,0,0")
