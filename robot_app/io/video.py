@@ -19,6 +19,17 @@ CRF = "23"  # x264 constant rate factor: visually clean for rendered scenes at ~
 PRESET = "veryfast"  # x264 speed/size trade-off; the renderer, not the encoder, is the bottleneck
 
 
+def rgb_to_yuv420p(rgb: np.ndarray) -> np.ndarray:
+    """RGB (H, W, 3) uint8 -> planar yuv420p (H * 3 / 2, W) uint8 (BT.601, what the encoder takes).
+
+    OpenCV's conversion costs ~1 ms at 1280 x 720, a fifth of the encoder's own; done in the
+    render workers, it also halves the bytes they send.
+    """
+    import cv2
+
+    return cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2YUV_I420)
+
+
 class H264Writer:
     """Write RGB frames (H, W, 3) uint8 into an MP4; the file appears only when closed cleanly.
 
@@ -56,9 +67,10 @@ class H264Writer:
         self.frames = 0
         self._av = av
 
-    def write(self, rgb: np.ndarray) -> None:
-        """Append one frame (H, W, 3) uint8."""
-        frame = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
+    def write(self, image: np.ndarray) -> None:
+        """Append one frame: RGB (H, W, 3) uint8, or planar yuv420p (H * 3 / 2, W) uint8 (`rgb_to_yuv420p`)."""
+        fmt = "rgb24" if image.ndim == 3 else "yuv420p"
+        frame = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format=fmt)
         for packet in self._stream.encode(frame):
             self._container.mux(packet)
         self.frames += 1
@@ -86,6 +98,34 @@ class H264Writer:
             self.close()
         else:
             self.abort()
+
+
+# ----- frame timing (pure numpy: the report's chapters use it without the renderer) ------------
+def frame_ticks(t_s, fps: float, t_from: float = None, t_to: float = None) -> np.ndarray:
+    """Log tick shown at each frame time ``t_from + f / fps`` up to `t_to` (nearest earlier tick).
+
+    Frame ``f`` is displayed from ``f / fps`` to ``(f + 1) / fps`` video time.
+    """
+    t_s = np.asarray(t_s)
+    t_from = t_s[0] if t_from is None else t_from
+    t_to = t_s[-1] if t_to is None else t_to
+    times = t_from + np.arange(int(np.floor((t_to - t_from) * fps + 1e-9)) + 1) / fps
+    return np.clip(np.searchsorted(t_s, times + 1e-9, side="right") - 1, 0, len(t_s) - 1)
+
+
+def first_frames(start_of_tick, ticks) -> np.ndarray:
+    """First frame (S,) showing each start, from the start index per log tick (T,) and the ticks per frame (F,).
+
+    Starts run in index order; a start too short for any frame gets the next start's first frame.
+    """
+    shown = np.asarray(start_of_tick)[np.asarray(ticks)]
+    n = int(np.max(start_of_tick)) + 1 if len(start_of_tick) else 0
+    return np.array([int(np.argmax(shown >= i)) if np.any(shown >= i) else len(shown) for i in range(n)], dtype=int)
+
+
+def seek_time_s(frame: int, fps: float) -> float:
+    """Video time that shows `frame` in any player: the middle of its display interval, s."""
+    return (frame + 0.5) / fps
 
 
 def probe(path) -> dict:
