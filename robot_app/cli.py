@@ -5,6 +5,7 @@ Expected failures (`UserError`) become one line on stderr and exit status 2.
 """
 
 import argparse
+import errno
 import sys
 
 from robot_app.argtypes import finite_float, float_between, floats, int_at_least, int_between, positive_float
@@ -70,15 +71,16 @@ def add_progress_flags(p) -> None:
 
 
 def main(argv=None) -> int:
-    from robot_app.signals import install_sigterm_as_interrupt
+    from robot_app.signals import install_sigterm_as_interrupt, interrupts_raise
 
-    install_sigterm_as_interrupt()  # SIGTERM unwinds like Ctrl-C: temp files removed, workers stopped
-    args = build_parser().parse_args(argv)
-    if getattr(args, "progress", False):
-        from robot_app.progress import set_style
-
-        set_style("bar")
     try:
+        install_sigterm_as_interrupt()  # SIGTERM unwinds like Ctrl-C: temp files removed, workers stopped
+        interrupts_raise()
+        args = build_parser().parse_args(argv)
+        if getattr(args, "progress", False):
+            from robot_app.progress import set_style
+
+            set_style("bar")
         return int(args.run(args) or 0)
     except UserError as e:
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)  # always one line
@@ -86,6 +88,24 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except OSError as e:
+        if e.errno not in SYSTEM_REFUSALS:
+            raise
+        print(f"error: {system_refusal(e)}", file=sys.stderr)
+        return 2
+
+
+# What the system refuses while a command writes (a full disk, a file-size limit, ...): one line, not a
+# traceback. Every writer is atomic, so the files that were in place before are unchanged.
+SYSTEM_REFUSALS = {errno.ENOSPC, errno.EFBIG, errno.EDQUOT, errno.EROFS, errno.EIO, errno.EXDEV, errno.ENAMETOOLONG,
+                   errno.EACCES, errno.EPERM, errno.EMFILE, errno.ENFILE}
+
+
+def system_refusal(e: OSError) -> str:
+    """One line for an `OSError` of `SYSTEM_REFUSALS`: the file, what the system said, what was kept."""
+    where = f"{e.filename}: " if e.filename else ""
+    name = errno.errorcode.get(e.errno, str(e.errno))
+    return f"{where}{e.strerror or name} ({name}); files that were in place before are unchanged"
 
 
 # --- learning core -----------------------------------------------------------------------
@@ -221,12 +241,13 @@ def _record(sub):
     def run(args):
         from pathlib import Path
 
-        from robot_app.io.paths import check_output_dir, check_output_file
+        from robot_app.io.paths import check_apart, check_output_dir, check_output_file
         from robot_app.teleop.core import INTERACTIVE_SOURCES
 
         check_output_dir(args.demos_dir, "--demos-dir")  # before importing the simulator
         if args.trace:
             check_output_file(args.trace, (".json",), "--trace")
+            check_apart(args.trace, "--trace", folders=[args.demos_dir], files=[args.calibration, args.source])
         views = None
         if args.source in INTERACTIVE_SOURCES:  # the window opens while the simulator loads
             from robot_app.teleop.run import start_views
@@ -288,7 +309,7 @@ def _demos(sub):
 BENCHMARK_SUITES = {"lasa": "robot_app.benchmarks.lasa", "record": "robot_app.benchmarks.record",
                     "execute": "robot_app.benchmarks.execute", "teleop": "robot_app.benchmarks.teleop",
                     "grid": "robot_app.benchmarks.grid", "learn": "robot_app.benchmarks.learn",
-                    "reference": "robot_app.benchmarks.reference"}
+                    "reference": "robot_app.benchmarks.reference", "studio": "robot_app.benchmarks.studio"}
 
 
 @subcommand
@@ -304,7 +325,7 @@ def _benchmark(sub):
 # --- execute and demo (issue 4) ---------------------------------------------------------------
 
 def _push(text):
-    """argparse type: ``T_S,DU_M,DV_M`` or ``T_S,DU_M,DV_M,START`` -> (t_s, du_m, dv_m, start or None)."""
+    """argparse type: ``T_S,DU_M,DV_M`` or ``T_S,DU_M,DV_M,START`` (1-based) -> (t_s, du_m, dv_m, 0-based start or None)."""
     parts = text.split(",")
     try:
         values = [float(x) for x in parts]
@@ -313,9 +334,25 @@ def _push(text):
     import math
 
     if len(values) not in (3, 4) or not all(math.isfinite(v) for v in values) or \
-            (len(values) == 4 and not values[3].is_integer()):
-        raise argparse.ArgumentTypeError(f"expected T_S,DU_M,DV_M[,START] (e.g. 1.5,0.03,0), got {text!r}")
-    return values[0], values[1], values[2], int(values[3]) if len(values) == 4 else None
+            (len(values) == 4 and not (values[3].is_integer() and values[3] >= 1)):
+        raise argparse.ArgumentTypeError(f"expected T_S,DU_M,DV_M[,START] with START counted from 1 (e.g. 1.5,0.03,0 "
+                                         f"or 1.5,0.03,0,2), got {text!r}")
+    return values[0], values[1], values[2], int(values[3]) - 1 if len(values) == 4 else None
+
+
+VIDEO_SIZE_MIN, VIDEO_SIZE_MAX = (320, 180), (3840, 2160)  # --video-size bounds, px
+
+
+def _video_size(text):
+    """argparse type: ``WxH`` -> (w, h), even numbers within `VIDEO_SIZE_MIN`..`VIDEO_SIZE_MAX`."""
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT (e.g. 1280x720), got {text!r}") from None
+    (w0, h0), (w1, h1) = VIDEO_SIZE_MIN, VIDEO_SIZE_MAX
+    if not (w0 <= w <= w1 and h0 <= h <= h1) or w % 2 or h % 2:
+        raise argparse.ArgumentTypeError(f"{text!r}: width and height must be even, {w0}..{w1} x {h0}..{h1}")
+    return w, h
 
 
 @subcommand
@@ -332,7 +369,8 @@ def _execute(sub):
                    help="board metres per model unit (default: 1 for board skills, 0.004 for LASA mm models)")
     p.add_argument("--push", type=_push, action="append", default=[], metavar="T,DU,DV[,I]",
                    help="T s into the field phase, a hand pushes the pen by (DU, DV) m on the board; on every "
-                        "start or on start I only (0-based; repeatable)")
+                        "start or on start I only (numbered from 1, as the table, report and video show; "
+                        "repeatable)")
     p.add_argument("--speed-scale", type=positive_float, default=1.0, help="multiply the field's speed (default: 1)")
     p.add_argument("--max-speed", type=positive_float, metavar="M_S", help="cap the commanded pen speed, m/s")
     p.add_argument("--time-limit", type=float_between(1e-3, 3600.0), default=60.0,
@@ -356,6 +394,10 @@ def _execute(sub):
     p.add_argument("--no-video", action="store_true", help="skip the review video")
     p.add_argument("--video", action="store_true", help="render the review video of a --grid run too")
     p.add_argument("--video-per-start", action="store_true", help="one video file per start")
+    p.add_argument("--video-size", type=_video_size, default=(1280, 720), metavar="WxH",
+                   help="review video frame size (default: 1280x720)")
+    p.add_argument("--video-fps", type=int_between(5, 60), default=30, metavar="N",
+                   help="review video frame rate (default: 30)")
     p.add_argument("--no-report", action="store_true", help="do not write report.html nor refresh the runs' index.html")
     p.add_argument("--workers", type=int_at_least(1),
                    help="render processes, and simulation processes of --grid (default: CPU count, at most 4)")
@@ -380,6 +422,7 @@ def _execute(sub):
             force=args.force, allow_uncertified=args.allow_uncertified, speed_scale=args.speed_scale,
             max_speed_m_s=args.max_speed,
             time_limit_s=args.time_limit, control_hz=float(args.control_hz), video=_wants_video(args), video_per_start=args.video_per_start,
+            video_size=args.video_size, video_fps=args.video_fps,
             workers=args.workers, skip_infeasible=args.skip_infeasible, progress=not args.quiet, grid=args.grid,
             report=not args.no_report, executor=args.executor, address=args.address))
 
@@ -420,6 +463,46 @@ def _report(sub):
             if not root.is_dir():
                 raise UserError(f"{root}: no such runs folder")
             write_index(root, print_fn=print)
+
+    p.set_defaults(run=run)
+
+
+@subcommand
+def _studio(sub):
+    p = sub.add_parser("studio", help="one browser page: draw takes, learn them, watch the robot run the field")
+    p.add_argument("--skill", default="studio", help="skill name: demos/<skill>/, models/<skill>.pt (default: %(default)s)")
+    p.add_argument("--host", default="127.0.0.1", help="interface to bind; 0.0.0.0 for a tablet on the LAN "
+                                                       "(default: %(default)s)")
+    p.add_argument("--port", type=int_between(0, 65535), default=0, help="port (default: 0 = any free port)")
+    p.add_argument("--calibration", default="calibration/board.json",
+                   help="board calibration, made if missing (default: %(default)s)")
+    p.add_argument("--demos-dir", default="demos", help="root of the skill folders (default: %(default)s)")
+    p.add_argument("--models-dir", default="models", help="where the skill's model goes (default: %(default)s)")
+    p.add_argument("--runs-dir", default="runs", help="where executions are saved (default: %(default)s)")
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of training (default: 0)")
+    p.add_argument("--trace", help="write the live loops' tick stamps and the learn/run events here (JSON) at exit")
+
+    def run(args):
+        from pathlib import Path
+
+        from robot_app.io.paths import check_output_dir, check_output_file
+
+        for folder, flag in ((args.demos_dir, "--demos-dir"), (args.models_dir, "--models-dir"),
+                             (args.runs_dir, "--runs-dir")):
+            check_output_dir(folder, flag)
+        if args.trace:
+            check_output_file(args.trace, (".json",), "--trace")
+        from robot_app.studio.session import StudioRequest
+
+        req = StudioRequest(skill=args.skill, host=args.host, port=args.port, calibration_path=Path(args.calibration),
+                            demos_root=Path(args.demos_dir), models_root=Path(args.models_dir),
+                            runs_root=Path(args.runs_dir), seed=args.seed, trace=Path(args.trace) if args.trace else None)
+        from robot_app.teleop.run import start_views
+
+        camera = start_views("browser", False)[0]  # the camera view's process comes up while the rest loads
+        from robot_app.modes.studio import run_studio
+
+        run_studio(req, camera=camera)
 
     p.set_defaults(run=run)
 

@@ -28,6 +28,11 @@ from robot_app.robot.paths import min_jerk, min_jerk_duration, rollout_to_goal
 APPROACH, FIELD, PUSH, REST = 0, 1, 2, 3
 PHASE_NAMES = {APPROACH: "approach", FIELD: "field", PUSH: "push", REST: "rest"}
 REACH_MIN_MARGIN_RAD = 0.1  # joint margin required at checked points, rad
+# A point is reachable if IK puts the tip this close to it: the hover posture only seeds the
+# approach, after which the controller closes any position error; 0.1 mm is a tenth of the
+# 1 mm the executed path may deviate from the field's rollout (docs/review.md).
+REACH_TIP_TOL_M = 1e-4
+REACH_AXIS_TOL_RAD = 1e-3  # ... and the pen's axis this close to the board normal (the plane hold corrects it), rad
 PATH_CHECK_POINTS = 15  # points of the field's own path checked by IK before moving
 ROLLOUT_DT_S = 0.005  # RK4 step of the field's own rollout, s
 MIN_JERK_PEAK = 1.875  # peak / mean speed of a minimum-jerk move
@@ -105,8 +110,16 @@ def _ik(kin, board, p_board, height_m, q_init=None):
 
 def _reach_error(label, p_board, r) -> UserError:
     return UserError(f"{label} (u, v) = ({p_board[0]:.3f}, {p_board[1]:.3f}) m is not reachable with the pen "
-                     f"perpendicular to the board (tip error {r.pos_err_m * 1e3:.1f} mm, joint margin "
-                     f"{r.min_margin_rad:.2f} rad, need {REACH_MIN_MARGIN_RAD} rad)")
+                     f"perpendicular to the board (IK tip error {r.pos_err_m * 1e3:.3g} mm, need <= "
+                     f"{REACH_TIP_TOL_M * 1e3:g} mm; pen axis error {np.degrees(r.axis_err_rad):.2g} deg, need <= "
+                     f"{np.degrees(REACH_AXIS_TOL_RAD):.2g} deg; joint margin {r.min_margin_rad:.2f} rad, need >= "
+                     f"{REACH_MIN_MARGIN_RAD} rad)")
+
+
+def reachable(r) -> bool:
+    """Whether an IK result is close enough for the controller to start from (`REACH_TIP_TOL_M`, ...)."""
+    return (r.pos_err_m <= REACH_TIP_TOL_M and r.axis_err_rad <= REACH_AXIS_TOL_RAD
+            and r.min_margin_rad >= REACH_MIN_MARGIN_RAD)
 
 
 def check_point(kin, board, p_board, label: str, height_m: float = 0.0, q_init=None) -> np.ndarray:
@@ -116,7 +129,7 @@ def check_point(kin, board, p_board, label: str, height_m: float = 0.0, q_init=N
         raise UserError(f"{label} (u, v) = ({p_board[0]:.3f}, {p_board[1]:.3f}) m is outside the {w:.2f} x {h:.2f} m "
                         f"board (u in +-{w / 2:.2f}, v in +-{h / 2:.2f})")
     r = _ik(kin, board, p_board, height_m, q_init)
-    if not r.converged or r.min_margin_rad < REACH_MIN_MARGIN_RAD:
+    if not reachable(r):
         raise _reach_error(label, p_board, r)
     return r.q_rad
 
@@ -341,11 +354,34 @@ class Executor:
         self._v_cmd = step.v_cmd_board_m_s
         self.log.add(self.scene.time_s, start, phase, q, dq, step=step, p_cmd=p_cmd, v_field=v_field)
         self.scene.set_joint_velocities(self.servo.command(step.dq_cmd_rad_s, q))
+        self._advance()
+
+    def _advance(self):
+        """Step the physics one control tick and read the joints."""
         self.scene.step(self.substeps)
         self._read()
 
     def _read(self):
         self._q, self._dq = self.scene.joint_state()
+
+    def _hand_tick(self, start, target_world):
+        """One tick of the pen held by a person's hand (the arm compliant), logged as a push."""
+        T = self.kin.tip_pose(self._q)
+        self.log.add(self.scene.time_s, start, PUSH, self._q, self._dq, tip_world=T[:3, 3],
+                     uvw=self.board.world_to_board_uvw(T[:3, 3]), p_cmd=self.board.world_to_board(target_world))
+        self.scene.move_hand(target_world)
+        self._advance()
+
+    def grab(self):
+        """A hand takes the pen: the arm goes compliant, the virtual hand holds the pen where it is."""
+        self.scene.set_compliant(True)
+        self.scene.grab_pen(self.config.push_force_n)
+
+    def let_go(self):
+        """The hand lets go of a pen at rest; the servo re-anchors at the measured joints."""
+        self.scene.release_pen()
+        self.servo.reset(self._q)
+        self._v_cmd = np.zeros(2)
 
     def _track(self, start, phase, path, duration_s):
         """Follow ``path(t) -> (p_world, v_world)`` for `duration_s`."""
@@ -375,23 +411,23 @@ class Executor:
 
     def push(self, i, push: Push):
         """A person's hand displaces the pen by (du, dv) on the board; the arm is compliant meanwhile."""
-        cfg, scene = self.config, self.scene
-        scene.set_compliant(True)
-        scene.grab_pen(cfg.push_force_n)
+        cfg = self.config
+        self.grab()
         p0 = self.kin.tip_position(self._q)
         delta = self.board.velocity_board_to_world([push.du_m, push.dv_m])
         n = int(round(cfg.push_duration_s / self.dt_s))
         for k in range(n):
             target, _ = min_jerk(p0, p0 + delta, cfg.push_duration_s, (k + 1) * self.dt_s)
-            T = self.kin.tip_pose(self._q)
-            self.log.add(scene.time_s, i, PUSH, self._q, self._dq, tip_world=T[:3, 3],
-                         uvw=self.board.world_to_board_uvw(T[:3, 3]), p_cmd=self.board.world_to_board(target))
-            scene.move_hand(target)
-            scene.step(self.substeps)
-            self._read()
-        scene.release_pen()
-        self.servo.reset(self._q)
-        self._v_cmd = np.zeros(2)  # the hand let go of a pen at rest
+            self._hand_tick(i, target)
+        self.let_go()
+
+    def live_push(self, i, t_s):
+        """A push a person is making now (interactive front ends override this), run to its end.
+
+        Returns the `Push` it was (``t_s`` into the field phase, the hand's displacement), or
+        None when nobody holds the pen.
+        """
+        return None
 
     def run_field(self, i, pushes):
         """The field phase of start `i`; returns its outcome."""
@@ -404,6 +440,12 @@ class Executor:
             if pending and t >= pending[0].t_s - 1e-9:
                 pushed_at.append((len(self.log), pending[0]))
                 self.push(i, pending.pop(0))
+                t_rest = scene.time_s - t0
+                continue
+            k = len(self.log)
+            live = self.live_push(i, t)
+            if live is not None:
+                pushed_at.append((k, live))
                 t_rest = scene.time_s - t0
                 continue
             step = self.ctrl.field_step(self._q, self.field, smoothstep((t - t_rest) / cfg.ramp_s) if cfg.ramp_s else 1.0,
@@ -422,14 +464,18 @@ class Executor:
         p = self.kin.tip_position(self._q)
         self._track(i, REST, lambda t: (p, np.zeros(3)), self.config.rest_s)
 
-    def run(self, starts, q_hover, pushes=()) -> list:
-        """Execute every start; returns one outcome dict per start (the log is `self.log`)."""
-        self.scene.restart(q_hover[0])
+    def begin(self):
+        """Take over the arm where it is: the servo anchored at its joints, the pen's orientation held."""
         self.scene.set_pen_board_collision(False)
         self._read()
         self.servo.reset(self._q)
         self._v_cmd = np.zeros(2)  # last commanded in-plane velocity, m/s (the field looks half a tick ahead)
         self.ctrl.hold_orientation(self.kin.tip_pose(self._q)[:3, :3])
+
+    def run(self, starts, q_hover, pushes=()) -> list:
+        """Execute every start; returns one outcome dict per start (the log is `self.log`)."""
+        self.scene.restart(q_hover[0])
+        self.begin()
         for i, s in enumerate(starts):
             self.approach(i, np.asarray(s, dtype=float))
             self.results.append(self.run_field(i, pushes))
