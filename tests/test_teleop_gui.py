@@ -2,15 +2,20 @@
 sent with xdotool to the real window on a virtual X display, then the demo files checked."""
 
 import json
+import os
+import subprocess
+import sys
 import time
 
 import numpy as np
+
 import pytest
 from sim_fixtures import write_default_calibration
 
-from robot_app.benchmarks.harness import Recorder, missing_x_tools, screenshot, xdo, xvfb
+from robot_app.benchmarks.harness import REPO, Recorder, free_display, missing_x_tools, screenshot, xdo, xvfb
+from robot_app.benchmarks.teleop import affine_match_error_m, pointer_still_fraction, still_fraction
 from robot_app.io.demos import read_demo
-from robot_app.teleop.run import WINDOW_SIZE_PX
+from robot_app.teleop.run import WINDOW_SIZE_PX, WINDOW_TITLE
 
 WINDOW_W, WINDOW_H = WINDOW_SIZE_PX
 
@@ -24,9 +29,10 @@ class Window:
     def __init__(self, tmp_path, display):
         self.display, self.folder = display, tmp_path / "demos" / "kb"
         cal = write_default_calibration(tmp_path / "board.json")
+        self.trace = tmp_path / "trace.json"
         self.rec = Recorder("keyboard", ["--gui", "--skill", "kb", "--calibration", cal, "--demos-dir",
-                                         tmp_path / "demos"], tmp_path, display)
-        self.window = xdo(display, "search", "--sync", "--name", "Bullet").split()[-1]
+                                         tmp_path / "demos", "--trace", self.trace], tmp_path, display)
+        self.window = xdo(display, "search", "--sync", "--name", WINDOW_TITLE).split()[-1]
         xdo(display, "windowfocus", "--sync", self.window)
 
     def key(self, name, hold_s=None):
@@ -35,6 +41,13 @@ class Window:
         else:  # one xdotool process, so the hold lasts exactly hold_s at the X server
             xdo(self.display, "keydown", name, "sleep", str(hold_s), "keyup", name)
         time.sleep(0.3)
+
+    def wait_for(self, text, timeout_s=60.0):
+        """Until the session has said `text` on the terminal (a take is saved once its path is drawn)."""
+        deadline = time.monotonic() + timeout_s
+        while text not in self.rec.stderr:
+            assert time.monotonic() < deadline and self.rec.proc.poll() is None, f"no {text!r}: {self.rec.stderr}"
+            time.sleep(0.05)
 
     def drag(self, start_px, end_px, steps=20, modifier=None):
         if modifier:
@@ -62,6 +75,18 @@ def display():
         if "did not start" in str(e) or "no free X display" in str(e):
             pytest.skip(f"no X server could be started: {e}")
         raise
+
+
+def _stamped_holds(trace):
+    """``[(key, X-server seconds from press to release)]`` of the movement keys, from a session trace."""
+    down, holds = {}, []
+    for i in json.loads(trace.read_text())["inputs"]:
+        if i["event"] == "KeyEvent" and i["key"] in ("left", "right", "up", "down"):
+            if i["kind"] == "down":
+                down[i["key"]] = i["t_s"]
+            elif i["kind"] == "up" and i["key"] in down:
+                holds.append((i["key"], i["t_s"] - down.pop(i["key"])))
+    return holds
 
 
 def _displacement(path):
@@ -96,7 +121,6 @@ def test_keys_and_drags_in_the_real_window_record_what_was_done(tmp_path, displa
         win.rec.kill()
     assert code == 0, err
     assert "Traceback" not in err
-    assert win.rec.ready_s < 30.0  # the 5 s target is measured by `benchmark teleop` on an idle machine
     files = sorted(p.name for p in win.folder.glob("demo_*.npz"))
     assert files == ["demo_000.npz", "demo_001.npz"], err  # no tap lost: 2 starts, 2 stops, a stroke, 2 episodes saved
     d1, _ = _displacement(win.folder / "demo_000.npz")
@@ -149,3 +173,79 @@ def test_x_in_the_real_window_discards_and_unnamed_keys_do_nothing(tmp_path, dis
     assert sorted(p.name for p in win.folder.glob("demo_*.npz")) == ["demo_000.npz"], err  # no partial at Quit
     d, _ = _displacement(win.folder / "demo_000.npz")
     assert d[0] > 0.03 and abs(d[1]) < 0.01, d  # the Right episode, not the Up one
+
+
+@pytest.fixture
+def busy_core():
+    """Another program keeps one core busy while the test runs."""
+    proc = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    yield proc
+    proc.kill()
+    proc.wait()
+
+
+def arc_px(n_moves=150):
+    """A half-ellipse over the top, from left of the board centre to right of it: (n_moves + 1, 2) px."""
+    cx, cy = WINDOW_W // 2, WINDOW_H // 2
+    a = np.linspace(0.0, np.pi, n_moves + 1)
+    return np.c_[cx - 75 - 115 * np.cos(a), cy + 40 - 90 * np.sin(a)].astype(int)
+
+
+def test_every_input_counts_in_the_window_on_a_loaded_machine(tmp_path, display, busy_core):
+    win = Window(tmp_path, display)
+    try:
+        win.key("space")
+        win.key("Right", hold_s=1.0)
+        win.key("space")
+        takes = []  # three quick takes 150 ms apart, in one xdotool process (its timing is the X server's)
+        for key in ("Left", "Left", "Right"):
+            takes += ["key", "space", "sleep", "0.15", "keydown", key, "sleep", "0.4", "keyup", key, "sleep", "0.15",
+                      "key", "space", "sleep", "0.15"]
+        xdo(display, *takes)
+        time.sleep(0.5)
+        drawn = arc_px()
+        moves = [arg for x, y in drawn[1:] for arg in ("mousemove", "--window", win.window, str(x), str(y),
+                                                       "sleep", "0.016")]
+        xdo(display, "mousemove", "--window", win.window, *map(str, drawn[0]), "mousedown", "1", *moves, "mouseup",
+            "1")
+        win.wait_for("saved demo_004")
+        win.key("q")
+        code, err = win.rec.finish()
+    finally:
+        win.rec.kill()
+    assert code == 0, err
+    assert "Traceback" not in err
+    files = sorted(win.folder.glob("demo_*.npz"))
+    assert [f.name for f in files] == [f"demo_{i:03d}.npz" for i in range(5)], err  # 1 hold, 3 quick takes, 1 stroke
+    # each hold moves the pen 0.08 m/s x its time at the X server (xdotool's 1.0 s and 0.4 s, stretched
+    # by however long a busy machine kept xdotool from sending the release)
+    holds = _stamped_holds(win.trace)
+    assert [key for key, _ in holds] == ["right", "left", "left", "right"], holds
+    for f, (key, hold_s) in zip(files[:4], holds):
+        d, _ = _displacement(f)
+        assert abs(d[0]) == pytest.approx(0.08 * hold_s, rel=0.10), (f.name, d, hold_s)
+        assert np.sign(d[0]) == (1 if key == "right" else -1), (f.name, d)
+    assert holds[0][1] == pytest.approx(1.0, abs=0.25)  # the X server saw about the hold xdotool made
+    pen_before = read_demo(files[3], 100.0)["p_board_m"][-1]
+    stroke = read_demo(files[4], 100.0)["p_board_m"]
+    assert np.linalg.norm(stroke[0] - pen_before) > 0.10  # the stroke began away from the pen
+    assert affine_match_error_m(drawn, stroke) < 0.002
+    # the pen stands still < 15 % of the take beyond the pointer's own pauses (none in a steady drag;
+    # a busy machine can keep xdotool from sending for a while, and the X server stamps that)
+    moves = [i for i in json.loads(win.trace.read_text())["inputs"] if i["event"] == "PointerEvent"
+             and i["kind"] in ("down", "move") and i["p_board_m"]]
+    paused = pointer_still_fraction([i["t_s"] for i in moves], [i["p_board_m"] for i in moves], 100.0)
+    assert still_fraction(stroke, 100.0) - paused < 0.15, paused
+
+
+@pytest.mark.parametrize("display_name", ["", ":{free}", "no-such-host:3"])
+def test_a_window_without_a_usable_display_is_one_error_line_and_exit_2(tmp_path, display_name):
+    cal = write_default_calibration(tmp_path / "board.json")
+    env = {**os.environ, "PYTHONPATH": str(REPO), "DISPLAY": display_name.format(free=free_display())}
+    done = subprocess.run([sys.executable, "-m", "robot_app", "record", "--source", "keyboard", "--gui", "--skill",
+                           "kb", "--calibration", str(cal)], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.count("\n") == 1 and done.stderr.startswith("error: --gui"), done.stderr
+    assert "display" in done.stderr, done.stderr
+    assert not (tmp_path / "demos").exists()

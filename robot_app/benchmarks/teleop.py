@@ -36,6 +36,7 @@ HOLD_S = 1.0
 REACHED_M = 1e-3  # the pen "reached" a pointer sample when within this distance, m
 TAP_GAP_S = 0.35  # between taps, s
 RATE_WINDOW_S = 3.0  # the page's message rates are counted over this long, s
+STILL_M_S = 0.01  # a recorded sample slower than this stands still, m/s
 TARGETS = {"rtf": 0.05, "hold_rel": 0.10, "ready_s": 5.0, "away_mm": 3.0}
 TOL_M = 3e-3  # a stroke begun away from the pen: first / last sample and the path both ways within this (+ 1 px), m
 # strokes begun away from the pen (board metres, nominal speed m/s); the pen rests at the board centre, and each
@@ -88,6 +89,67 @@ def pointer_lag_s(sent_epoch_s, points_m, tick_epoch_s, pen_m, reached_m: float 
     return np.asarray(lags)
 
 
+def resample_by_arc_length(points, n: int) -> np.ndarray:
+    """`n` points (n, 2) evenly spaced along a polyline (K, 2)."""
+    pts = np.asarray(points, dtype=float)
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]
+    at = np.linspace(0.0, s[-1], n)
+    return np.c_[np.interp(at, s, pts[:, 0]), np.interp(at, s, pts[:, 1])]
+
+
+def affine_match_error_m(drawn_px, recorded_m, n: int = 300) -> float:
+    """How far a recorded path is from the drawn one under the best affine map pixels -> board, m.
+
+    The map starts from a least-squares fit of the two polylines matched by arc length and is
+    refined (least squares) on the distances of each curve's points to the other curve. The
+    result is the largest of those distances, both ways (every recorded point to the mapped
+    drawing and every drawn point to the recording): an upper bound of the best map's.
+
+    Parameters
+    ----------
+    drawn_px : array (N, 2)
+        The pointer's pixels in the order they were sent.
+    recorded_m : array (K, 2)
+        The recorded pen path on the board, m.
+    """
+    from scipy.optimize import least_squares
+
+    from robot_app.geometry import point_to_polyline_distance
+
+    drawn, rec = np.asarray(drawn_px, dtype=float), np.asarray(recorded_m, dtype=float)
+    a, b = resample_by_arc_length(drawn, n), resample_by_arc_length(rec, n)
+    M0, *_ = np.linalg.lstsq(np.c_[a, np.ones(n)], b, rcond=None)
+
+    def distances(m):
+        mapped = np.c_[drawn, np.ones(len(drawn))] @ m.reshape(3, 2)
+        return np.r_[point_to_polyline_distance(b, mapped), point_to_polyline_distance(mapped, rec)]
+
+    fit = least_squares(distances, M0.ravel())
+    return float(distances(fit.x).max())
+
+
+def still_fraction(p_board_m, rate_hz: float, still_m_s: float = STILL_M_S) -> float:
+    """Share of a recording's sample intervals in which the pen moved slower than `still_m_s`."""
+    speed = np.linalg.norm(np.diff(np.asarray(p_board_m, dtype=float), axis=0), axis=1) * rate_hz
+    return float(np.mean(speed < still_m_s))
+
+
+def pointer_still_fraction(t_s, p_m, rate_hz: float, still_m_s: float = STILL_M_S) -> float:
+    """`still_fraction` of the pointer itself, from its stamped samples (N,), (N, 2) m.
+
+    Read as the core reads it: across a gap longer than ``core.HOLD_GAP_S`` the pointer stood
+    at the earlier sample until just before the later one; it is sampled at `rate_hz`.
+    """
+    from robot_app.teleop.core import HOLD_GAP_S
+
+    t, p = np.asarray(t_s, dtype=float), np.asarray(p_m, dtype=float)
+    gap = np.flatnonzero(np.diff(t) > HOLD_GAP_S)
+    t = np.insert(t, gap + 1, t[gap + 1] - HOLD_GAP_S)
+    p = np.insert(p, gap + 1, p[gap], axis=0)
+    at = np.arange(t[0], t[-1], 1.0 / rate_hz)
+    return still_fraction(np.c_[np.interp(at, t, p[:, 0]), np.interp(at, t, p[:, 1])], rate_hz, still_m_s)
+
+
 def _trace(path) -> dict:
     t = json.loads(Path(path).read_text())
     t["tick_epoch_s"] = np.asarray(t["ticks"]["epoch_s"])
@@ -128,14 +190,14 @@ def stroke_fidelity(p_board_m, drawn_m) -> dict:
 def _window_run(work: Path, holds: int, taps: int, shot: Path) -> dict:
     from robot_app.benchmarks.harness import Recorder, xdo, xvfb
     from robot_app.io.demos import read_demo
-    from robot_app.teleop.run import WINDOW_SIZE_PX
+    from robot_app.teleop.run import WINDOW_SIZE_PX, WINDOW_TITLE
 
     trace = work / "window_trace.json"
     with xvfb() as display:
         rec = Recorder("keyboard", ["--gui", "--skill", "kb", "--calibration", work / "board.json", "--demos-dir",
                                     work / "demos", "--trace", trace], work, display)
         try:
-            window = xdo(display, "search", "--sync", "--name", "Bullet").split()[-1]
+            window = xdo(display, "search", "--sync", "--name", WINDOW_TITLE).split()[-1]
             xdo(display, "windowfocus", "--sync", window)
             for _ in range(holds):
                 xdo(display, "key", "space")
@@ -244,7 +306,7 @@ def _pad_run(work: Path, taps: int, shot: Path) -> tuple:
     row = {"front end": "browser pad (headless Chromium)", "ready_s": rec.ready_s, "rtf": t["realtime_factor"],
            "overruns": t["overruns"], "holds": 0, "hold_error_pct_mean": None, "hold_error_pct_max": None,
            "taps_sent": taps + 1, "taps_lost": taps + 1 - len(commands)}  # the clicks and Quit
-    row.update(_stroke_numbers([i["page_epoch_s"] for i in pointer], [i["p_board_m"] for i in pointer], t,
+    row.update(_stroke_numbers([i["stamp_epoch_s"] for i in pointer], [i["p_board_m"] for i in pointer], t,
                                folder / "demo_000.npz"))
     row.update(rates, lag_from="page event timestamp")
     return row, [_away_row("browser pad", k, a, folder / f"demo_{k + 1:03d}.npz") for k, a in enumerate(away)]

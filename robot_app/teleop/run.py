@@ -17,6 +17,7 @@ from robot_app.teleop.realtime import RealtimeConfig, TeleopSession
 from robot_app.teleop.views import ViewProcess
 
 WINDOW_SIZE_PX = (1024, 768)  # PyBullet window, px
+WINDOW_TITLE = "robot_app record"  # the window's X title (tests and benchmarks find it by this)
 CAMERA_SIZE_PX = (320, 240)  # the pad's camera view of the arm, px
 CAMERA_FPS = 8.0  # the pad's camera view rate, frames/s
 DISPLAY_HZ = 30.0  # LiveViews per second to the front ends, Hz
@@ -38,19 +39,44 @@ def start_views(kind: str, gui: bool) -> list:
         raise UserError(f"--source {kind} is interactive: add --gui (it opens a window; needs a display)")
     if not os.environ.get("DISPLAY"):
         raise UserError("--gui needs a display (DISPLAY is not set); use --source browser on a headless machine")
+    _check_display(os.environ["DISPLAY"])
     w, h = WINDOW_SIZE_PX
-    return [ViewProcess(window.window_main, {"width": w, "height": h, "display_hz": DISPLAY_HZ}, "window")]
+    return [ViewProcess(window.window_main, {"width": w, "height": h, "display_hz": DISPLAY_HZ, "title": WINDOW_TITLE},
+                       "window")]
 
 
-def _view_spec(cal, scene_config, q_start) -> dict:
-    """The cell as the views draw it: worked out here, so a view imports neither SciPy nor Pinocchio."""
+def _check_display(name: str) -> None:
+    """A one-line error unless X display `name` can be opened (the window needs it, and reads its input there)."""
+    from Xlib import display as xdisplay
+    from Xlib import error as xerror
+
+    try:
+        xdisplay.Display(name).close()
+    except (xerror.DisplayError, OSError) as e:
+        raise UserError(f"--gui: cannot open the X display {name!r} ({e}); start an X server or use "
+                        f"--source browser") from None
+
+
+def _view_spec(cal, scene_config, q_start, tick_s: float, folder) -> dict:
+    """The cell as the views draw it (worked out here, so a view imports neither SciPy nor
+    Pinocchio), the physics tick (s), and the skill's saved demos as references."""
     from robot_app.robot.kinematics import ARM_JOINTS
     from robot_app.sim.scene import board_box, pen_urdf_path
 
     return {"T_world_board": cal.board.T_world_board.tolist(), "size_m": cal.board.size_m.tolist(),
             "board_box": board_box(cal.board, scene_config.board_thickness_m), "pen_offset_m": float(cal.pen_offset_m),
             "urdf_path": str(pen_urdf_path(cal.pen_offset_m, light=True)), "arm_joints": list(ARM_JOINTS),
-            "q_rad": np.asarray(q_start).tolist()}
+            "q_rad": np.asarray(q_start).tolist(), "tick_s": tick_s, **_references(folder)}
+
+
+def _references(folder) -> dict:
+    """The skill's last saved demo (the window's ghost) and every demo's end (its goal mark), board m."""
+    from robot_app.io.demos import demo_files, read_demo
+
+    paths = demo_files(folder) if folder.is_dir() else []
+    demos = [read_demo(path)["p_board_m"] for path in paths]
+    return {"ghost_board_m": demos[-1].tolist() if demos else None,
+            "demo_ends_board_m": [d[-1].tolist() for d in demos]}
 
 
 def _front_ends(kind: str, req, views: list, spec: dict) -> list:
@@ -77,13 +103,15 @@ def _wait_ready(front_ends) -> None:
 
 
 def _write_trace(path, result, front_ends) -> None:
-    """Timing trace for `benchmark teleop`: every tick's wall time and pen, every input's arrival."""
+    """Timing trace for `benchmark teleop`: every tick's wall time and pen, every input's arrival.
+
+    An input's ``stamp_epoch_s`` is its own time stamp (the page's event time, the X server's)
+    on the wall clock, or None.
+    """
     inputs = []
     for fe in front_ends:
-        for item in fe.inputs:
-            arrival, event = item[0], item[-1]
-            page = item[1] if len(item) == 3 else None
-            inputs.append({"epoch_s": arrival, "page_epoch_s": page, "event": type(event).__name__,
+        for arrival, stamp, event in fe.inputs:
+            inputs.append({"epoch_s": arrival, "stamp_epoch_s": stamp, "event": type(event).__name__,
                            **{k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(event).items()}})
     write_json_atomic(path, {"realtime_factor": result.realtime_factor, "sim_s": result.sim_s,
                              "wall_s": result.wall_s, "overruns": result.overruns,
@@ -109,7 +137,8 @@ def run_teleop_session(req, kind, folder, cal, scene_config, config, kin, writer
         start = solve_tip_ik(kin, cal.board.board_to_world([0.0, 0.0]), -cal.board.normal_world)
         if not start.converged:
             raise UserError("the board centre is not reachable with the pen perpendicular; recalibrate the board")
-        front_ends = _front_ends(kind, req, views, _view_spec(cal, scene_config, start.q_rad))
+        front_ends = _front_ends(kind, req, views, _view_spec(cal, scene_config, start.q_rad,
+                                                                  config.steps_per_sample / config.sim_hz, folder))
         result = _record(req, kind, folder, cal, scene_config, config, kin, writer_meta, episode_info, rt,
                          start.q_rad, front_ends)
     finally:

@@ -1,20 +1,94 @@
 """A live view in its own process (`robot_app.sim.window`), seen from the physics loop.
 
 `ViewProcess` starts the view, sends it `LiveView`s (only the ink it has not seen yet) and
-collects what it sends back: input events (the window) or JPEG frames (the camera). A view
-that dies or is closed turns into one ``Command("quit")``, so closing the window ends the
-session like Q does, and the episode in progress is kept.
+collects what comes back: JPEG frames (the camera view) or, for the window, its X window id
+and camera, from which a `robot_app.teleop.xcapture.XCapture` thread here, in the physics
+process, reads every key and pointer event of the window from the X server. A view that dies
+or is closed turns into one ``Command("quit")``, so closing the window ends the session like
+Q does, and the episode in progress is kept.
 """
 
+import collections
 import multiprocessing as mp
 import threading
 import time
 
+import numpy as np
+
 from robot_app.errors import UserError
+from robot_app.geometry import BoardFrame
 from robot_app.teleop import core
 
-READY_TIMEOUT_S = 30.0  # a view that is not up by then is reported as failed, s
+READY_TIMEOUT_S = 60.0  # a view that is not up by then is reported as failed, s
 CLOSE_TIMEOUT_S = 3.0  # a view that does not exit by then after "close" is terminated, s
+INPUT_DELAY_S = 0.06  # the window's input reaches the core this long after it happened (a jitter buffer), s
+TAP_MAX_S = 0.05  # a key released this soon after its press is a tap (one tick), s
+SCHEDULE_WINDOW = 50  # polls over which the physics tick's scheduled time is estimated
+
+
+class InputSchedule:
+    """Hands stamped input to the core tick by tick, so that key holds last as long as they did.
+
+    The core moves the hand one tick for every tick a movement key is down, and the physics
+    loop's ticks do not follow the wall clock evenly: on a busy machine it falls behind (and
+    drops the backlog), or catches up with ticks back to back. So:
+
+    - an event is handed over at the first tick scheduled at least `delay_s` after its stamp
+      (a tick's scheduled wall time is estimated as the earliest ``poll time - tick *
+      tick_s`` over the last `window` polls), which absorbs delivery delays up to `delay_s`;
+    - a movement key's release is handed over ``round((t_up - t_down) / tick_s)`` ticks after
+      its press was (later only if it arrives later), so a hold lasts its stamped time in
+      simulated time, however fast the loop runs; what came after it waits behind it;
+    - a key released less than `tap_s` after its press is one ``"tap"`` (one tick);
+    - pointer events go at once, unless key events before them wait: the core replays a
+      pointer's path by its stamps (`robot_app.teleop.core`), after a jitter buffer of its own.
+
+    `feed` is called once per tick with ``(stamp epoch s, event)`` pairs in stamp order.
+    """
+
+    def __init__(self, tick_s: float, delay_s: float = INPUT_DELAY_S, tap_s: float = TAP_MAX_S,
+                 window: int = SCHEDULE_WINDOW):
+        self.tick_s, self.delay_s, self.tap_s, self.tick = tick_s, delay_s, tap_s, 0
+        self.starts = collections.deque(maxlen=window)  # poll epoch s - tick * tick_s
+        self.waiting = collections.deque()  # (stamp epoch s, event) not handed over yet
+        self.down = {}  # movement key -> (tick its press was handed over, its stamp s)
+
+    def feed(self, now_epoch_s: float, items) -> list:
+        self.tick += 1
+        self.starts.append(now_epoch_s - self.tick * self.tick_s)
+        tick_epoch_s = min(self.starts) + self.tick * self.tick_s
+        self.waiting.extend(items)
+        out = []
+        while self.waiting and self._due(*self.waiting[0], tick_epoch_s):
+            _, ev = self.waiting.popleft()
+            ev = self._tap_or(ev)
+            if isinstance(ev, core.KeyEvent) and ev.key in core.MOVE_KEYS:
+                if ev.kind == "down":
+                    self.down[ev.key] = (self.tick, ev.t_s)
+                elif ev.kind == "up":
+                    self.down.pop(ev.key, None)
+            out.append(ev)
+        return out
+
+    def _due(self, stamp_epoch_s: float, ev, tick_epoch_s: float) -> bool:
+        if isinstance(ev, core.PointerEvent):
+            return True  # the core replays a pointer's path by its stamps, after its own jitter buffer
+        if isinstance(ev, core.KeyEvent) and ev.kind == "up" and ev.key in self.down:
+            tick0, t0_s = self.down[ev.key]
+            return self.tick >= tick0 + round((ev.t_s - t0_s) / self.tick_s)
+        return stamp_epoch_s + self.delay_s <= tick_epoch_s
+
+    def _tap_or(self, ev):
+        """A key press whose release is waiting less than `tap_s` after it becomes a tap."""
+        if not (isinstance(ev, core.KeyEvent) and ev.kind == "down"):
+            return ev
+        for i, (_, later) in enumerate(self.waiting):
+            if isinstance(later, core.KeyEvent) and later.key == ev.key:
+                if later.kind == "up" and later.t_s - ev.t_s < self.tap_s:
+                    del self.waiting[i]
+                    return core.KeyEvent(ev.key, "tap", t_s=ev.t_s)
+                break
+        return ev
 
 
 class ViewProcess:
@@ -42,7 +116,9 @@ class ViewProcess:
         child.close()
         self.closed = False
         self.frame = None  # latest JPEG (camera views)
-        self.inputs = []  # (epoch_s, event) received, for latency measurements
+        self.inputs = []  # (arrival epoch s, event's own time as epoch s, event) received, for latency measurements
+        self.board, self.capture = None, None  # the window's input reader, once it is up
+        self._send_lock = threading.Lock()  # the sender and the capture threads both write to the pipe
         # `show` only hands the latest view to a sender thread: a view that falls behind can
         # make the pipe full, and a blocked send must never stall the physics loop
         self._latest, self._wake, self._lock = None, threading.Event(), threading.Lock()
@@ -51,7 +127,13 @@ class ViewProcess:
 
     def configure(self, spec: dict) -> None:
         """Send the cell to show (board pose and size, pen offset, start posture, display rate)."""
-        self.conn.send(("spec", spec))
+        self.board = BoardFrame(np.asarray(spec["T_world_board"]), np.asarray(spec["size_m"]))
+        self.schedule = InputSchedule(spec["tick_s"])
+        self._send(("spec", spec))
+
+    def _send(self, msg) -> None:
+        with self._send_lock:
+            self.conn.send(msg)
 
     def wait_ready(self, timeout_s: float = READY_TIMEOUT_S) -> None:
         """Block until the view says it is up; a one-line error if it fails or times out."""
@@ -63,11 +145,26 @@ class ViewProcess:
                     detail = msg[1] if msg and msg[0] == "error" else "it exited"
                     raise UserError(f"the {self.name} could not start: {detail}")
                 if msg[0] == "ready":
+                    if "x_window" in msg[1]:
+                        self._start_capture(msg[1])
                     return
             elif not self.process.is_alive():
                 raise UserError(f"the {self.name} could not start (exit code {self.process.exitcode}); "
                                 f"is the display usable?")
         raise UserError(f"the {self.name} did not start within {timeout_s:g} s")
+
+    def _start_capture(self, info: dict) -> None:
+        """Read the window's input from the X server (see `robot_app.teleop.xcapture`)."""
+        from robot_app.teleop.xcapture import XCapture
+
+        self.capture = XCapture(info["x_window"], self.board, info["camera"], on_camera=self._camera_request)
+
+    def _camera_request(self, what: str) -> None:
+        """From the capture thread: ``"home"`` puts the window's camera back, ``"moved"`` asks for it."""
+        try:
+            self._send(("camera", what))
+        except (BrokenPipeError, OSError, ValueError):
+            pass
 
     def _recv(self):
         try:
@@ -77,7 +174,8 @@ class ViewProcess:
 
     # ----- front-end protocol ----------------------------------------------------------------
     def poll(self) -> list:
-        """Input events since the last call; ``[Command("quit")]`` once if the view went away."""
+        """Input events since the last call (called once per physics tick: see `InputSchedule`);
+        ``[Command("quit")]`` once if the view went away."""
         events = []
         while not self.closed:
             try:
@@ -90,11 +188,16 @@ class ViewProcess:
             if msg is None or msg[0] == "closed":
                 self.closed = True
                 events.append(core.Command("quit"))
-            elif msg[0] == "events":
-                events.extend(msg[1])
-                self.inputs.extend((msg[2], ev) for ev in msg[1])
+            elif msg[0] == "camera" and self.capture is not None:
+                self.capture.set_camera(msg[1])
             elif msg[0] == "frame":
                 self.frame = msg[1]
+        if self.capture is not None:
+            arrival = time.time()
+            taken = self.capture.take()
+            self.inputs.extend((arrival, stamp, ev) for stamp, ev in taken)
+            # a quit (window closed) waits behind the input before it, a hold still being drawn too
+            events = self.schedule.feed(arrival, taken + [(arrival, ev) for ev in events])
         return events
 
     def show(self, view) -> None:
@@ -118,7 +221,7 @@ class ViewProcess:
                    "recording": view.recording, "episode_s": view.episode_s, "saved": view.saved, "status": view.status}
             sent_ink = len(view.ink_board_m)
             try:
-                self.conn.send(("view", msg))
+                self._send(("view", msg))
             except (BrokenPipeError, OSError, ValueError):
                 return
 
@@ -127,8 +230,10 @@ class ViewProcess:
         self.closed = True
         self._wake.set()
         self._sender.join(CLOSE_TIMEOUT_S)
+        if self.capture is not None:
+            self.capture.stop()
         try:
-            self.conn.send(("close",))
+            self._send(("close",))
         except (BrokenPipeError, OSError):
             pass
         self.process.join(CLOSE_TIMEOUT_S)
