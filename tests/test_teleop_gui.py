@@ -13,7 +13,8 @@ import pytest
 from sim_fixtures import write_default_calibration
 
 from robot_app.benchmarks.harness import REPO, Recorder, free_display, missing_x_tools, screenshot, xdo, xvfb
-from robot_app.benchmarks.teleop import affine_match_error_m, pointer_still_fraction, still_fraction
+from robot_app.benchmarks.teleop import (affine_match_error_m, arc_px, pointer_still_fraction, quick_takes_xdo,
+                                         still_fraction)
 from robot_app.io.demos import read_demo
 from robot_app.teleop.run import WINDOW_SIZE_PX, WINDOW_TITLE
 
@@ -44,10 +45,7 @@ class Window:
 
     def wait_for(self, text, timeout_s=60.0):
         """Until the session has said `text` on the terminal (a take is saved once its path is drawn)."""
-        deadline = time.monotonic() + timeout_s
-        while text not in self.rec.stderr:
-            assert time.monotonic() < deadline and self.rec.proc.poll() is None, f"no {text!r}: {self.rec.stderr}"
-            time.sleep(0.05)
+        self.rec.wait_for_count(text, 1, timeout_s)
 
     def drag(self, start_px, end_px, steps=20, modifier=None):
         if modifier:
@@ -184,26 +182,15 @@ def busy_core():
     proc.wait()
 
 
-def arc_px(n_moves=150):
-    """A half-ellipse over the top, from left of the board centre to right of it: (n_moves + 1, 2) px."""
-    cx, cy = WINDOW_W // 2, WINDOW_H // 2
-    a = np.linspace(0.0, np.pi, n_moves + 1)
-    return np.c_[cx - 75 - 115 * np.cos(a), cy + 40 - 90 * np.sin(a)].astype(int)
-
-
 def test_every_input_counts_in_the_window_on_a_loaded_machine(tmp_path, display, busy_core):
     win = Window(tmp_path, display)
     try:
         win.key("space")
         win.key("Right", hold_s=1.0)
         win.key("space")
-        takes = []  # three quick takes 150 ms apart, in one xdotool process (its timing is the X server's)
-        for key in ("Left", "Left", "Right"):
-            takes += ["key", "space", "sleep", "0.15", "keydown", key, "sleep", "0.4", "keyup", key, "sleep", "0.15",
-                      "key", "space", "sleep", "0.15"]
-        xdo(display, *takes)
+        xdo(display, *quick_takes_xdo())  # three quick takes 150 ms apart, in one xdotool process (X server timing)
         time.sleep(0.5)
-        drawn = arc_px()
+        drawn = arc_px(WINDOW_SIZE_PX)
         moves = [arg for x, y in drawn[1:] for arg in ("mousemove", "--window", win.window, str(x), str(y),
                                                        "sleep", "0.016")]
         xdo(display, "mousemove", "--window", win.window, *map(str, drawn[0]), "mousedown", "1", *moves, "mouseup",

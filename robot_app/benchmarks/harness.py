@@ -226,6 +226,14 @@ class Recorder:
     def stderr(self) -> str:
         return "".join(self.lines)
 
+    def wait_for_count(self, text: str, count: int = 1, timeout_s: float = 60.0) -> None:
+        """Until `text` has appeared `count` times on the terminal (a take is saved once its path is drawn)."""
+        deadline = time.monotonic() + timeout_s
+        while self.stderr.count(text) < count:
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"{text!r} not seen {count} times: {self.stderr}")
+            time.sleep(0.05)
+
     def finish(self, timeout_s: float = 30.0):
         """Wait for the exit; ``(exit code, all stderr)``."""
         self.proc.wait(timeout=timeout_s)

@@ -17,12 +17,20 @@ each in a real ``record`` process with ``--trace``:
   path error = the largest distance from the recorded pen path (from the moment it reached the
   stroke's first point) to the pointer's polyline.
 
+Strokes begun away from the pen: with the pad, `AWAY_STROKES`; in the window, the sequence of
+the suite's loaded-machine test (a 1.0 s hold, three quick takes 150 ms apart, a 150-move arc
+begun >= 10 cm from where the pen rests), run once idle and once with one core kept busy by a
+child ``python -c "while True: pass"`` that the benchmark starts and kills; each row states
+the load average at its time.
+
 Targets (issue 9): real-time factor 1.00 +- 0.05, hold error <= 10 %, 0 lost taps of >= 20,
-ready <= 5 s.
+ready <= 5 s; the window's arc within 2 mm under the best affine map, standing still < 15 %.
 """
 
 import json
+import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -37,7 +45,10 @@ REACHED_M = 1e-3  # the pen "reached" a pointer sample when within this distance
 TAP_GAP_S = 0.35  # between taps, s
 RATE_WINDOW_S = 3.0  # the page's message rates are counted over this long, s
 STILL_M_S = 0.01  # a recorded sample slower than this stands still, m/s
-TARGETS = {"rtf": 0.05, "hold_rel": 0.10, "ready_s": 5.0, "away_mm": 3.0}
+TARGETS = {"rtf": 0.05, "hold_rel": 0.10, "ready_s": 5.0, "away_mm": 3.0, "arc_affine_mm": 2.0, "arc_still": 0.15}
+ARC_MOVES = 150  # xdotool moves of the window's arc, 16 ms apart
+QUICK_GAP_S = 0.15  # between the quick takes' keys, s
+BUSY_LOOP = "while True: pass"  # the child that keeps one core busy for the loaded rows
 TOL_M = 3e-3  # a stroke begun away from the pen: first / last sample and the path both ways within this (+ 1 px), m
 # strokes begun away from the pen (board metres, nominal speed m/s); the pen rests at the board centre, and each
 # begins >= 10 cm from where the last one ended; the second is a W at twice the 0.3 m/s cap
@@ -265,6 +276,80 @@ def _window_stroke(display, window, size_px, shot):
     return sent
 
 
+def arc_px(window_size_px, n_moves: int = ARC_MOVES) -> np.ndarray:
+    """A half-ellipse over the top, from left of the window centre (the board centre) to right of it.
+
+    Returns
+    -------
+    array (n_moves + 1, 2)
+        Window pixels, in drawing order.
+    """
+    cx, cy = window_size_px[0] // 2, window_size_px[1] // 2
+    a = np.linspace(0.0, np.pi, n_moves + 1)
+    return np.c_[cx - 75 - 115 * np.cos(a), cy + 40 - 90 * np.sin(a)].astype(int)
+
+
+def quick_takes_xdo() -> list:
+    """xdotool arguments of three start/hold/stop takes 150 ms apart (Left, Left, Right held 0.4 s)."""
+    args = []
+    for key in ("Left", "Left", "Right"):
+        args += ["key", "space", "sleep", str(QUICK_GAP_S), "keydown", key, "sleep", "0.4", "keyup", key, "sleep",
+                 str(QUICK_GAP_S), "key", "space", "sleep", str(QUICK_GAP_S)]
+    return args
+
+
+def _window_away_run(work: Path, load: str) -> dict:
+    """The loaded-machine sequence in the window (idle or with one core busy): one row of numbers."""
+    from robot_app.benchmarks.harness import Recorder, xdo, xvfb
+    from robot_app.io.demos import read_demo
+    from robot_app.teleop.run import WINDOW_SIZE_PX, WINDOW_TITLE
+
+    trace, demos = work / f"window_{load}_trace.json", work / f"demos_{load}"
+    busy = subprocess.Popen([sys.executable, "-c", BUSY_LOOP]) if load == "loaded" else None
+    try:
+        with xvfb() as display:
+            rec = Recorder("keyboard", ["--gui", "--skill", "kb", "--calibration", work / "board.json", "--demos-dir",
+                                        demos, "--trace", trace], work, display)
+            try:
+                window = xdo(display, "search", "--sync", "--name", WINDOW_TITLE).split()[-1]
+                xdo(display, "windowfocus", "--sync", window)
+                xdo(display, "key", "space", "sleep", "0.3", "keydown", "Right", "sleep", str(HOLD_S), "keyup",
+                    "Right", "sleep", "0.3", "key", "space", "sleep", "0.3")
+                xdo(display, *quick_takes_xdo())
+                time.sleep(0.5)
+                drawn = arc_px(WINDOW_SIZE_PX)
+                moves = [a for x, y in drawn[1:] for a in ("mousemove", "--window", window, str(x), str(y),
+                                                           "sleep", "0.016")]
+                load_avg = os.getloadavg()
+                xdo(display, "mousemove", "--window", window, *map(str, drawn[0]), "mousedown", "1", *moves,
+                    "mouseup", "1")
+                rec.wait_for_count("saved demo_", 5)
+                xdo(display, "key", "q")
+                code, err = rec.finish()
+            finally:
+                rec.kill()
+    finally:
+        if busy is not None:
+            busy.kill()
+            busy.wait()
+    if code != 0:
+        raise RuntimeError(f"window session ({load}) exited {code}: {err}")
+    inputs = json.loads(trace.read_text())["inputs"]
+    files = sorted(demos.glob("kb/demo_*.npz"))
+    right = [i["t_s"] for i in inputs if i.get("key") == "right" and i["kind"] in ("down", "up")][:2]
+    hold_m = read_demo(files[0], 100.0)["p_board_m"][:, 0]
+    stroke = read_demo(files[-1], 100.0)["p_board_m"]
+    pen_before = read_demo(files[-2], 100.0)["p_board_m"][-1]
+    pointer = [i for i in inputs if i["event"] == "PointerEvent" and i["kind"] in ("down", "move") and i["p_board_m"]]
+    paused = pointer_still_fraction([i["t_s"] for i in pointer], [i["p_board_m"] for i in pointer], 100.0)
+    return {"front end": "PyBullet window (Xvfb, xdotool)", "load": load, "cpu_count": os.cpu_count(),
+            "load_average_1_5_15": load_avg, "hold_mm": float((hold_m[-1] - hold_m[0]) * 1e3),
+            "hold_seen_s": float(right[1] - right[0]), "quick_takes_saved": len(files) - 2,
+            "arc_from_pen_mm": float(np.linalg.norm(stroke[0] - pen_before) * 1e3),
+            "arc_affine_mm": affine_match_error_m(drawn, stroke) * 1e3,
+            "arc_still_pct": still_fraction(stroke, 100.0) * 100, "pointer_still_pct": paused * 100}
+
+
 # ----- the browser pad -------------------------------------------------------------------------
 def _pad_run(work: Path, taps: int, shot: Path) -> tuple:
     """The pad's row of the main table and its rows of strokes begun away from the pen."""
@@ -411,9 +496,20 @@ def format_away_table(rows) -> str:
     return "\n".join(lines)
 
 
-def main(args):
-    import os
+def format_window_away_table(rows) -> str:
+    """The window's strokes begun away from the pen and its quick takes, idle and with one core busy."""
+    lines = ["| front end | machine | cores, load average 1 min at the stroke | 1.0 s hold mm (want 80 +- 8) | "
+             "quick takes saved (of 3) | arc begun from the pen mm | arc vs drawn pixels, best affine mm (want < 2) | "
+             "pen standing still % (pointer's own pauses %) (want < 15 beyond them) |", "|" + "---|" * 8]
+    for r in rows:
+        lines.append(f"| {r['front end']} | {r['load']} | {r['cpu_count']}, {r['load_average_1_5_15'][0]:.2f} | "
+                     f"{r['hold_mm']:.1f} (held {r['hold_seen_s']:.2f} s at the X server) | "
+                     f"{r['quick_takes_saved']} | {r['arc_from_pen_mm']:.0f} | {r['arc_affine_mm']:.2f} | "
+                     f"{r['arc_still_pct']:.1f} ({r['pointer_still_pct']:.1f}) |")
+    return "\n".join(lines)
 
+
+def main(args):
     from robot_app.benchmarks.harness import missing_browser, missing_x_tools
     from robot_app.errors import UserError
     from robot_app.io.atomic import write_bytes_atomic, write_json_atomic
@@ -427,7 +523,7 @@ def main(args):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     load0 = os.getloadavg()
-    rows, away = [], []
+    rows, away, window_away = [], [], []
     with tempfile.TemporaryDirectory(prefix="robot_app_teleop_") as tmp:
         work = Path(tmp)
         with Scene() as scene:
@@ -436,6 +532,9 @@ def main(args):
             print("window: holds, taps, a drag ...", file=sys.stderr)
             rows.append(_window_run(work, args.holds, args.taps, out / "window.png"))
             shutil.copy(work / "window_trace.json", out / "window_trace.json")  # for a closer look (not committed)
+            for load in ("idle", "loaded"):
+                print(f"window, {load}: a hold, three quick takes, an arc begun away from the pen ...", file=sys.stderr)
+                window_away.append(_window_away_run(work, load))
         if args.front_ends in ("both", "pad"):
             print("browser pad: clicks, a pen stroke, strokes begun away from the pen ...", file=sys.stderr)
             row, pad_away = _pad_run(work, args.taps, out / "pad.png")
@@ -443,10 +542,15 @@ def main(args):
             away.extend(pad_away)
             shutil.copy(work / "pad_trace.json", out / "pad_trace.json")
     load = os.getloadavg()
-    table = format_table(rows) + ("\n\nStrokes begun away from the pen (pen down places it, unrecorded):\n\n"
-                                  + format_away_table(away) if away else "")
+    table = format_table(rows)
+    if window_away:
+        table += ("\n\nThe window, idle and with one core kept busy by `python -c \"while True: pass\"` (the load "
+                  "average is the whole machine's, other programs included):\n\n" + format_window_away_table(window_away))
+    if away:
+        table += "\n\nStrokes begun away from the pen (pen down places it, unrecorded):\n\n" + format_away_table(away)
     print(table)
-    write_json_atomic(out / "results.json", {"rows": rows, "away_rows": away, "load_average_1_5_15": load,
+    write_json_atomic(out / "results.json", {"rows": rows, "away_rows": away, "window_away_rows": window_away,
+                                             "load_average_1_5_15": load,
                                              "load_average_at_start_1_5_15": load0, "cpu_count": os.cpu_count(),
                                              "targets": TARGETS})
     write_bytes_atomic(out / "table.md", (f"Measured {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} on "
