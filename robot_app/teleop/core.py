@@ -71,8 +71,7 @@ MOVE_KEYS = {"left": (-1.0, 0.0), "a": (-1.0, 0.0), "right": (1.0, 0.0), "d": (1
 COMMAND_KEYS = {"space": "toggle", "x": "discard", "backspace": "discard", "r": "redo", "q": "quit",
                 "escape": "quit"}
 COMMANDS = ("start", "stop", "discard", "redo", "partial", "quit")
-HELP_TEXT = ("arrows/WASD or draw on the board: move pen | SPACE: start/stop | X: discard | R: redo last | "
-             "Q: quit")
+HELP_TEXT = "arrows/WASD or draw: move pen | SPACE: start/stop | X: discard | R: redo | Q: quit"
 
 
 @dataclass(frozen=True)
