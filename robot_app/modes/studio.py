@@ -17,9 +17,10 @@ def run_studio(req: StudioRequest, camera=None) -> None:
     from robot_app.modes.demo import ensure_calibration
     from robot_app.robot.ik import solve_tip_ik
     from robot_app.robot.kinematics import PandaKinematics
+    from robot_app.sim.recorder import RecordConfig
     from robot_app.sim.scene import load_calibration_for_sim
     from robot_app.studio.session import Studio, warm_field_kernels
-    from robot_app.teleop.run import _view_spec, start_views
+    from robot_app.teleop.run import start_views, view_spec
 
     camera = camera if camera is not None else start_views("browser", False)[0]
     studio = None
@@ -30,7 +31,9 @@ def run_studio(req: StudioRequest, camera=None) -> None:
         start = solve_tip_ik(kin, cal.board.board_to_world([0.0, 0.0]), -cal.board.normal_world)
         if not start.converged:
             raise UserError("the board centre is not reachable with the pen perpendicular; recalibrate the board")
-        camera.configure(_view_spec(cal, scene_config, start.q_rad))
+        record = RecordConfig(sim_hz=scene_config.sim_hz)  # the studio records at the recorder's tick
+        camera.configure(view_spec(cal, scene_config, start.q_rad, record.steps_per_sample / record.sim_hz,
+                                   req.folder))
         warm_field_kernels(req.preset)
         studio = Studio(req, cal, scene_config, camera=camera)
         studio.start_workers()

@@ -57,7 +57,7 @@ def _check_display(name: str) -> None:
                         f"--source browser") from None
 
 
-def _view_spec(cal, scene_config, q_start, tick_s: float, folder) -> dict:
+def view_spec(cal, scene_config, q_start, tick_s: float, folder) -> dict:
     """The cell as the views draw it (worked out here, so a view imports neither SciPy nor
     Pinocchio), the physics tick (s), and the skill's saved demos as references."""
     from robot_app.robot.kinematics import ARM_JOINTS
@@ -137,8 +137,8 @@ def run_teleop_session(req, kind, folder, cal, scene_config, config, kin, writer
         start = solve_tip_ik(kin, cal.board.board_to_world([0.0, 0.0]), -cal.board.normal_world)
         if not start.converged:
             raise UserError("the board centre is not reachable with the pen perpendicular; recalibrate the board")
-        front_ends = _front_ends(kind, req, views, _view_spec(cal, scene_config, start.q_rad,
-                                                                  config.steps_per_sample / config.sim_hz, folder))
+        front_ends = _front_ends(kind, req, views, view_spec(cal, scene_config, start.q_rad,
+                                                                 config.steps_per_sample / config.sim_hz, folder))
         result = _record(req, kind, folder, cal, scene_config, config, kin, writer_meta, episode_info, rt,
                          start.q_rad, front_ends)
     finally:
