@@ -153,12 +153,23 @@ def text(driver, element_id: str) -> str:
 def wait_for(driver, condition, timeout_s: float) -> None:
     from selenium.webdriver.support.ui import WebDriverWait
 
-    WebDriverWait(driver, timeout_s, poll_frequency=0.05).until(lambda d: condition())
+    from selenium.common.exceptions import TimeoutException
+
+    try:
+        WebDriverWait(driver, timeout_s, poll_frequency=0.05).until(lambda d: condition())
+    except TimeoutException:
+        raise RuntimeError(f"the page did not get there in {timeout_s:g} s; #status says "
+                           f"{text(driver, 'status')!r}, #phase {text(driver, 'phase')!r}") from None
 
 
-def wait_execution(driver, timeout_s: float = 90.0) -> str:
-    """Wait for an execution's end; the status text (``converged ...`` or ``did not converge ...``)."""
-    wait_for(driver, lambda: text(driver, "status") == "running" or text(driver, "status").startswith("cannot"), 30)
+def wait_execution(driver, timeout_s: float = 90.0, before: str = None) -> str:
+    """Wait for an execution's end; the status text (``converged ...`` or ``did not converge ...``).
+
+    `before` is the status text before the click: a short run may be over before a poll sees
+    ``running``, and then the status has changed to the new run's end.
+    """
+    wait_for(driver, lambda: text(driver, "status") == "running" or text(driver, "status").startswith("cannot")
+             or (before is not None and text(driver, "status") not in (before, "")), 30)
     if text(driver, "status").startswith("cannot"):
         raise RuntimeError(text(driver, "status"))
     wait_for(driver, lambda: text(driver, "status").startswith(("converged", "did not")), timeout_s)
@@ -252,8 +263,10 @@ def _session(work, calibration, runs: int, shots) -> dict:
         starts = [stroke_m(TAKE_OFFSETS_M[k % 3])[0] + np.array([0.03, -0.02 - 0.01 * k]) for k in range(runs)]
         statuses = []
         for k, s in enumerate(starts):
+            before = text(driver, "status")
             click(driver, s)
-            statuses.append(wait_execution(driver))
+            statuses.append(wait_execution(driver, before=before))
+        before = text(driver, "status")
         click(driver, starts[0])  # a start known to be feasible
         wait_for(driver, lambda: text(driver, "phase") == "running" or text(driver, "status").startswith("cannot"), 30)
         if text(driver, "status").startswith("cannot"):
@@ -263,7 +276,7 @@ def _session(work, calibration, runs: int, shots) -> dict:
         draw(driver, np.asarray([pen + [0.0, PUSH_M], pen + [0.005, PUSH_M]]), settle_s=0.6)
         if shots:
             screenshot(driver, shots["execute"])
-        statuses.append(wait_execution(driver))
+        statuses.append(wait_execution(driver, before=before))
         folders = [wait_run_folder(Path(work) / "runs", n) for n in range(1, runs + 2)]
     finally:
         driver.quit()
