@@ -223,9 +223,15 @@ def test_draw_learn_execute_push_and_touch_in_chromium(tmp_path):
         # ----- a push: a drag while it runs pulls the pen >= 2 cm off the field's path; it still converges
         click(driver, stroke_m(0.012)[0] + np.array([0.02, 0.0]))
         wait_for(driver, lambda: text(driver, "phase") == "running", 30)
-        time.sleep(0.4)
+        time.sleep(0.3)
+        before = np.array(driver.execute_script("return pen"))
+        time.sleep(0.1)
         pen = np.array(driver.execute_script("return pen"))
-        draw(driver, np.asarray([pen + [0.0, 0.05], pen + [0.005, 0.05]]), settle_s=0.6)
+        # pull across the pen's motion (towards the board's centre): along it, a pull moves the pen on its own path
+        heading = (pen - before) / max(np.linalg.norm(pen - before), 1e-9)
+        across = np.array([-heading[1], heading[0]])
+        across = across if across @ -pen >= 0 else -across
+        draw(driver, np.asarray([pen + 0.05 * across, pen + 0.05 * across + 0.005 * heading]), settle_s=0.6)
         status = wait_execution(driver)
         assert status.startswith("converged"), status
         second = wait_run_folder(tmp_path / "runs", 2)
