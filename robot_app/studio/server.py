@@ -20,14 +20,13 @@ import string
 import threading
 import time
 from importlib import resources
-from urllib.parse import urlsplit
 
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.server import serve
 
 from robot_app.errors import UserError
 from robot_app.teleop import access
-from robot_app.teleop.web import MAX_MESSAGE_BYTES, _response, decode_message
+from robot_app.teleop.web import MAX_MESSAGE_BYTES, _response, decode_message, shared_routes
 
 SEND_HZ = 40.0  # state checks per second per page
 STATIC = {"/": ("studio.html", "text/html; charset=utf-8"),
@@ -115,17 +114,9 @@ class StudioServer:
 
     # ----- HTTP ------------------------------------------------------------------------------
     def _http(self, connection, request):
-        if not access.token_ok(request.path, self.token):
-            return _response(403, access.forbidden_page("the studio"), "text/html; charset=utf-8")
-        route = urlsplit(request.path).path
-        if request.headers.get("Upgrade", "").lower() == "websocket":
-            if route != "/ws" or not access.origin_matches_host(request.headers.get("Origin"),
-                                                                request.headers.get("Host")):
-                return _response(403, b"forbidden: WebSocket from another origin\n")
-            return None  # go on with the handshake
-        if route == "/view.jpg":
-            frame = self.camera.frame if self.camera is not None else None
-            return _response(200, frame, "image/jpeg") if frame else _response(503, b"no frame yet\n")
+        answered, route = shared_routes(request, self.token, "the studio", self.camera)
+        if answered:
+            return route
         with self.lock:
             published = self.files.get(route)
         if published is not None:

@@ -66,6 +66,25 @@ def _response(status: int, body: bytes, content_type: str = "text/plain; charset
                        ("Cache-Control", "no-store"), ("X-Content-Type-Options", "nosniff")])
     return Response(status, reason, headers, body)
 
+def shared_routes(request, token: str, what: str, camera):
+    """What the pad's and the studio's servers answer alike, before their own routes.
+
+    Returns ``(True, response)`` when answered: a 403 without the token or for a WebSocket
+    from another origin, the camera's JPEG at ``/view.jpg``, or None to go on with a WebSocket
+    handshake; otherwise ``(False, route)`` for the server's own routes.
+    """
+    if not access.token_ok(request.path, token):
+        return True, _response(403, access.forbidden_page(what), "text/html; charset=utf-8")
+    route = urlsplit(request.path).path
+    if request.headers.get("Upgrade", "").lower() == "websocket":
+        if route != "/ws" or not access.origin_matches_host(request.headers.get("Origin"), request.headers.get("Host")):
+            return True, _response(403, f"forbidden: a WebSocket from another origin than {what}'s page\n".encode())
+        return True, None  # go on with the handshake
+    if route == "/view.jpg":
+        frame = camera.frame if camera is not None else None
+        return True, _response(200, frame, "image/jpeg") if frame else _response(503, b"no frame yet\n")
+    return False, route
+
 
 def _nesting(text: str) -> int:
     """How deep brackets nest in a JSON text (strings skipped), without parsing it."""
@@ -247,17 +266,9 @@ class WebPad:
 
     # ----- HTTP ------------------------------------------------------------------------------
     def _http(self, connection, request):
-        if not access.token_ok(request.path, self.token):
-            return _response(403, access.forbidden_page("the drawing pad"), "text/html; charset=utf-8")
-        route = urlsplit(request.path).path
-        if request.headers.get("Upgrade", "").lower() == "websocket":
-            if route != "/ws" or not access.origin_matches_host(request.headers.get("Origin"),
-                                                                 request.headers.get("Host")):
-                return _response(403, b"forbidden: a WebSocket from another origin than the pad's page\n")
-            return None  # go on with the handshake
-        if route == "/view.jpg":
-            frame = self.camera.frame if self.camera is not None else None
-            return _response(200, frame, "image/jpeg") if frame else _response(503, b"no frame yet\n")
+        answered, route = shared_routes(request, self.token, "the drawing pad", self.camera)
+        if answered:
+            return route
         if route in STATIC:
             name, kind = STATIC[route]
             body = resources.files("robot_app.teleop").joinpath("static", name).read_text()
