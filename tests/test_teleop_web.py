@@ -245,6 +245,30 @@ def test_a_tab_closed_while_recording_keeps_the_episode_after_the_grace_time(pad
     assert pad.poll() == []  # once
 
 
+def test_when_the_controlling_page_leaves_the_oldest_other_page_takes_control(pad):
+    """A reloaded tab can connect before the old one has closed: it must not stay a watcher."""
+    from websockets.sync.client import connect
+
+    url, start = f"ws://127.0.0.1:{pad.port}/ws?token={pad.token}", json.dumps({"type": "command", "name": "start"})
+
+    def received_within(seconds):
+        deadline = time.monotonic() + seconds
+        while not (got := pad.poll()) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        return got
+
+    old = connect(url, origin=pad.origin, open_timeout=5)
+    with connect(url, origin=pad.origin, open_timeout=5) as reloaded:
+        reloaded.send(start)
+        assert received_within(0.5) == []  # the old page still controls: the new one watches
+        old.close()
+        deadline = time.monotonic() + 5
+        while pad.clients > 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        reloaded.send(start)
+        assert received_within(5) == [Command("start")]
+
+
 @NEEDS_BROWSER
 def test_the_pad_through_a_lan_address_records_and_a_second_tab_only_watches(tmp_path):
     from selenium.webdriver.common.action_chains import ActionChains
@@ -306,6 +330,16 @@ def test_the_pad_through_a_lan_address_records_and_a_second_tab_only_watches(tmp
     assert len(drawn) > 2
 
 
+def _wait_for_control(ws, timeout_s=30.0):
+    """Read the page's messages until its state says it is the page in control."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        msg = ws.recv(timeout=timeout_s)
+        if isinstance(msg, str) and json.loads(msg).get("control"):
+            return
+    raise AssertionError(f"the page was not given control within {timeout_s:.0f} s")
+
+
 def test_hostile_clients_do_not_disturb_the_recording_terminal(tmp_path):
     """Broken handshakes, a deeply nested message, an oversize one and a flood of 150k messages:
     no traceback, bounded memory, one summary line, and the session still ends normally."""
@@ -350,6 +384,7 @@ def test_hostile_clients_do_not_disturb_the_recording_terminal(tmp_path):
             except ConnectionClosed:
                 pass
         with connect(ws_url, origin=origin, open_timeout=10) as ws:  # the session took all that and is still live
+            _wait_for_control(ws)
             ws.send(json.dumps({"type": "command", "name": "start"}))
             deadline = time.monotonic() + 60
             while time.monotonic() < deadline:
@@ -366,6 +401,7 @@ def test_hostile_clients_do_not_disturb_the_recording_terminal(tmp_path):
                     ws.recv(timeout=10)
             assert closed.value.rcvd.code == 1009  # "message too big"
         with connect(ws_url, origin=origin, open_timeout=10) as ws:
+            _wait_for_control(ws)  # the page before may still be closing on the server's side
             ws.send(json.dumps({"type": "command", "name": "quit"}))
             code, err = rec.finish()
     finally:

@@ -241,6 +241,7 @@ class WebPad:
         self.inputs = collections.deque(maxlen=MAX_TRACE_INPUTS)  # (epoch_s received, page's epoch_s, event)
         self.view, self.lock = None, threading.Lock()
         self.clients, self.last_client_s = 0, time.monotonic()
+        self.pages = []  # the open connections, oldest first
         self.controller = None  # the connection whose input counts
         self.tally = Tally(say or (lambda text: print(text, file=sys.stderr, flush=True)))
         logger = logging.getLogger(f"robot_app.webpad.{id(self)}")
@@ -281,6 +282,7 @@ class WebPad:
     def _session(self, ws) -> None:
         with self.lock:
             self.clients += 1
+            self.pages.append(ws)
             if self.controller is None:
                 self.controller = ws
         sent_ink, sent_frame, period = (None, 0, None), None, 1.0 / SEND_HZ
@@ -315,9 +317,10 @@ class WebPad:
         finally:
             with self.lock:
                 self.clients -= 1
+                self.pages.remove(ws)
                 self.last_client_s = time.monotonic()
-                if self.controller is ws:
-                    self.controller = None
+                if self.controller is ws:  # a reloaded page may have connected before this one closed
+                    self.controller = self.pages[0] if self.pages else None
 
     def _receive(self, ws, text, rate: _Budget) -> None:
         msg, why = decode_message(text)
