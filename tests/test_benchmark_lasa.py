@@ -89,7 +89,7 @@ def test_ray_tasks_give_the_process_pool_results_value_for_value(tmp_path):
     ray = pytest.importorskip("ray")
     from robot_app.cluster import ray_runtime_env
 
-    jobs = make_jobs(["tuned", "clfdm"], ["Angle", "Line"], [0], QUICK)
+    jobs = make_jobs(["tuned", "clfdm"], ["Angle"], [0], QUICK)  # one job per worker
     # Two demos of every tenth sample keep each job short.
     jobs = [(m, s, k, o, [type(tr)(tr.t_s[::10], tr.x[::10], tr.x_dot[::10]) for tr in data[:2]])
             for m, s, k, o, data in jobs]

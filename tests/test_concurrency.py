@@ -77,7 +77,7 @@ def test_two_executes_into_one_run_name(tmp_path, calibration):
 
     model = _model_file(tmp_path / "m.pt")  # untrained, but Lyapunov-stable by construction
     common = ["execute", model, "--allow-uncertified", "--calibration", calibration, "--runs-dir", tmp_path / "runs",
-              "--no-video", "--quiet", "--time-limit", "0.3"]
+              "--no-video", "--no-report", "--quiet", "--time-limit", "0.3"]  # the report under a lock: below
     # the default name: both runs succeed, in distinct folders
     procs = [cli(tmp_path, *common, "--start", f"0.0{i + 1},0.02") for i in range(2)]
     for p in procs:

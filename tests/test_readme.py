@@ -69,11 +69,11 @@ def test_readme_learn_lasa_and_report_commands_run(tmp_path):
         folder = tmp_path / argv[4]
         calibration = write_default_calibration(tmp_path / "calibration" / "board.json")
         made = run(["python", "-m", "robot_app", "execute", str(tiny_model_file(tmp_path / "tiny.pt")),
-                    "--allow-uncertified", "--start", "0.05,0.0", "--time-limit", "1", "--no-video", "--quiet",
+                    "--allow-uncertified", "--start", "0.05,0.0", "--time-limit", "1", "--no-video", "--no-report", "--quiet",
                     "--calibration", str(calibration), "--runs-dir", str(folder.parent), "--name", folder.name],
                    tmp_path)
         assert made.returncode == 0, made.stderr[-2000:]
-        (folder / "report.html").unlink()
+        assert not (folder / "report.html").exists()
         proc = run(argv, tmp_path)
         assert proc.returncode == 0, (argv, proc.stderr[-2000:])
         assert (folder / "report.html").stat().st_size > 1000

@@ -475,7 +475,8 @@ def grid_video_run(tmp_path_factory):
     model = tiny_model_file(tmp / "tiny.pt")
     req = ExecuteRequest(model_path=model, grid=2, calibration_path=cal, runs_root=tmp / "runs", name="grid",
                          allow_uncertified=True, progress=False, time_limit_s=TIME_LIMIT_S, speed_scale=SPEED_SCALE,
-                         video=True, video_per_start=True, workers=2)
+                         video=True, video_per_start=True, workers=2,
+                         video_size=(640, 360), video_fps=15)  # what is checked (files, chapters, durations) needs no more
     return tmp / "runs" / "grid", run_execute(req, print_fn=lambda *_: None)
 
 

@@ -177,8 +177,9 @@ def test_the_pushing_hand_caps_speed_and_acceleration_and_arrives_at_rest():
 # ----- the whole studio in a real browser -------------------------------------------------------
 @pytest.mark.skipif(bool(missing_browser()), reason=missing_browser() or "")
 def test_draw_learn_execute_push_and_touch_in_chromium(tmp_path):
-    from robot_app.benchmarks.studio import (TAKE_OFFSETS_M, StudioProcess, click, draw, loop_while, read_log,
-                                             stroke_m, text, wait_execution, wait_for, wait_run_folder)
+    from robot_app.benchmarks.studio import (TAKE_OFFSETS_M, StudioProcess, click, draw, executions_started,
+                                             loop_while, read_log, stroke_m, text, wait_execution, wait_for,
+                                             wait_run_folder)
     from robot_app.io.demos import read_demo
     from robot_app.sim.executor import FIELD, PUSH
 
@@ -211,7 +212,7 @@ def test_draw_learn_execute_push_and_touch_in_chromium(tmp_path):
         # ----- execute from a click a few cm from the first take's start
         driver.find_element("id", "mode-execute").click()
         clicked = click(driver, stroke_m(0.0)[0] + np.array([0.03, -0.02]))
-        status = wait_execution(driver)
+        status = wait_execution(driver, 0)
         assert status.startswith("converged"), status
         first = wait_run_folder(tmp_path / "runs", 1)
         summary, log = json.loads((first / "summary.json").read_text()), read_log(first)
@@ -221,6 +222,7 @@ def test_draw_learn_execute_push_and_touch_in_chromium(tmp_path):
         assert summary["all_converged"] and summary["max_final_error_mm"] <= 1.0
         assert first.name == "studio_s_001" and (first / "report.html").stat().st_size > 1000
         # ----- a push: a drag while it runs pulls the pen >= 2 cm off the field's path; it still converges
+        started = executions_started(driver)
         click(driver, stroke_m(0.012)[0] + np.array([0.02, 0.0]))
         wait_for(driver, lambda: text(driver, "phase") == "running", 30)
         time.sleep(0.3)
@@ -232,7 +234,7 @@ def test_draw_learn_execute_push_and_touch_in_chromium(tmp_path):
         across = np.array([-heading[1], heading[0]])
         across = across if across @ -pen >= 0 else -across
         draw(driver, np.asarray([pen + 0.05 * across, pen + 0.05 * across + 0.005 * heading]), settle_s=0.6)
-        status = wait_execution(driver)
+        status = wait_execution(driver, started)
         assert status.startswith("converged"), status
         second = wait_run_folder(tmp_path / "runs", 2)
         log2, summary2 = read_log(second), json.loads((second / "summary.json").read_text())
@@ -246,8 +248,9 @@ def test_draw_learn_execute_push_and_touch_in_chromium(tmp_path):
         new_goal = draw(driver, np.asarray([goal, goal + [-0.01, 0.0], goal + [-0.02, 0.0], goal + [-0.03, 0.0]]),
                         settle_s=0.2)[-1]
         wait_for(driver, lambda: text(driver, "status").startswith("goal moved"), 30)
+        started = executions_started(driver)
         click(driver, stroke_m(-0.012)[0] + np.array([0.0, -0.03]), kind="touch")
-        status = wait_execution(driver)
+        status = wait_execution(driver, started)
         assert status.startswith("converged"), status
         third = wait_run_folder(tmp_path / "runs", 3)
         log3 = read_log(third)

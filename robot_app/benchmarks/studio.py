@@ -162,18 +162,26 @@ def wait_for(driver, condition, timeout_s: float) -> None:
                            f"{text(driver, 'status')!r}, #phase {text(driver, 'phase')!r}") from None
 
 
-def wait_execution(driver, timeout_s: float = 90.0, before: str = None) -> str:
-    """Wait for an execution's end; the status text (``converged ...`` or ``did not converge ...``).
+def executions_started(driver) -> int:
+    """How many executions the page has seen start (call before the click that starts the next)."""
+    return driver.execute_script("return window.studioStats.started.length")
 
-    `before` is the status text before the click: a short run may be over before a poll sees
-    ``running``, and then the status has changed to the new run's end.
+
+def wait_execution(driver, started_before: int, timeout_s: float = 90.0) -> str:
+    """Wait for the end of the execution a click started; its end status (``converged ...``, ...).
+
+    `started_before` is `executions_started` before the click. The execution is followed by its
+    run id, so a status about another run (a save finishing) is not taken for its end.
     """
-    wait_for(driver, lambda: text(driver, "status") == "running" or text(driver, "status").startswith("cannot")
-             or (before is not None and text(driver, "status") not in (before, "")), 30)
-    if text(driver, "status").startswith("cannot"):
+    started = "return window.studioStats.started"
+    wait_for(driver, lambda: len(driver.execute_script(started)) > started_before
+             or text(driver, "status").startswith("cannot"), 30)
+    if len(driver.execute_script(started)) <= started_before:
         raise RuntimeError(text(driver, "status"))
-    wait_for(driver, lambda: text(driver, "status").startswith(("converged", "did not")), timeout_s)
-    return text(driver, "status")
+    run_id = driver.execute_script(started)[started_before]
+    ended = f"return window.studioStats.ended[{int(run_id)}]"
+    wait_for(driver, lambda: driver.execute_script(ended) is not None, timeout_s)
+    return driver.execute_script(ended)
 
 
 def wait_run_folder(runs_root, n: int, timeout_s: float = 120.0) -> Path:
@@ -263,10 +271,10 @@ def _session(work, calibration, runs: int, shots) -> dict:
         starts = [stroke_m(TAKE_OFFSETS_M[k % 3])[0] + np.array([0.03, -0.02 - 0.01 * k]) for k in range(runs)]
         statuses = []
         for k, s in enumerate(starts):
-            before = text(driver, "status")
+            before = executions_started(driver)
             click(driver, s)
-            statuses.append(wait_execution(driver, before=before))
-        before = text(driver, "status")
+            statuses.append(wait_execution(driver, before))
+        before = executions_started(driver)
         click(driver, starts[0])  # a start known to be feasible
         wait_for(driver, lambda: text(driver, "phase") == "running" or text(driver, "status").startswith("cannot"), 30)
         if text(driver, "status").startswith("cannot"):
@@ -276,7 +284,7 @@ def _session(work, calibration, runs: int, shots) -> dict:
         draw(driver, np.asarray([pen + [0.0, PUSH_M], pen + [0.005, PUSH_M]]), settle_s=0.6)
         if shots:
             screenshot(driver, shots["execute"])
-        statuses.append(wait_execution(driver, before=before))
+        statuses.append(wait_execution(driver, before))
         folders = [wait_run_folder(Path(work) / "runs", n) for n in range(1, runs + 2)]
     finally:
         driver.quit()

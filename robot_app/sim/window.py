@@ -46,6 +46,7 @@ ARM_RGBA = (0.72, 0.72, 0.76, 0.5)  # the arm is see-through so the board stays 
 FRONT_FRACTION = 0.3
 TEXT_HZ = 4.0  # the status line is redrawn at most this often (each redraw costs 10-200 ms), Hz
 INK_HZ = 5.0  # new ink is drawn in batches at most this often (one call each), Hz
+CAMERA_STILL_RAD = 1e-4  # the camera view renders again once a joint moved this much since its last frame, rad
 HELP_BELOW_M = 0.035  # the key help sits this far below the board's lower edge, m
 HELP_TEXT = core.HELP_TEXT + " | C/Home: camera back"
 WINDOW_APPEAR_S = 20.0  # longest wait for PyBullet's X window to exist, s
@@ -356,17 +357,19 @@ def camera_main(conn, options: dict) -> None:
     scene = Scene(SceneConfig(board=board, pen_offset_m=spec["pen_offset_m"]))
     camera = RobotLayerCamera(scene, review_camera(board, options["width"], options["height"]))
     conn.send(("ready", {}))
-    period, q = 1.0 / options["fps"], spec["q_rad"]
+    period, q, shown = 1.0 / options["fps"], np.asarray(spec["q_rad"], dtype=float), None
     try:
         while True:
             t0 = time.monotonic()
             view, _, _, close = _drain(conn)
             if close:
                 break
-            q = view["q"] if view is not None else q
-            rgb, _ = camera.render(q)
-            ok, jpeg = cv2.imencode(".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 80])
-            conn.send(("frame", jpeg.tobytes()))
+            q = np.asarray(view["q"], dtype=float) if view is not None else q
+            if shown is None or np.abs(q - shown).max() > CAMERA_STILL_RAD:  # an arm at rest is not drawn again
+                rgb, _ = camera.render(q)
+                ok, jpeg = cv2.imencode(".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 80])
+                conn.send(("frame", jpeg.tobytes()))
+                shown = q
             time.sleep(max(0.0, period - (time.monotonic() - t0)))
     except (EOFError, BrokenPipeError, OSError):
         pass

@@ -21,6 +21,7 @@ import threading
 import time
 from importlib import resources
 
+import numpy as np
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.server import serve
 
@@ -53,6 +54,12 @@ def quiet_logger() -> logging.Logger:
         logger.setLevel(logging.WARNING)
         logger.propagate = False
     return logger
+
+
+def visible_state(view) -> tuple:
+    """What the page draws of a live view: pen and hand to 0.01 mm, the ink's length, the words."""
+    return (tuple(np.round(view.pen_board_m, 5)), tuple(np.round(view.hand_board_m, 5)), view.recording,
+            view.episode_id, len(view.ink_board_m), view.status)
 
 
 class StudioServer:
@@ -150,9 +157,9 @@ class StudioServer:
                 for version, message in news:
                     ws.send(json.dumps(message))
                     sent_version = max(sent_version, version)
-                if view is not None and view is not sent_view:
+                if view is not None and (seen := visible_state(view)) != sent_view:  # a resting arm: nothing sent
                     sent_ink = self._send_view(ws, view, sent_ink)
-                    sent_view = view
+                    sent_view = seen
                 frame = self.camera.frame if self.camera is not None else None
                 if frame is not None and frame is not sent_frame:
                     ws.send(frame)

@@ -255,10 +255,10 @@ class Studio:
 
         self.io.submit(guarded)
 
-    def say(self, text: str, kind: str = "") -> None:
-        """Status line: the terminal now, every page's ``#status``."""
+    def say(self, text: str, kind: str = "", run_id: int = None) -> None:
+        """Status line: the terminal now, every page's ``#status`` (`run_id`: of the execution it is about)."""
         print(text, file=sys.stderr, flush=True)
-        self.server.publish("status", {"text": text, "kind": kind})
+        self.server.publish("status", {"text": text, "kind": kind, **({} if run_id is None else {"run_id": run_id})})
 
     def _hello(self) -> dict:
         return {"board_size_m": self.board.size_m.tolist(), "skill": self.req.skill, "mode": self.mode}
@@ -322,12 +322,12 @@ class Studio:
         ex = LiveExecutor(scene, self.kin, self.board, job.field, self.exec_config, self.hand, self._on_view,
                           job.run_id, self.stop_execution, display_hz=self.rt.display_hz)
         self.running = True
-        self.say("running")
+        self.say("running", run_id=job.run_id)
         wall0, outcome = time.perf_counter(), None
         try:
             outcome = ex.execute_from(job.start_board_m)
         except StopExecution:
-            self.say("stopped: the execution was not saved")
+            self.say("stopped: the execution was not saved", run_id=job.run_id)
         finally:
             self.running = False
             self.hand.set(None)
@@ -339,10 +339,10 @@ class Studio:
             return
         if outcome["converged"]:
             self.say(f"converged in {outcome['time_to_converge_s']:.1f} s, {outcome['final_error_m'] * 1e3:.2f} mm "
-                     f"from the goal; saving the run", "ok")
+                     f"from the goal; saving the run", "ok", job.run_id)
         else:
             self.say(f"did not converge within {TIME_LIMIT_S:g} s ({outcome['final_error_m'] * 1e3:.1f} mm from the "
-                     f"goal); saving the run", "err")
+                     f"goal); saving the run", "err", job.run_id)
         arrays = ex.log.arrays()
         arrays["t_s"] = arrays["t_s"] - arrays["t_s"][0]
         sim_s = pacer.ticks * ex.dt_s

@@ -12,7 +12,8 @@ const GOAL_GRAB_PX = 16;           // a pointer down this close to the goal star
 let board = null, mode = "record", pen = null, episode = null;
 let takeInk = [], runInk = [], runEpisode = null, takes = [], rollout = null;
 let field = null, fieldImg = null, goal = null, goalDrag = null, running = false;
-window.studioStats = { states: 0, learnClickMs: null, fieldShownMs: null, runs: [] };
+// what a test or benchmark reads: executions started (run ids, in order) and how each ended
+window.studioStats = { states: 0, learnClickMs: null, fieldShownMs: null, runs: [], started: [], ended: {} };
 
 function area() {
   const s = Math.min(canvas.width / board[0], canvas.height / board[1]);
@@ -46,7 +47,13 @@ function star(p, r) {
   ctx.closePath(); ctx.fillStyle = "#e0a000"; ctx.fill(); ctx.strokeStyle = "#222"; ctx.lineWidth = 1.5; ctx.stroke();
 }
 
-function draw() {
+let drawPending = false;
+function draw() {                                                     // at most once per display frame
+  if (drawPending) return;
+  drawPending = true;
+  requestAnimationFrame(() => { drawPending = false; drawNow(); });
+}
+function drawNow() {
   ctx.clearRect(0, 0, canvas.width, canvas.height);
   if (!board) return;
   const a = area();
@@ -148,6 +155,7 @@ ws.onmessage = ev => {
     }
     case "status":
       setStatus(msg.text, msg.kind);
+      if (msg.run_id !== undefined && msg.text !== "running") window.studioStats.ended[msg.run_id] = msg.text;
       running = msg.text === "running" ? true : (msg.text.startsWith("converged") || msg.text.startsWith("did not") ||
         msg.text.startsWith("stopped") ? false : running);
       $("stop").disabled = !running;
@@ -175,7 +183,7 @@ ws.onmessage = ev => {
       break;
     }
     case "goal": goal = msg.goal; break;
-    case "rollout": rollout = msg; runInk = []; break;
+    case "rollout": rollout = msg; runInk = []; window.studioStats.started.push(msg.run_id); break;
     case "run": addRun(msg); break;
     case "video": {
       const li = [...$("runs").children].find(el => el.dataset.folder === msg.folder);
