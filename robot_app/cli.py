@@ -481,6 +481,10 @@ def _studio(sub):
     p.add_argument("--runs-dir", default="runs", help="where executions are saved (default: %(default)s)")
     p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of training (default: 0)")
     p.add_argument("--trace", help="write the live loops' tick stamps and the learn/run events here (JSON) at exit")
+    p.add_argument("--video-size", type=_video_size, default=(1280, 720), metavar="WxH",
+                   help="frame size of the review videos rendered on request (default: 1280x720)")
+    p.add_argument("--video-fps", type=int_between(5, 60), default=30, metavar="N",
+                   help="their frame rate (default: 30)")
 
     def run(args):
         from pathlib import Path
@@ -496,7 +500,8 @@ def _studio(sub):
 
         req = StudioRequest(skill=args.skill, host=args.host, port=args.port, calibration_path=Path(args.calibration),
                             demos_root=Path(args.demos_dir), models_root=Path(args.models_dir),
-                            runs_root=Path(args.runs_dir), seed=args.seed, trace=Path(args.trace) if args.trace else None)
+                            runs_root=Path(args.runs_dir), seed=args.seed, trace=Path(args.trace) if args.trace else None,
+                            video_size=args.video_size, video_fps=args.video_fps)
         from robot_app.teleop.run import start_views
 
         camera = start_views("browser", False)[0]  # the camera view's process comes up while the rest loads

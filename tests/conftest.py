@@ -1,6 +1,7 @@
 import sys
 from pathlib import Path
 
+import pytest
 import robot_app  # noqa: F401  (sets single-threaded BLAS before numpy and torch load)
 import torch
 
@@ -26,3 +27,15 @@ LONGEST_FIRST = (
 def pytest_collection_modifyitems(items):
     rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
     items.sort(key=lambda item: rank.get(item.originalname, len(rank)))
+
+
+@pytest.fixture(scope="session")
+def local_ray():
+    """One local Ray instance for the tests that compare Ray with the process pool (mark them
+    ``xdist_group("ray")`` so that they share it: its start and its workers' imports cost ~10 s)."""
+    ray = pytest.importorskip("ray")
+    from robot_app.cluster import ray_runtime_env
+
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="WARNING", runtime_env=ray_runtime_env())
+    yield ray
+    ray.shutdown()

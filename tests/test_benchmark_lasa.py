@@ -85,20 +85,14 @@ def _velocities(r, x, tmp_path):
     return load_model(path).velocity(x)
 
 
-def test_ray_tasks_give_the_process_pool_results_value_for_value(tmp_path):
-    ray = pytest.importorskip("ray")
-    from robot_app.cluster import ray_runtime_env
-
+@pytest.mark.xdist_group("ray")
+def test_ray_tasks_give_the_process_pool_results_value_for_value(tmp_path, local_ray):
     jobs = make_jobs(["tuned", "clfdm"], ["Angle"], [0], QUICK)  # one job per worker
     # Two demos of every tenth sample keep each job short.
     jobs = [(m, s, k, o, [type(tr)(tr.t_s[::10], tr.x[::10], tr.x_dot[::10]) for tr in data[:2]])
             for m, s, k, o, data in jobs]
     local = run_jobs(jobs, 2, "process")
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="WARNING", runtime_env=ray_runtime_env())
-    try:
-        remote = run_jobs(jobs, 2, "ray")
-    finally:
-        ray.shutdown()
+    remote = run_jobs(jobs, 2, "ray")
     assert [(r["method"], r["shape"]) for r in remote] == [(j[0], j[1]) for j in jobs]
     x = np.random.default_rng(0).uniform(-40, 40, (50, 2))
     (tmp_path / "local").mkdir()

@@ -128,17 +128,11 @@ def _grid_request(cell, name, **kw):
                           speed_scale=SPEED_SCALE, workers=2, **kw)
 
 
-def test_grid_on_ray_gives_the_process_pool_results_value_for_value(cell):
-    ray = pytest.importorskip("ray")
-    from robot_app.cluster import ray_runtime_env
-
+@pytest.mark.xdist_group("ray")
+def test_grid_on_ray_gives_the_process_pool_results_value_for_value(cell, local_ray):
     tmp = cell[0]
     local = run_execute(_grid_request(cell, "local"), print_fn=lambda *_: None)
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="WARNING", runtime_env=ray_runtime_env())
-    try:
-        remote = run_execute(_grid_request(cell, "ray", executor="ray"), print_fn=lambda *_: None)
-    finally:
-        ray.shutdown()
+    remote = run_execute(_grid_request(cell, "ray", executor="ray"), print_fn=lambda *_: None)
     assert remote["grid"]["executor"] == "ray" and local["grid"]["executor"] == "process"
     assert remote["skipped_starts"] == local["skipped_starts"]
     assert len(remote["starts"]) == len(local["starts"]) > 0

@@ -28,6 +28,8 @@ from robot_app.report import data
 from robot_app.report.build import placement_of
 from robot_app.sim.executor import FIELD, PUSH, Push
 
+pytestmark = pytest.mark.xdist_group("report")  # one worker builds the module's runs (`pytest --dist loadgroup`)
+
 NEAR, FAR = (0.05, 0.0), (-0.12, 0.08)  # board m; the model's goal is (0.02, -0.01)
 TIME_LIMIT_S = 2.5  # NEAR converges in ~1.7 s, FAR (0.17 m away, pushed) cannot
 

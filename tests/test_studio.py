@@ -183,7 +183,8 @@ def test_draw_learn_execute_push_and_touch_in_chromium(tmp_path):
     from robot_app.io.demos import read_demo
     from robot_app.sim.executor import FIELD, PUSH
 
-    studio = StudioProcess(tmp_path, write_default_calibration(tmp_path / "board.json"))
+    studio = StudioProcess(tmp_path, write_default_calibration(tmp_path / "board.json"),
+                           extra=["--video-size", "640x360", "--video-fps", "15"])  # the video on request: small
     assert re.fullmatch(r"http://127\.0\.0\.1:\d+/\?token=\S+", studio.url), studio.stderr
     driver = chromium()
     try:

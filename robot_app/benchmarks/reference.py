@@ -27,7 +27,6 @@ from pathlib import Path
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from robot_app.ds.data import common_goal
 from robot_app.ds.metrics import evaluate, summarise
@@ -55,6 +54,8 @@ def kernel_field(x_demo, v_demo, bandwidth: float, gain: float):
     callable
         ``(N, d) -> (N, d)`` velocity, units of v_demo.
     """
+    from scipy.spatial import cKDTree  # here, not at the top: every command line builds this module's parser
+
     x_demo, v_demo = np.asarray(x_demo, float), np.asarray(v_demo, float)
     tree = cKDTree(x_demo)
     k = min(NEIGHBOURS, len(x_demo))

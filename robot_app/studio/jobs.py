@@ -215,8 +215,8 @@ def save_run_job(req, arrays: dict, outcome: dict, rollout, timing: dict) -> dic
         return {"folder": str(run.final), "start": per_start[0]}
 
 
-def video_job(folder) -> dict:
-    """Render a saved run's review video (``video.mp4``) and add it to its summary and report."""
+def video_job(folder, size=(1280, 720), fps: int = 30) -> dict:
+    """Render a saved run's review video (``video.mp4``, `size` (w, h) px at `fps`) into its summary and report."""
     import json
 
     from robot_app.board_model import default_placement, load_board_model, model_demos
@@ -239,7 +239,8 @@ def video_job(folder) -> dict:
         starts = a["starts_board_m"]
         demos_board = [placement.to_board(d) for d in model_demos(model)]
         summary["video"] = build_video(folder, a, starts, [s["label"] for s in summary["starts"]], field, demos_board,
-                                       cal.board, scene_config, Path(summary["model"]["path"]).name, False, 1, False)
+                                       cal.board, scene_config, Path(summary["model"]["path"]).name, False, 1, False,
+                                       size=tuple(size), fps=int(fps))
         write_json_atomic(folder / "summary.json", summary)
         write_reports(folder, model, print_fn=lambda text: None)
     return {"folder": str(folder), "video": summary["video"]["files"][0]}

@@ -56,6 +56,8 @@ class StudioRequest:
     trace: Path = None  # write the loops' tick stamps and the learn/run events here at exit (benchmarks, tests)
     progress: bool = True  # progress bar of a calibration made at start
     force: bool = False  # only for `ensure_calibration`: the studio never replaces a calibration
+    video_size: tuple = (1280, 720)  # review videos rendered on request: frame (width, height), px
+    video_fps: int = 30  # ... and their frame rate
 
     def __post_init__(self):
         if not self.skill or "/" in self.skill or self.skill.startswith("."):
@@ -618,5 +620,5 @@ class Studio:
             self.server.publish("video", {"folder": out["folder"], "file": out["video"]})
             self.say(f"wrote {out['video']}")
 
-        self.jobs.submit(video_job, str(path)).add_done_callback(done)
+        self.jobs.submit(video_job, str(path), tuple(self.req.video_size), self.req.video_fps).add_done_callback(done)
 
