@@ -190,6 +190,12 @@ def test_draw_learn_execute_push_and_touch_in_chromium(tmp_path):
     try:
         driver.get(studio.url)
         wait_for(driver, lambda: text(driver, "status") == "ready", 60)
+        # a long status (a run saved under a long path) stays one line: the board does not move under the pen
+        top = "return document.getElementById('board').getBoundingClientRect().top"
+        before = driver.execute_script(top)
+        driver.execute_script("setStatus('saved ' + '/a_long_folder'.repeat(40))")
+        assert driver.execute_script(top) == before
+        driver.execute_script("setStatus('ready')")
         # ----- three pen takes
         drawn = []
         for k, dv in enumerate(TAKE_OFFSETS_M):

@@ -86,7 +86,7 @@ function drawNow() {
   }
 }
 
-function setStatus(text, kind) { const s = $("status"); s.textContent = text; s.className = kind || ""; }
+function setStatus(text, kind) { const s = $("status"); s.textContent = s.title = text; s.className = kind || ""; }
 function setMode(name) {
   mode = name;
   $("mode-record").classList.toggle("active", name === "record");

@@ -56,7 +56,7 @@ function draw() {
 }
 
 function setStatus(text, kind) {
-  statusEl.textContent = text;
+  statusEl.textContent = statusEl.title = text;
   statusEl.className = kind || "";
 }
 
