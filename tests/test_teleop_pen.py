@@ -142,11 +142,11 @@ def test_a_click_records_nothing_worth_saving():
 
 def test_placing_and_the_end_wait_for_the_measured_pen():
     events, _, p = _stroke([(0.1, 0.0), (0.15, 0.0)], 0.1)
-    lagging = np.array([0.0, 0.0])  # a pen that never arrives: the wait gives up after PLACE_SETTLE_MAX_S
+    lagging = np.array([0.0, 0.0])  # a pen that never arrives: the wait gives up after SETTLE_MAX_S
     _, states, actions = _play({0: events}, 200, pen=lagging)
     placing_ticks = sum(1 for s in states if s.placing)
     travel_s = 0.1 / core.PLACE_SPEED_M_S
-    assert placing_ticks == pytest.approx(round((travel_s + core.PLACE_SETTLE_MAX_S) / DT), abs=1)  # the wait starts on arrival
+    assert placing_ticks == pytest.approx(round((travel_s + core.SETTLE_MAX_S) / DT), abs=1)  # the wait starts on arrival
     _, states, _ = _play({0: events}, 200, pen=None)
     assert sum(1 for s in states if s.placing) == pytest.approx(max(core.PATH_BUFFER_S, 0.1 / core.PLACE_SPEED_M_S) / DT,
                                                                 abs=1)

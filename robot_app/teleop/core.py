@@ -19,7 +19,7 @@ Pen up / pen down (the pointer: mouse, touch, pen):
 
 - Pointer down *places* the pen: the hand travels to the down point at `PLACE_SPEED_M_S`
   without recording, waits until the measured pen is there (`SETTLE_M`, at most
-  `PLACE_SETTLE_MAX_S`) and at least `PATH_BUFFER_S` after the down arrived, and the episode's
+  `SETTLE_MAX_S`) and at least `PATH_BUFFER_S` after the down arrived, and the episode's
   first sample is taken there.
 - The hand then follows the pointer's *path*: every point in order, replayed with the
   drawing's own timing (a replay clock in the front end's time base, advanced by the tick
@@ -53,8 +53,7 @@ MIN_EPISODE_S = 0.3  # shorter episodes are not saved, s
 INTERACTIVE_SOURCES = ("keyboard", "mouse", "browser")  # record sources where a person moves the hand live
 MIN_TRAVEL_M = 0.005  # episodes whose pen never got this far from its start are not saved, m
 SETTLE_M = 0.5e-3  # the pen counts as placed / arrived when the measured pen is this close to the hand, m
-SETTLE_MAX_S = 0.4  # ... or after this long waiting for it at a stroke's end, s
-PLACE_SETTLE_MAX_S = 1.0  # ... at a pointer down (a far placement's arm can lag; nothing drawn is lost meanwhile), s
+SETTLE_MAX_S = 0.4  # ... or after this long waiting for it, s
 PATH_BUFFER_S = 0.25  # a stroke's replay starts at least this long after its pointer down arrived (jitter buffer), s
 MAX_PAUSE_S = 2.0  # a longer pause with the pen down is replayed as this long, s
 HOLD_GAP_S = 0.05  # two path points further apart in time: the pointer stood at the first until just before the second, s
@@ -399,7 +398,7 @@ class _Tick:
             there_before = np.array_equal(self.hand, s.prev[1:])
             self.hand = _toward(self.hand, s.prev[1:], self.cfg.place_speed_m_s * dt_s)
             s = replace(s, waited_s=s.waited_s + dt_s, settle_s=s.settle_s + dt_s if there_before else 0.0)
-            settled = there_before and (self._settled(pen_m) or s.settle_s >= PLACE_SETTLE_MAX_S)
+            settled = there_before and (self._settled(pen_m) or s.settle_s >= SETTLE_MAX_S)
             if settled and s.waited_s >= PATH_BUFFER_S:
                 s = replace(s, phase="drawing", clock_s=s.prev[0], waited_s=0.0)
                 if self.recording:
