@@ -289,7 +289,10 @@ def test_draw_learn_execute_push_and_touch_in_chromium(tmp_path):
     # what the loop itself does, whatever else runs: under 50 ms of CPU per tick, under half a core
     assert loop["tick_cpu_max_ms"] < 50.0, loop
     assert loop["cpu_share"] < 0.5, loop
-    if loop["cpu_wait_fraction"] < 0.02:  # the machine gave the loop its CPU: real time on the wall clock
+    # real time on the wall clock: where the loop could raise its priority over the training (it
+    # kept 1.00 x, gaps <= 26 ms, with one core busy and in the full parallel suite), or where
+    # nothing else took its CPU
+    if trace["loop_priority_raised"] or loop["cpu_wait_fraction"] < 0.02:
         assert loop["realtime_factor"] >= 0.95 and loop["tick_gap_max_ms"] < 50.0, loop
     # the takes are the strokes drawn: first sample where the pen went down, every point near the drawn path
     for k, points in zip((0, 1, 2, 4), [*drawn, touch_drawn]):
