@@ -11,23 +11,6 @@ torch.set_num_threads(1)
 # The tests share small synthetic data in tests/strokes.py.
 sys.path.insert(0, str(Path(__file__).parent))
 
-# The longest tests (idle seconds, measured) start first, so that `pytest -n 2` does not end
-# with one worker running a long test alone; everything else keeps its file order.
-LONGEST_FIRST = (
-    "test_draw_learn_execute_push_and_touch_in_chromium",  # 75-100 s
-    "test_ray_tasks_give_the_process_pool_results_value_for_value",  # 36 s
-    "test_grid_on_ray_gives_the_process_pool_results_value_for_value",  # 28 s
-    "test_every_input_counts_in_the_window_on_a_loaded_machine",  # 23 s
-    "test_grid_run_with_a_video_per_start_plays_each_start_from_its_chapter",  # 26 s with its fixture
-    "test_two_executes_into_one_run_name",  # 20 s
-    "test_readme_learn_lasa_and_report_commands_run",  # 18 s
-)
-
-
-def pytest_collection_modifyitems(items):
-    rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.originalname, len(rank)))
-
 
 @pytest.fixture(scope="session")
 def local_ray():
