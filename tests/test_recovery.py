@@ -294,6 +294,8 @@ def test_ctrl_c_while_importing_is_interrupted_not_a_traceback(tmp_path, delay_s
 
 def test_the_package_imported_as_a_library_keeps_ctrl_c_as_keyboardinterrupt():
     code = "import signal, robot_app; print(signal.getsignal(signal.SIGINT) is signal.default_int_handler)"
+    # SIGINT as a terminal leaves it: a shell's background job inherits it ignored, and Python then keeps it so
     out = subprocess.run([sys.executable, "-c", code], env={**os.environ, "PYTHONPATH": str(REPO)},
-                         capture_output=True, text=True, timeout=60).stdout
+                         capture_output=True, text=True, timeout=60,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)).stdout
     assert out.strip() == "True"

@@ -257,8 +257,8 @@ def test_when_the_controlling_page_leaves_the_oldest_other_page_takes_control(pa
             time.sleep(0.01)
         return got
 
-    old = connect(url, origin=pad.origin, open_timeout=5)
-    with connect(url, origin=pad.origin, open_timeout=5) as reloaded:
+    with connect(url, origin=pad.origin, open_timeout=5) as old, \
+            connect(url, origin=pad.origin, open_timeout=5) as reloaded:
         reloaded.send(start)
         assert received_within(0.5) == []  # the old page still controls: the new one watches
         old.close()
