@@ -71,12 +71,12 @@ def add_progress_flags(p) -> None:
 
 
 def main(argv=None) -> int:
-    from robot_app.signals import install_sigterm_as_interrupt, interrupts_raise
+    from robot_app.signals import install_sigterm_as_interrupt, interrupt_seen, interrupts_raise
 
     try:
+        args = build_parser().parse_args(argv)  # imports the modes' parsers: a Ctrl-C until here just exits
         install_sigterm_as_interrupt()  # SIGTERM unwinds like Ctrl-C: temp files removed, workers stopped
         interrupts_raise()
-        args = build_parser().parse_args(argv)
         if getattr(args, "progress", False):
             from robot_app.progress import set_style
 
@@ -87,6 +87,11 @@ def main(argv=None) -> int:
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
+        return 130
+    except ImportError:
+        if not interrupt_seen():
+            raise
+        print("interrupted", file=sys.stderr)  # a Ctrl-C inside a C extension's import
         return 130
     except OSError as e:
         if e.errno not in SYSTEM_REFUSALS:

@@ -47,11 +47,25 @@ def exit_quietly_on_interrupt() -> None:
     signal.signal(signal.SIGTERM, _exit_interrupted)
 
 
+_seen = threading.Event()  # a Ctrl-C arrived after `interrupts_raise`
+
+
+def _note_and_raise(signum, frame):
+    _seen.set()
+    raise KeyboardInterrupt
+
+
 def interrupts_raise() -> None:
-    """Ctrl-C raises KeyboardInterrupt again (undoes `exit_quietly_on_interrupt`); SIGTERM too, from
-    `install_sigterm_as_interrupt`."""
+    """Ctrl-C raises KeyboardInterrupt again (undoes `exit_quietly_on_interrupt`), noting that it came
+    (`interrupt_seen`); SIGTERM too, from `install_sigterm_as_interrupt`."""
     if signal.getsignal(signal.SIGINT) is _exit_interrupted:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGINT, _note_and_raise)
+
+
+def interrupt_seen() -> bool:
+    """Whether a Ctrl-C came since `interrupts_raise`: a C extension being imported then (numpy's)
+    turns the KeyboardInterrupt into an ImportError."""
+    return _seen.is_set()
 
 
 PR_SET_PDEATHSIG = 1  # prctl option (linux/prctl.h): the signal a process gets when its parent dies

@@ -1,4 +1,4 @@
-"""Helpers of the tests that drive the CLI in real processes (signals, pids, temporary files)."""
+"""Helpers of the tests that drive the CLI in real processes (signals, pids, temporary files, HTTP)."""
 
 import os
 import re
@@ -95,3 +95,15 @@ class Watch:
 def temp_files(folder) -> list:
     """Hidden temporaries (``.name.xxxx.tmp`` / ``.staged`` / ``.mp4``) and staging folders left under `folder`."""
     return [p for p in Path(folder).rglob(".*") if not p.name.endswith(".lock")]
+
+
+def http_status(url, headers=None):
+    """(status, body) of a GET of `url`, error statuses included."""
+    import urllib.error
+    import urllib.request
+
+    try:
+        with urllib.request.urlopen(urllib.request.Request(url, headers=headers or {}), timeout=5) as r:
+            return r.status, r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, e.read()

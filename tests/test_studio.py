@@ -5,11 +5,10 @@ the files it writes and the live loop's own tick stamps."""
 import json
 import re
 import time
-import urllib.error
-import urllib.request
 
 import numpy as np
 import pytest
+from procs import http_status
 from sim_fixtures import write_default_calibration
 
 from robot_app.benchmarks.harness import chromium, missing_browser
@@ -31,25 +30,17 @@ def server():
     s.close()
 
 
-def _status(url, headers=None):
-    try:
-        with urllib.request.urlopen(urllib.request.Request(url, headers=headers or {}), timeout=5) as r:
-            return r.status, r.read()
-    except urllib.error.HTTPError as e:
-        return e.code, e.read()
-
-
 def test_the_server_binds_loopback_and_needs_the_token_everywhere(server):
     assert server.server.socket.getsockname()[0] == "127.0.0.1"
     base = f"http://127.0.0.1:{server.port}"
     for path in ("/", "/studio.js", "/field.png", "/view.jpg", "/ws", "/?token=wrong"):
-        code, body = _status(base + path)
+        code, body = http_status(base + path)
         assert code == 403 and b"the studio" in body and b"?token=" in body, path
     url = server.urls()[0]
-    code, body = _status(url)
+    code, body = http_status(url)
     assert code == 200 and b'id="board"' in body and f"studio.js?token={server.token}".encode() in body
     server.publish_file("/field.png", b"\x89PNG...", "image/png")
-    assert _status(f"{base}/field.png?token={server.token}") == (200, b"\x89PNG...")
+    assert http_status(f"{base}/field.png?token={server.token}") == (200, b"\x89PNG...")
 
 
 def test_websocket_origin_must_match_the_host_the_page_came_from(server):

@@ -5,11 +5,10 @@ import json
 import re
 import signal
 import time
-import urllib.error
-import urllib.request
 
 import numpy as np
 import pytest
+from procs import http_status
 from sim_fixtures import write_default_calibration
 
 from robot_app.benchmarks.harness import Recorder, chromium, missing_browser
@@ -29,26 +28,18 @@ def pad():
     server.close()
 
 
-def _status(url, headers=None):
-    try:
-        with urllib.request.urlopen(urllib.request.Request(url, headers=headers or {}), timeout=5) as r:
-            return r.status, r.read()
-    except urllib.error.HTTPError as e:
-        return e.code, e.read()
-
-
 def test_binds_loopback_and_refuses_requests_without_the_token(pad):
     assert pad.server.socket.getsockname()[0] == "127.0.0.1"
     base = pad.origin
     for path in ("/", "/pad.js", "/view.jpg", "/ws", "/?token=wrong", f"/pad.js?token={pad.token}x"):
-        status, body = _status(base + path)
+        status, body = http_status(base + path)
         assert status == 403, path
         assert b"Open the address that the recorder printed in its terminal" in body and b"?token=" in body
-    status, body = _status(pad.url)
+    status, body = http_status(pad.url)
     assert status == 200 and b'<canvas id="board"' in body
     assert f"pad.js?token={pad.token}".encode() in body  # the page's own links carry the token
-    assert _status(f"{base}/pad.js?token={pad.token}")[0] == 200
-    assert _status(f"{base}/nothing?token={pad.token}")[0] == 404
+    assert http_status(f"{base}/pad.js?token={pad.token}")[0] == 200
+    assert http_status(f"{base}/nothing?token={pad.token}")[0] == 404
 
 
 def test_websocket_needs_the_token_and_the_pads_own_origin(pad):
@@ -422,7 +413,7 @@ def test_the_websocket_librarys_error_reports_are_counted_not_printed(capfd, mon
     server.start()
     try:
         for _ in range(5):
-            assert _status(server.url)[0] == 500
+            assert http_status(server.url)[0] == 500
     finally:
         server.close()
     err = capfd.readouterr().err
