@@ -215,7 +215,7 @@ def save_run_job(req, arrays: dict, outcome: dict, rollout, timing: dict) -> dic
         return {"folder": str(run.final), "start": per_start[0]}
 
 
-def video_job(folder, size=(1280, 720), fps: int = 30) -> dict:
+def video_job(folder, size, fps: int) -> dict:
     """Render a saved run's review video (``video.mp4``, `size` (w, h) px at `fps`) into its summary and report."""
     import json
 

@@ -29,6 +29,7 @@ import numpy as np
 
 from robot_app.errors import UserError
 from robot_app.io.atomic import write_json_atomic
+from robot_app.modes.execute import VIDEO_FPS, VIDEO_SIZE
 from robot_app.studio.live import TickStamps
 from robot_app.teleop import core
 from robot_app.teleop.web import parse_message
@@ -56,8 +57,8 @@ class StudioRequest:
     trace: Path = None  # write the loops' tick stamps and the learn/run events here at exit (benchmarks, tests)
     progress: bool = True  # progress bar of a calibration made at start
     force: bool = False  # only for `ensure_calibration`: the studio never replaces a calibration
-    video_size: tuple = (1280, 720)  # review videos rendered on request: frame (width, height), px
-    video_fps: int = 30  # ... and their frame rate
+    video_size: tuple = VIDEO_SIZE  # review videos rendered on request: frame (width, height), px
+    video_fps: int = VIDEO_FPS  # ... and their frame rate
 
     def __post_init__(self):
         if not self.skill or "/" in self.skill or self.skill.startswith("."):
