@@ -40,11 +40,11 @@ def test_benchmark_learn_times_each_shape_in_its_own_process(tmp_path):
 
 
 def test_accurate_is_held_to_its_own_budget():
-    rows = [{"wall_s": w, "cpu_s": w, "returncode": 0, "certified": True} for w in (30.0, 40.0, 50.0)]
+    rows = [{"wall_s": w, "cpu_s": w, "returncode": 0, "certified": True} for w in (20.0, 25.0, 35.0)]
     accurate = summarise(rows, target_median_wall_s("accurate"))
     default = summarise(rows, target_median_wall_s("tuned"))
-    assert (accurate["target_median_wall_s"], accurate["target_met"]) == (60.0, True)
+    assert (accurate["target_median_wall_s"], accurate["target_met"]) == (30.0, True)
     assert (default["target_median_wall_s"], default["target_met"]) == (10.0, False)
-    assert accurate["median_wall_s"] == 40.0
-    failed = summarise([*rows, {"wall_s": 1.0, "cpu_s": 1.0, "returncode": 1}], 60.0)
+    assert accurate["median_wall_s"] == 25.0
+    failed = summarise([*rows, {"wall_s": 1.0, "cpu_s": 1.0, "returncode": 1}], 30.0)
     assert not failed["target_met"]  # a shape that failed never meets the target

@@ -141,8 +141,8 @@ def test_interrupted_learn_force_keeps_the_old_model(tmp_path, sig, when):
     watch = Watch(cli(tmp_path, *args))
     if when == "training":
         watch.wait_for(lambda w: w.progress() >= 1, 300, "training progress")
-    else:
-        watch.wait_for(lambda w: "trained in" in w.out, 600, "the end of training")
+    else:  # the certificate follows the last of the 5 iterations, in each candidate's process
+        watch.wait_for(lambda w: w.progress() >= 5, 600, "the end of training")
     _interrupt(watch, sig)
     assert {p: p.read_bytes() for p in old} == old
     assert sorted(p.name for p in tmp_path.iterdir() if not p.name.endswith(".lock")) == ["m.png", "m.pt", "m.train.csv"]  # no temporaries (the empty lock file stays)

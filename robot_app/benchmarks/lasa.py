@@ -12,6 +12,7 @@ packages but no local file (the same holds for the local process pool and for Ra
 
 import json
 import math
+import resource
 import sys
 import time
 from pathlib import Path
@@ -84,21 +85,27 @@ def run_job(job):
 
     torch.set_num_threads(1)
     method, shape, seed, overrides, trajectories = job
-    wall, cpu = time.perf_counter(), time.process_time()
+    wall, cpu = time.perf_counter(), cpu_seconds()
     model = methods.fit(method, trajectories, UNITS, seed=seed, overrides=overrides, progress=False,
-                        provenance={"source": f"lasa:{shape}", "preset": method, "seed": seed})
-    train_s, train_cpu_s = time.perf_counter() - wall, time.process_time() - cpu
+                        provenance={"source": f"lasa:{shape}", "preset": method, "seed": seed},
+                        check=lambda m: certify(m, trajectories, seed=seed))
+    # The certificate ran inside the fit (in each candidate's process): its time is taken out of training's.
+    cert_s, cert_cpu_s = model.certificate["seconds"], model.certificate["cpu_seconds"]
+    train_s, train_cpu_s = time.perf_counter() - wall - cert_s, cpu_seconds() - cpu - cert_cpu_s
     per_demo = evaluate(model, trajectories, reproduce(model, trajectories))
-    cpu = time.process_time()
-    model.certificate = certify(model, trajectories, seed=seed)
-    cert_cpu_s = time.process_time() - cpu
     with tempfile.TemporaryDirectory() as tmp:
         model.save(Path(tmp) / "model.pt")
         model_bytes = (Path(tmp) / "model.pt").read_bytes()
     return {"method": method, "shape": shape, "seed": seed, "train_s": train_s, "train_cpu_s": train_cpu_s,
-            "times": job_times(model.training, model.certificate["seconds"], cert_cpu_s, train_s, train_cpu_s),
+            "times": job_times(model.training, cert_s, cert_cpu_s, train_s, train_cpu_s),
             "per_demo": per_demo, **summarise(per_demo), "certificate": model.certificate,
             "training": model.training, "model_bytes": model_bytes}
+
+
+def cpu_seconds() -> float:
+    """CPU seconds of this process and of its children that ended (the side-by-side candidates)."""
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + children.ru_utime + children.ru_stime
 
 
 def job_times(training: dict, cert_s: float, cert_cpu_s: float, train_s: float, train_cpu_s: float) -> dict:

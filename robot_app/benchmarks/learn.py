@@ -4,7 +4,7 @@
 
 Targets (learning issue, parts 2 and 3): ``python -m robot_app learn --lasa SHAPE -o m.pt`` (7
 demos, default preset) completes in <= 10 s wall, process start to certified model file, as the
-median over the 30 shapes on this 2-core machine; ``--preset accurate`` in <= 60 s (each
+median over the 30 shapes on this 2-core machine; ``--preset accurate`` in <= 30 s (each
 preset's ``learn_budget_s``). The shapes run one after another (nothing
 else of this benchmark runs beside them); each row gives the process's wall and CPU time and
 the split `learn` prints (startup, energy, dynamics, certificate, files in place).

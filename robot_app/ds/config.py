@@ -17,12 +17,13 @@ MAX_DIM = 8                # state dimension (the board is 2-D)
 MAX_WIDTH = 1024           # hidden width of m1, m2 and n (the presets: 64 and 128)
 MAX_DEPTH = 8              # layers of m1, m2 and n (the presets: 3)
 MAX_BLOCKS = 16            # residual blocks of stage 1 (the presets: 1 to 3)
-MAX_PARAMETERS = 500_000   # weights of g and n together (the accurate preset: about 35,000)
-MAX_ITERATIONS = 200_000   # each training phase's iterations (the accurate preset: 6000)
+MAX_PARAMETERS = 500_000   # weights of g and n together (the default: about 22,000)
+MAX_ITERATIONS = 200_000   # each training phase's iterations (the default: 1000)
 MAX_SAMPLES = 100_000      # batch_size, open_samples (the presets: 0 and 300)
 MAX_COPIES = 16            # tube_copies, tube_focus_copies (the presets: 1)
 MAX_OPEN_EXTENT = 100.0    # open_extent, open_clearance, normalised units (the demos span [-1, 1])
 MAX_STRIDE = 10_000        # stride, rollout_steps, rollout_step_samples, eval_every
+MAX_CANDIDATES = 8         # candidates: fits side by side (the default: 2; accurate: 6)
 
 
 @dataclass
@@ -34,7 +35,7 @@ class ModelConfig:
     dynamics: str = "learned"         # "learned": eq. (13) with a network n(y); "linear": the ablation y_dot = -y
     width: int = 64                   # hidden width of m1 and m2 (the networks of g)
     depth: int = 3                    # layers (linear maps) of m1 and m2; the paper uses 3
-    n_width: int = 64                 # hidden width of n (the accurate preset: 128)
+    n_width: int = 64                 # hidden width of n
     n_depth: int = 3                  # layers of n
     n_sine_scale: float = 1.5         # > 0: n's first activation is sin, its weights drawn N(0, scale^2) (rad per normalised unit), biases U(-pi, pi); 0: n_activation throughout (the default until issue 12's ninth pass)
     n_activation: str = "tanh"        # activation of n: "tanh" (fits sharp turns far better) or "softplus" (the paper)
@@ -139,13 +140,14 @@ class TrainConfig:
     eval_every: int = 25              # iterations between validation checks (and log rows)
     patience: int = 200               # early stopping: iterations without a 0.5 % validation improvement
     min_iterations: int = 600         # never stop before this
-    seed: int = 0                     # torch and sampling seed
+    seed: int = 0                     # torch and sampling seed (of the first candidate; see `candidates`)
+    candidates: int = 1               # fits with seeds seed * candidates + k, side by side (one process each); the one whose reproductions of the demos are closest to them (DTW) is kept
     dtype: str = "float32"            # torch dtype of training (the saved model is float64)
 
     def __post_init__(self):
         counts = ("iterations", "warmup_iterations", "rollout_iterations", "finetune_iterations", "batch_size",
                   "open_samples", "tube_copies", "tube_focus_copies", "stride", "rollout_steps", "rollout_step_samples",
-                  "eval_every", "decay_every", "patience", "min_iterations", "seed")
+                  "eval_every", "decay_every", "patience", "min_iterations", "seed", "candidates")
         for name in counts:
             _check_int(self, name)
         for name in ("lr", "weight_decay", "grad_clip", "lr_decay", "energy_lr", "rollout_weight", "finetune_lr",
@@ -180,6 +182,8 @@ class TrainConfig:
             raise UserError("need open_samples >= 0 and open_extent, open_clearance, open_rate > 0")
         if self.select_by not in SELECTIONS:
             raise UserError(f"select_by must be one of {SELECTIONS}, got '{self.select_by}'")
+        if not 1 <= self.candidates <= MAX_CANDIDATES:
+            raise UserError(f"candidates must be in 1..{MAX_CANDIDATES}, got {self.candidates}")
         if self.dtype not in ("float32", "float64"):
             raise UserError(f"dtype must be float32 or float64, got '{self.dtype}'")
 
@@ -213,17 +217,16 @@ def _paper_preset() -> Preset:
 
 
 PRESETS = {
-    "tuned": lambda: Preset(description="default: invertible-by-construction g, AdamW with cosine decay, full batch, "
-                                         "a denser funnel where the demos disagree, open-space samples heading for the goal, a decay floor of 0.03/s, "
-                                         "three residual blocks in g, a sine first layer in n, sized for a fast certified fit "
-                                         "(a median 8.5 s per LASA shape with process start and certificate on this 2-core machine, results/learn/)"),
+    "tuned": lambda: Preset(
+        train=TrainConfig(candidates=2),
+        description="default: invertible-by-construction g, AdamW with cosine decay, full batch, a denser funnel where "
+                    "the demos disagree, open-space samples heading for the goal, a decay floor of 0.03/s, three residual "
+                    "blocks in g, a sine first layer in n, sized for a fast certified fit; two fits side by side (one per "
+                    "core), keeping the one that reproduces the demos best"),
     "accurate": lambda: Preset(
-        ModelConfig(n_width=128, blocks=3, beta=0.1, smooth_projection=0.1,  # the default's 0.03 certified 75/90
-                    n_sine_scale=0.0),  # the default's sine layer: 128.3 against 119.0 mm² on the 8 shapes
-        TrainConfig(warmup_iterations=1000, iterations=6000, min_iterations=4000, patience=400, open_samples=0),
-        "the default g (three blocks), a 128-wide tanh n (no sine layer), 1000 energy and 4000-6000 velocity iterations "
-        "(a median 49.9 s per `learn --lasa SHAPE` against the default's 8.5 s, more accurate; see README)",
-        learn_budget_s=60.0,
+        train=TrainConfig(candidates=6),
+        description="the default's fit from six seeds (three per core), keeping the one that reproduces the demos best",
+        learn_budget_s=30.0,
     ),
     "faithful": lambda: Preset(
         ModelConfig(architecture="faithful", center_n=False, blocks=1, n_activation="softplus", smooth_projection=0.0,

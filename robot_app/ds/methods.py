@@ -30,11 +30,13 @@ def check_method(name: str, overrides=()) -> None:
 
 
 def fit(name: str, trajectories, units: str, seed: int = 0, overrides=(), log_path=None,
-        progress: bool = True, provenance=None, on_progress=None):
+        progress: bool = True, provenance=None, on_progress=None, check=None):
     """Fit method `name` to demonstrations; returns a model with the shared interface.
 
     `on_progress` receives the Lyapunov presets' training-log rows as they are made
-    (`robot_app.ds.train.train`); the baselines do not call it.
+    (`robot_app.ds.train.train`); the baselines do not call it. `check(model)`, if given,
+    returns the model's certificate, which the model keeps (the Lyapunov presets run it on each
+    of their side-by-side candidates and prefer one that passes).
     """
     name = canonical(name)
     check_method(name, overrides)
@@ -49,6 +51,8 @@ def fit(name: str, trajectories, units: str, seed: int = 0, overrides=(), log_pa
         preset = cfgmod.get_preset(name, overrides)
         preset.train.seed = seed
         return train(trajectories, preset, units, log_path=log_path, progress=progress, provenance=provenance,
-                     on_progress=on_progress)
+                     on_progress=on_progress, check=check)
     model.provenance = {**(model.provenance or {}), **(provenance or {})}
+    if check is not None:
+        model.certificate = check(model)
     return model

@@ -197,9 +197,9 @@ def certify(model, trajectories, seed: int = 0) -> dict:
     -------
     dict
         Grid checks, random-start convergence, velocity errors, the stated tolerance and horizon,
-        seconds taken, ``failed_checks`` (names, see `failed_checks`) and ``passed`` (none failed).
+        seconds taken (wall and CPU), ``failed_checks`` (names, see `failed_checks`) and ``passed`` (none failed).
     """
-    start = time.perf_counter()
+    start, cpu0 = time.perf_counter(), time.process_time()
     lo, hi = certificate_box(trajectories)
     tol = TOL_M / METRES_PER_UNIT.get(model.units, 1.0)
     horizon_s = HORIZON_FACTOR * max(tr.t_s[-1] - tr.t_s[0] for tr in trajectories)
@@ -227,6 +227,7 @@ def certify(model, trajectories, seed: int = 0) -> dict:
         **conv,
         **errors,
         "seconds": time.perf_counter() - start,
+        "cpu_seconds": time.process_time() - cpu0,
     }
 
 

@@ -21,6 +21,9 @@ With ``time_scaling`` every demo is first retimed to the demos' mean duration. W
 ``select_by="reproduction"`` phase 2 validates on the demos reproduced in y-space from their
 first samples (`YReproduction`) instead of the held-out velocity loss.
 
+With ``candidates = K > 1`` the whole fit runs K times with different seeds, side by side in
+K processes, and the one that reproduces the demos best is kept (`robot_app.ds.candidates`).
+
 While a phase trains g, its Lipschitz layers use power-iteration estimates of their spectral
 norms (`robot_app.ds.nets.power_iteration`), exact again at the phase's end. The frozen-g
 dynamics phase may use full-batch L-BFGS instead of AdamW (``dynamics_optimizer``; the
@@ -37,6 +40,7 @@ import numpy as np
 import torch
 
 from robot_app.ds import config as cfgmod
+from robot_app.ds.candidates import candidate_seeds, reproduction_error, side_by_side
 from robot_app.ds.data import Trajectory, check_same_dim, common_goal
 from robot_app.ds.fastpath import NumpyField
 from robot_app.ds.model import LyapunovDS, LyapunovNet
@@ -401,8 +405,13 @@ def _lbfgs(net, params, batch_loss, val_loss, iterations: int, tc: cfgmod.TrainC
 
 
 def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progress: bool = True,
-          provenance=None, on_progress=None) -> LyapunovDS:
+          provenance=None, on_progress=None, check=None) -> LyapunovDS:
     """Fit the DS of `preset` to demonstrations.
+
+    With ``preset.train.candidates = K > 1``, K fits with the seeds of
+    `robot_app.ds.candidates.candidate_seeds` run side by side (one process each), and the one
+    whose reproductions of the demos are closest to them is kept (``training["candidates"]``
+    lists each one's seed and score); the progress bar and `on_progress` follow the first.
 
     Parameters
     ----------
@@ -419,12 +428,49 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
     on_progress : callable, optional
         Called with every row of the training log as it is made: ``(phase, iteration,
         training loss, validation loss, learning rate, seconds)`` (a live view of training).
+    check : callable, optional
+        ``check(model) -> certificate dict`` (with ``passed``), run on every candidate in its
+        own process and kept as its ``certificate``; a candidate that passes is kept before
+        any that does not, whatever their scores.
 
     Returns
     -------
     LyapunovDS
         The model at the best validation loss of each phase; ``training`` summarises the run.
     """
+    count = preset.train.candidates
+    seeds = candidate_seeds(preset.train.seed, count)
+    fits = side_by_side(_candidate, [(trajectories, _with_seed(preset, s), units, k == 0 and progress,
+                                      on_progress if k == 0 else None, check, count > 1)
+                                     for k, s in enumerate(seeds)])
+    # Certified first, then the least reproduction error; the first of equals.
+    model, log, _ = min(fits, key=lambda fit: (not (fit[0].certificate or {"passed": True})["passed"], fit[2]))
+    model.training["train_config"] = cfgmod.to_dict(preset.train)
+    if count > 1:
+        model.training["candidates"] = [{"seed": s, "reproduction_dtw": score, "seconds": m.training["seconds"],
+                                         "kept": m is model} for s, (m, _, score) in zip(seeds, fits)]
+    model.provenance = dict(provenance or {})
+    if log_path is not None:
+        write_log(log_path, log)
+    return model
+
+
+def _with_seed(preset: cfgmod.Preset, seed: int) -> cfgmod.Preset:
+    """A copy of `preset` that fits one candidate with `seed`."""
+    train_cfg = cfgmod.from_dict(cfgmod.TrainConfig, {**cfgmod.to_dict(preset.train), "seed": seed, "candidates": 1})
+    return cfgmod.Preset(preset.model, train_cfg, preset.description, preset.learn_budget_s)
+
+
+def _candidate(trajectories, preset: cfgmod.Preset, units: str, progress: bool, on_progress, check, scored: bool):
+    """One fit: (model with its certificate if `check`, training-log rows, `reproduction_error` or 0 if not `scored`)."""
+    model, log = _fit(trajectories, preset, units, progress, on_progress)
+    if check is not None:
+        model.certificate = check(model)
+    return model, list(log), reproduction_error(model, trajectories) if scored else 0.0
+
+
+def _fit(trajectories, preset: cfgmod.Preset, units: str, progress: bool, on_progress):
+    """One fit with ``preset.train.seed``: (model, training-log rows)."""
     mc = cfgmod.from_dict(cfgmod.ModelConfig, {**cfgmod.to_dict(preset.model), "dim": check_same_dim(trajectories)})
     tc = preset.train
     dtype = getattr(torch, tc.dtype)
@@ -481,8 +527,6 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
                                           phase, log, bar, start, trains_g=phase not in ("dynamics", "rollout"))
     seconds = time.perf_counter() - start
     net = net.double()
-    if log_path is not None:
-        write_log(log_path, log)
 
     with torch.no_grad():  # RMS velocity error on the validation samples, physical units
         val64 = Samples(val_set.x.double(), val_set.v.double(), val_set.s.double())
@@ -497,7 +541,7 @@ def train(trajectories, preset: cfgmod.Preset, units: str, log_path=None, progre
         "train_config": cfgmod.to_dict(tc),
         "description": preset.description,
     }
-    return LyapunovDS(net, norm.goal, norm.scale, units, training=summary, provenance=provenance)
+    return LyapunovDS(net, norm.goal, norm.scale, units, training=summary), log
 
 
 class ProgressLog(list):

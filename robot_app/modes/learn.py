@@ -156,12 +156,15 @@ def learn(out, source_folder=None, lasa_shape=None, demos=None, preset_name="tun
     with folder_lock(out, wait=False, what="another learn or certify"), StagedFiles(paths, replace=force) as staged:
         note([line for p in paths.values() for line in recover_staged(p)])
         check_free(paths, force)  # again under the lock: another learn may have finished meanwhile
+        # Certified where it was fitted (each side-by-side candidate in its own process), unless
+        # `on_trained` is to show the field before its certificate.
+        check = None if on_trained is not None else (lambda m: certify(m, trajectories, seed=seed))
         model = methods.fit(preset_name, trajectories, units, seed=seed, overrides=overrides, log_path=staged["log"],
-                            progress=progress, provenance=provenance, on_progress=on_progress)
+                            progress=progress, provenance=provenance, on_progress=on_progress, check=check)
         print_fn(training_line(model, units))
         if on_trained is not None:
             on_trained(model)
-        model.certificate = certify(model, trajectories, seed=seed)
+            model.certificate = certify(model, trajectories, seed=seed)
         print_fn(format_certificate(model.certificate))
         split = {"startup": startup_s, **{k: p["seconds"] for k, p in model.training.get("phases", {}).items()},
                  "certificate": model.certificate["seconds"]}
@@ -192,7 +195,7 @@ def seconds_since_process_start() -> float:
 
 
 def training_line(model, units: str) -> str:
-    """One line on how training went, for any method."""
+    """How training went, for any method (one line; a second names the side-by-side candidates)."""
     t = model.training
     seconds = t.get("seconds", t.get("train_s", float("nan")))
     line = f"trained in {seconds:.1f} s"
@@ -200,6 +203,9 @@ def training_line(model, units: str) -> str:
         line += ", " + ", ".join(f"{k} {p['iterations']} it" for k, p in t["phases"].items())
     if "val_rms_velocity" in t:
         line += f"; validation RMS velocity error {t['val_rms_velocity']:.3g} {units}/s"
+    if "candidates" in t:
+        scores = ", ".join(f"{c['reproduction_dtw']:.0f}{' (kept)' if c['kept'] else ''}" for c in t["candidates"])
+        line += f"\nkept the best of {len(t['candidates'])} fits side by side: reproduction DTW {scores} {units}"
     return line
 
 

@@ -131,7 +131,10 @@ def learn_job(model_path, folder, preset: str, seed: int, force: bool, board_siz
         _post({"type": "field", "png": png, "extent": list(extent), "goal_board_m": field.goal_board_m.tolist()})
 
     try:
+        # One fit, not the preset's side-by-side candidates: the live loop, the camera view and the
+        # browser already keep about one core busy, and the field should appear as soon as it can.
         model = learn(model_path, source_folder=folder, preset_name=preset, seed=seed, force=force, progress=False,
+                      overrides=("train.candidates=1",),
                       print_fn=lambda text: _post({"type": "line", "text": str(text)}), on_progress=row,
                       on_trained=trained)
     except UserError as e:
