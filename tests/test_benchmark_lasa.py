@@ -67,7 +67,7 @@ def _comparable(r):
     that it compares equal to itself."""
     skip = {"train_s", "train_cpu_s", "times", "training", "model_bytes"}
     out = {k: v for k, v in r.items() if k not in skip}
-    out["certificate"] = {k: v for k, v in r["certificate"].items() if k != "seconds"}
+    out["certificate"] = {k: v for k, v in r["certificate"].items() if k not in ("seconds", "cpu_seconds")}
     return _nan_as_text(out)
 
 

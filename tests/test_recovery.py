@@ -139,7 +139,8 @@ def test_a_swap_stopped_half_way_is_finished_and_half_written_files_deleted(run_
 def test_kill9_of_learn_leaves_staged_files_the_next_learn_deletes(tmp_path, capsys):
     from test_model_safety import TINY
 
-    watch = Watch(cli(tmp_path, "learn", "--lasa", "GShape", "-o", "m.pt", "--quiet"))
+    # --figure: drawing it (seconds) comes after the staged model and log are written, before they move into place
+    watch = Watch(cli(tmp_path, "learn", "--lasa", "GShape", "-o", "m.pt", "--quiet", "--figure"))
     watch.wait_for(lambda w: any(p.name.endswith(".staged") for p in tmp_path.iterdir()), 300, "a staged file")
     pid = kill9(watch)
     assert any(name.endswith(f".{pid}.staged") for name in _hidden(tmp_path))
