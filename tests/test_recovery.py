@@ -140,13 +140,25 @@ def test_kill9_of_learn_leaves_staged_files_the_next_learn_deletes(tmp_path, cap
     from test_model_safety import TINY
 
     # --figure: drawing it (seconds) comes after the staged model and log are written, before they move into place
-    watch = Watch(cli(tmp_path, "learn", "--lasa", "GShape", "-o", "m.pt", "--quiet", "--figure"))
+    watch = Watch(cli(tmp_path, "learn", "--lasa", "GShape", "-o", "m.pt", "--figure", *TINY))
     watch.wait_for(lambda w: any(p.name.endswith(".staged") for p in tmp_path.iterdir()), 300, "a staged file")
     pid = kill9(watch)
     assert any(name.endswith(f".{pid}.staged") for name in _hidden(tmp_path))
     assert main(["learn", "--lasa", "GShape", "-o", str(tmp_path / "m.pt"), *TINY]) == 0
     assert f"deleted an unfinished new copy left by an interrupted writer (pid {pid})" in capsys.readouterr().err
     assert _hidden(tmp_path) == [] and (tmp_path / "m.pt").is_file()
+
+
+def test_the_write_temporary_of_a_staged_file_is_deleted_only_once_its_writer_is_gone(tmp_path):
+    from robot_app.io.atomic import recover_staged
+
+    ended = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead, alive = int(ended.stdout), os.getpid()
+    for pid in (dead, alive):
+        (tmp_path / f"..m.pt.ab12.{pid}.staged.cd34.tmp").write_bytes(b"half a model")
+    lines = recover_staged(tmp_path / "m.pt")
+    assert lines == [f"{tmp_path / 'm.pt'}: deleted a half-written new copy left by an interrupted writer (pid {dead})"]
+    assert [p.name for p in tmp_path.iterdir()] == [f"..m.pt.ab12.{alive}.staged.cd34.tmp"]
 
 
 # ----- refused before any work ------------------------------------------------------------------

@@ -215,8 +215,9 @@ def _reserved_name(path: Path, suffix: str) -> Path:
 def recover_staged(path) -> list:
     """Sort out what a killed `StagedFiles` writer of `path` left (only writers no longer running).
 
-    A ``.staged`` temporary never moved into place is deleted (its set was not committed); a
-    ``.replaced`` old file is put back if `path` is missing (the swap stopped half way), else
+    A ``.staged`` temporary never moved into place is deleted (its set was not committed), and
+    so is the write temporary of one that was still being written (``.<staged name>.XXXX.tmp``);
+    a ``.replaced`` old file is put back if `path` is missing (the swap stopped half way), else
     deleted (the new file is in place). Returns one line per leftover handled.
     """
     from robot_app.io.recovery import leftover_pid, pid_running
@@ -237,6 +238,11 @@ def recover_staged(path) -> list:
                 os.unlink(left)
                 what = "an old copy" if kind == REPLACED_SUFFIX else "an unfinished new copy"
                 done.append(f"{path}: deleted {what} left by an interrupted writer (pid {pid})")
+    for left in sorted(path.parent.glob(f"..{glob_escape(path.name)}.*{STAGED_SUFFIX}.*.tmp")):
+        pid = leftover_pid(left.name[1:left.name.rindex(STAGED_SUFFIX)], ".")
+        if pid is not None and not pid_running(pid):
+            os.unlink(left)
+            done.append(f"{path}: deleted a half-written new copy left by an interrupted writer (pid {pid})")
     return done
 
 
