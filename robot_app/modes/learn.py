@@ -204,8 +204,11 @@ def training_line(model, units: str) -> str:
     if "val_rms_velocity" in t:
         line += f"; validation RMS velocity error {t['val_rms_velocity']:.3g} {units}/s"
     if "candidates" in t:
+        from robot_app.ds.candidates import SCORE_STRIDE
+
         scores = ", ".join(f"{c['reproduction_dtw']:.0f}{' (kept)' if c['kept'] else ''}" for c in t["candidates"])
-        line += f"\nkept the best of {len(t['candidates'])} fits side by side: reproduction DTW {scores} {units}"
+        line += (f"\nkept the best of {len(t['candidates'])} fits side by side; their reproductions' DTW distance "
+                 f"to the demos (every {SCORE_STRIDE}th sample): {scores} {units}")
     return line
 
 
