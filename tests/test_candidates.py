@@ -4,19 +4,20 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 from numpy.testing import assert_array_almost_equal
+from procs import alive, descendants, wait_gone
 
 from robot_app.ds.candidates import CandidateFailed, candidate_seeds, reproduction_error, side_by_side
 from robot_app.ds.config import ModelConfig, Preset, TrainConfig
 from robot_app.ds.data import Trajectory
 from robot_app.ds.metrics import dtw_distance
 from robot_app.ds.train import train
+from robot_app.errors import UserError
 from strokes import synthetic_stroke
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,6 +73,12 @@ def _fail_on_two(x):
     return x
 
 
+def _refuse_two(x):
+    if x == 2:
+        raise UserError("demo_002.npz: no good")
+    return x
+
+
 def _pid(_):
     return os.getpid()
 
@@ -82,24 +89,13 @@ def test_side_by_side_returns_in_order_from_other_processes():
     assert pids[0] == os.getpid() and len(set(pids)) == 3
 
 
-def _children() -> set:
-    """Pids of this process's children, zombies included (from /proc)."""
-    out = set()
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except (FileNotFoundError, ProcessLookupError):
-            continue
-        if int(fields[1]) == os.getpid():
-            out.add(int(stat.parent.name))
-    return out
-
-
 def test_a_failing_candidate_is_reported_and_every_child_is_reaped():
-    before = _children()
+    before = descendants(os.getpid())  # zombies included: they are listed until reaped
     with pytest.raises(CandidateFailed, match="ValueError: no good: 2"):
         side_by_side(_fail_on_two, [(1,), (2,), (3,)])
-    assert _children() <= before  # none left, running or a zombie
+    assert descendants(os.getpid()) <= before  # none left, running or a zombie
+    with pytest.raises(UserError, match="^demo_002.npz: no good$"):  # a user's error stays one line
+        side_by_side(_refuse_two, [(1,), (2,)])
 
 
 CHILD_SCRIPT = """
@@ -113,26 +109,15 @@ side_by_side(work, [(0,), (1,)])
 """
 
 
-def _alive(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except FileNotFoundError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
-
-
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
 def test_the_candidates_processes_end_with_their_parent(sig):
     proc = subprocess.Popen([sys.executable, "-c", CHILD_SCRIPT], cwd=ROOT, stdout=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     child = int(proc.stdout.readline())
-    assert _alive(child)
+    assert alive(child)
     proc.send_signal(sig)
     proc.wait(timeout=10)
-    deadline = time.monotonic() + 5
-    while _alive(child) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert not _alive(child)
+    assert wait_gone({child}, timeout_s=5) == set()
 
 
 def test_training_keeps_the_candidate_that_reproduces_the_demos_best():

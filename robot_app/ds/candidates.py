@@ -21,6 +21,7 @@ import numpy as np
 
 from robot_app.ds.metrics import dtw_distance
 from robot_app.ds.rollout import rollout
+from robot_app.errors import UserError
 
 SCORE_STRIDE = 5  # the score's reproductions take RK4 steps of 5 demo samples and compare every 5th sample
 
@@ -56,7 +57,8 @@ def side_by_side(fn, arg_lists) -> list:
     in forked child processes; results come back pickled through pipes.
 
     The children ignore Ctrl-C (the parent is interrupted and kills them) and die with the
-    parent (kill -9 included). An exception in a child is raised here as `CandidateFailed`.
+    parent (kill -9 included). A `UserError` in a child is raised here as it was, any other
+    exception as `CandidateFailed`.
     """
     from robot_app.signals import die_with_parent, leave_interrupts_to_parent
 
@@ -72,6 +74,8 @@ def side_by_side(fn, arg_lists) -> list:
                 die_with_parent(parent)
                 try:
                     payload = pickle.dumps((True, fn(*args)))
+                except UserError as e:  # the parent raises it as it is: one line for the user
+                    payload = pickle.dumps((False, e))
                 except BaseException as e:  # noqa: BLE001 -- reported to the parent, which raises it
                     payload = pickle.dumps((False, f"{type(e).__name__}: {e}"))
                 with os.fdopen(write_fd, "wb") as pipe:
@@ -90,7 +94,7 @@ def side_by_side(fn, arg_lists) -> list:
                 raise CandidateFailed(f"a candidate's process ended without a result (wait status {status})")
             ok, value = pickle.loads(payload)
             if not ok:
-                raise CandidateFailed(value)
+                raise value if isinstance(value, UserError) else CandidateFailed(value)
             results.append(value)
         return results
     finally:
