@@ -20,7 +20,7 @@ import signal
 import numpy as np
 
 from robot_app.ds.metrics import dtw_distance
-from robot_app.ds.rollout import rollout
+from robot_app.ds.rollout import reproduce
 from robot_app.errors import UserError
 
 SCORE_STRIDE = 5  # the score's reproductions take RK4 steps of 5 demo samples and compare every 5th sample
@@ -40,12 +40,8 @@ def reproduction_error(model, trajectories, stride: int = SCORE_STRIDE) -> float
     `stride`-th sample (the DTW cost is summed over the aligned samples, so it is about
     1/stride of the full-rate `robot_app.ds.metrics.dtw_distance`).
     """
-    starts = np.stack([tr.x[0] for tr in trajectories])
-    dts = np.array([stride * tr.dt_s for tr in trajectories])
-    samples = [len(tr.x[::stride]) for tr in trajectories]
-    paths = rollout(model.batch_velocity, starts, dts, max(samples))
-    return float(np.mean([dtw_distance(paths[i, :k], tr.x[::stride])
-                          for i, (tr, k) in enumerate(zip(trajectories, samples))]))
+    paths = reproduce(model, trajectories, stride, field=model.batch_velocity)
+    return float(np.mean([dtw_distance(path, tr.x[::stride]) for path, tr in zip(paths, trajectories)]))
 
 
 class CandidateFailed(RuntimeError):

@@ -40,13 +40,15 @@ def rollout(field, x0, dt_s, n_samples: int) -> np.ndarray:
     return out
 
 
-def reproduce(model, trajectories) -> list:
+def reproduce(model, trajectories, stride: int = 1, field=None) -> list:
     """Reproductions from each demo's first point with that demo's time step and sample count.
 
+    With ``stride = s`` each takes RK4 steps of s demo time steps and has as many samples as
+    ``demo.x[::s]``. `field` is ``model.velocity`` unless given (e.g. ``model.batch_velocity``).
     Returns a list of (K_n, d) arrays, one per demonstration.
     """
-    n_max = max(len(tr.t_s) for tr in trajectories)
+    lengths = [len(tr.t_s[::stride]) for tr in trajectories]
     x0 = np.stack([tr.x[0] for tr in trajectories])
-    dts = np.array([tr.dt_s for tr in trajectories])
-    paths = rollout(model.velocity, x0, dts, n_max)
-    return [paths[i, : len(tr.t_s)] for i, tr in enumerate(trajectories)]
+    dts = np.array([stride * tr.dt_s for tr in trajectories])
+    paths = rollout(model.velocity if field is None else field, x0, dts, max(lengths))
+    return [paths[i, :k] for i, k in enumerate(lengths)]
